@@ -1,0 +1,16 @@
+//! rfsr as a library.
+//!
+//! Everything the two binaries (`sim-worker`, `learner`) do lives here so that tests
+//! reach it: spatial algebra ([`spatial`]), the robot model loaded from URDF
+//! ([`model`]), floating-base rigid-body dynamics in Pinocchio's conventions
+//! ([`dynamics`]) and the physics step with coupled implicit velocity motors
+//! ([`physics`]). All physical quantities are SI (m, kg, s, rad, N, N m) in f64.
+
+pub mod dynamics;
+pub mod model;
+pub mod physics;
+pub mod spatial;
+
+pub use dynamics::Data;
+pub use model::{Model, ModelError};
+pub use physics::{Integrator, PhysicsConfig, PhysicsError, Simulator, State};

@@ -1,0 +1,637 @@
+//! The robot model: a URDF (read with urdf-rs) flattened into arrays for the
+//! dynamics algorithms.
+//!
+//! Owns [`Model`] (bodies in topological order with parent indices, joint axes,
+//! limits, q/v offsets and merged inertias; named frames for every link) and the
+//! validation that turns a malformed file into a [`ModelError`] naming the element
+//! and its line. The unique root link is the floating base (6-DOF free joint);
+//! fixed joints are merged into their parent body; revolute and continuous joints
+//! are the 1-DOF bodies. Coordinates follow Pinocchio: `q = [base position (world,
+//! m), base quaternion (x, y, z, w), joint angles (rad)]`, `v = [base linear
+//! velocity, base angular velocity (both in the base frame), joint rates]`.
+
+use crate::spatial::{rpy, Inertia, Se3};
+use nalgebra::{Matrix3, SymmetricEigen, Vector3};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+/// Length of the free-flyer part of `q` (position 3 + quaternion 4).
+pub const BASE_NQ: usize = 7;
+/// Length of the free-flyer part of `v` (linear 3 + angular 3).
+pub const BASE_NV: usize = 6;
+
+/// Why a URDF could not become a [`Model`]. Every variant names the element (and
+/// its 1-based line in the file where it can be found).
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    /// Wraps any other variant with the file it came from.
+    #[error("unable to load the robot model from {path}: {source}")]
+    InFile {
+        /// The URDF file.
+        path: PathBuf,
+        /// What is wrong with it.
+        source: Box<ModelError>,
+    },
+    /// The file could not be read.
+    #[error("unable to read the file since {0}")]
+    Io(#[from] std::io::Error),
+    /// The XML (or its URDF structure) could not be parsed.
+    #[error("unable to parse the URDF since {message}")]
+    Xml {
+        /// The parser's own message.
+        message: String,
+    },
+    /// A joint's `type` is not a URDF joint type.
+    #[error("joint '{joint}' (line {line}) has unknown type '{kind}'")]
+    UnknownJointType {
+        /// Joint name.
+        joint: String,
+        /// The type attribute as written.
+        kind: String,
+        /// Line of the `<joint>` element.
+        line: usize,
+    },
+    /// A URDF joint type rfsr does not simulate (only revolute, continuous, fixed).
+    #[error("joint '{joint}' (line {line}) has type '{kind}', which rfsr does not support (revolute, continuous and fixed are)")]
+    UnsupportedJointType {
+        /// Joint name.
+        joint: String,
+        /// The type attribute.
+        kind: String,
+        /// Line of the `<joint>` element.
+        line: usize,
+    },
+    /// The file has no links at all.
+    #[error("the URDF has no links")]
+    NoLinks,
+    /// Every link has a parent joint: the joints form a loop and there is no root.
+    #[error("the URDF has no root link: every link is the child of a joint, so the joints form a loop")]
+    NoRoot,
+    /// More than one link has no parent joint.
+    #[error("the URDF has more than one root link: {links:?} (the floating base must be the only link without a parent joint)")]
+    MultipleRoots {
+        /// The parentless links.
+        links: Vec<String>,
+    },
+    /// A link is not reachable from the root: it sits on a loop of joints.
+    #[error("link '{link}' (line {line}) lies on a loop of joints and is not reachable from the root")]
+    Loop {
+        /// A link on (or below) the loop.
+        link: String,
+        /// Line of the `<link>` element.
+        line: usize,
+    },
+    /// A joint refers to a link that does not exist.
+    #[error("joint '{joint}' (line {line}) refers to unknown link '{link}'")]
+    UnknownLink {
+        /// Joint name.
+        joint: String,
+        /// The missing link's name.
+        link: String,
+        /// Line of the `<joint>` element.
+        line: usize,
+    },
+    /// A link is the child of two joints.
+    #[error("link '{link}' is the child of both joint '{first}' and joint '{second}' (line {line})")]
+    MultipleParents {
+        /// Link name.
+        link: String,
+        /// First parent joint.
+        first: String,
+        /// Second parent joint.
+        second: String,
+        /// Line of the second joint.
+        line: usize,
+    },
+    /// Two links or two joints share a name.
+    #[error("two {element}s are named '{name}' (second at line {line})")]
+    DuplicateName {
+        /// "link" or "joint".
+        element: &'static str,
+        /// The repeated name.
+        name: String,
+        /// Line of the second one.
+        line: usize,
+    },
+    /// A link has negative mass.
+    #[error("link '{link}' (line {line}) has negative mass {mass} kg")]
+    NegativeMass {
+        /// Link name.
+        link: String,
+        /// The mass [kg].
+        mass: f64,
+        /// Line of the `<link>` element.
+        line: usize,
+    },
+    /// A link with mass has a rotational inertia that is not positive definite.
+    #[error("link '{link}' (line {line}) has an inertia that is not positive definite (eigenvalues {eigenvalues:?} kg m^2)")]
+    InertiaNotPositiveDefinite {
+        /// Link name.
+        link: String,
+        /// Eigenvalues of its inertia about the CoM [kg m^2].
+        eigenvalues: [f64; 3],
+        /// Line of the `<link>` element.
+        line: usize,
+    },
+    /// A number is NaN or infinite where it must be finite.
+    #[error("{element} '{name}' (line {line}) has a non-finite {field}")]
+    NonFinite {
+        /// "link" or "joint".
+        element: &'static str,
+        /// Its name.
+        name: String,
+        /// Which attribute.
+        field: &'static str,
+        /// Its line.
+        line: usize,
+    },
+    /// A joint's axis is zero.
+    #[error("joint '{joint}' (line {line}) has a zero axis")]
+    ZeroAxis {
+        /// Joint name.
+        joint: String,
+        /// Its line.
+        line: usize,
+    },
+    /// A motorised joint's limit is missing or invalid.
+    #[error("joint '{joint}' (line {line}) has an invalid limit: {field} = {value} ({why})")]
+    BadLimit {
+        /// Joint name.
+        joint: String,
+        /// "effort", "velocity" or "lower/upper".
+        field: &'static str,
+        /// The offending value.
+        value: f64,
+        /// What a valid value is.
+        why: &'static str,
+        /// Its line.
+        line: usize,
+    },
+    /// A moving body (with everything fixed to it) has no positive-definite inertia,
+    /// so the mass matrix would be singular.
+    #[error("body '{link}' carries no mass or a degenerate inertia: the mass matrix would be singular")]
+    MasslessBody {
+        /// The body's link name.
+        link: String,
+    },
+}
+
+impl ModelError {
+    /// The underlying error, with any file context removed.
+    pub fn kind(&self) -> &ModelError {
+        match self {
+            ModelError::InFile { source, .. } => source.kind(),
+            other => other,
+        }
+    }
+}
+
+/// How a body moves relative to its parent.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum JointKind {
+    /// The floating base: 6-DOF free flyer (nq 7, nv 6).
+    Free,
+    /// Rotation about a unit `axis` of the joint frame (nq 1, nv 1).
+    Revolute {
+        /// Unit axis in the joint (= child body) frame.
+        axis: Vector3<f64>,
+    },
+}
+
+/// Limits of a 1-DOF joint, from the URDF `<limit>` element.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct JointLimits {
+    /// Lowest angle [rad] (`-inf` for continuous joints).
+    pub lower: f64,
+    /// Highest angle [rad] (`+inf` for continuous joints).
+    pub upper: f64,
+    /// Largest rate magnitude [rad/s].
+    pub velocity: f64,
+    /// Largest torque magnitude a motor applies [N m].
+    pub effort: f64,
+}
+
+/// One rigid body of the flattened tree (a movable link plus every link fixed to it).
+#[derive(Clone, Debug)]
+pub struct Body {
+    /// Name of the link that moves (the child of the joint).
+    pub name: String,
+    /// Name of the joint that moves it ("" for the root).
+    pub joint_name: String,
+    /// Index of the parent body; `None` for the floating root.
+    pub parent: Option<usize>,
+    /// Joint frame in the parent body's frame at zero joint angle.
+    pub placement: Se3,
+    /// Joint type and axis.
+    pub kind: JointKind,
+    /// Offset of this joint's coordinates in `q`.
+    pub idx_q: usize,
+    /// Offset of this joint's coordinates in `v` (and in `tau`).
+    pub idx_v: usize,
+    /// Limits (for the root: all infinite).
+    pub limits: JointLimits,
+    /// Inertia of the body and everything fixed to it, in the body frame.
+    pub inertia: Inertia,
+}
+
+/// A named frame rigidly attached to a body (one per URDF link).
+#[derive(Clone, Debug)]
+pub struct Frame {
+    /// The link's name.
+    pub name: String,
+    /// Index of the body it is fixed to.
+    pub body: usize,
+    /// The frame in the body's frame.
+    pub placement: Se3,
+}
+
+/// The flattened kinematic tree. Bodies are in topological order (`parent < index`),
+/// ordered like the movable joints of the file wherever the file lists parents first.
+#[derive(Clone, Debug)]
+pub struct Model {
+    /// Name from the `<robot>` element.
+    pub name: String,
+    /// Body 0 is the floating root.
+    pub bodies: Vec<Body>,
+    /// One frame per link.
+    pub frames: Vec<Frame>,
+    /// Length of the configuration vector `q`.
+    pub nq: usize,
+    /// Length of the velocity vector `v` (and of `tau`).
+    pub nv: usize,
+    /// Gravity in the world frame [m/s^2]; zero by default (orbit).
+    pub gravity: Vector3<f64>,
+}
+
+/// Element name -> 1-based line, for error messages.
+#[derive(Default)]
+struct Lines {
+    links: HashMap<String, usize>,
+    joints: HashMap<String, usize>,
+}
+
+impl Lines {
+    fn link(&self, name: &str) -> usize {
+        self.links.get(name).copied().unwrap_or(0)
+    }
+    fn joint(&self, name: &str) -> usize {
+        self.joints.get(name).copied().unwrap_or(0)
+    }
+}
+
+/// Reads an attribute `key="value"` (or single-quoted) from the text of one tag.
+fn attribute<'a>(tag: &'a str, key: &str) -> Option<&'a str> {
+    let mut rest = tag;
+    while let Some(pos) = rest.find(key) {
+        let before = rest[..pos].chars().last();
+        let after = rest[pos + key.len()..].trim_start();
+        rest = &rest[pos + key.len()..];
+        if !matches!(before, Some(c) if c.is_whitespace()) {
+            continue;
+        }
+        let Some(after_eq) = after.strip_prefix('=') else { continue };
+        let after_eq = after_eq.trim_start();
+        let quote = after_eq.chars().next()?;
+        if quote != '"' && quote != '\'' {
+            continue;
+        }
+        let body = &after_eq[1..];
+        return body.find(quote).map(|end| &body[..end]);
+    }
+    None
+}
+
+const KNOWN_JOINT_TYPES: [&str; 7] =
+    ["revolute", "continuous", "prismatic", "fixed", "floating", "planar", "spherical"];
+
+/// Scans the raw text for `<link>`/`<joint>` tags: their lines, duplicate names and
+/// joint types urdf-rs would reject without saying which joint is at fault.
+fn scan(text: &str) -> Result<Lines, ModelError> {
+    let mut lines = Lines::default();
+    for (element, open) in [("link", "<link"), ("joint", "<joint")] {
+        let mut from = 0;
+        while let Some(pos) = text[from..].find(open) {
+            let start = from + pos;
+            from = start + open.len();
+            let next = text[from..].chars().next();
+            if !matches!(next, Some(c) if c.is_whitespace() || c == '>' || c == '/') {
+                continue;
+            }
+            let end = text[from..].find('>').map_or(text.len(), |e| from + e);
+            let tag = &text[from..end];
+            let line = text[..start].matches('\n').count() + 1;
+            let Some(name) = attribute(tag, "name") else { continue };
+            let table = if element == "link" { &mut lines.links } else { &mut lines.joints };
+            if table.insert(name.to_string(), line).is_some() {
+                return Err(ModelError::DuplicateName { element, name: name.to_string(), line });
+            }
+            if element == "joint" {
+                if let Some(kind) = attribute(tag, "type") {
+                    if !KNOWN_JOINT_TYPES.contains(&kind) {
+                        return Err(ModelError::UnknownJointType {
+                            joint: name.to_string(),
+                            kind: kind.to_string(),
+                            line,
+                        });
+                    }
+                }
+            }
+        }
+    }
+    Ok(lines)
+}
+
+fn pose(p: &urdf_rs::Pose) -> Se3 {
+    Se3::new(rpy(p.rpy[0], p.rpy[1], p.rpy[2]), Vector3::new(p.xyz[0], p.xyz[1], p.xyz[2]))
+}
+
+fn all_finite(p: &urdf_rs::Pose) -> bool {
+    p.xyz.iter().chain(p.rpy.iter()).all(|x| x.is_finite())
+}
+
+/// Validated inertia of one link in its own frame.
+fn link_inertia(link: &urdf_rs::Link, lines: &Lines) -> Result<Inertia, ModelError> {
+    let line = lines.link(&link.name);
+    let i = &link.inertial;
+    let m = i.mass.value;
+    let t = &i.inertia;
+    let values = [m, t.ixx, t.ixy, t.ixz, t.iyy, t.iyz, t.izz];
+    if !values.iter().all(|x| x.is_finite()) || !all_finite(&i.origin) {
+        return Err(ModelError::NonFinite {
+            element: "link",
+            name: link.name.clone(),
+            field: "inertial",
+            line,
+        });
+    }
+    if m < 0.0 {
+        return Err(ModelError::NegativeMass { link: link.name.clone(), mass: m, line });
+    }
+    let local = Matrix3::new(t.ixx, t.ixy, t.ixz, t.ixy, t.iyy, t.iyz, t.ixz, t.iyz, t.izz);
+    if m > 0.0 {
+        let eig = SymmetricEigen::new(local).eigenvalues;
+        if eig.iter().any(|&e| e <= 0.0) {
+            return Err(ModelError::InertiaNotPositiveDefinite {
+                link: link.name.clone(),
+                eigenvalues: [eig[0], eig[1], eig[2]],
+                line,
+            });
+        }
+    }
+    // The inertial frame: CoM at its origin, tensor in its axes.
+    let frame = pose(&i.origin);
+    Ok(Inertia {
+        mass: m,
+        com: frame.trans,
+        rot_inertia: frame.rot * local * frame.rot.transpose(),
+    })
+}
+
+/// Validated limits of a motorised joint.
+fn joint_limits(j: &urdf_rs::Joint, line: usize) -> Result<JointLimits, ModelError> {
+    let l = &j.limit;
+    let bad = |field, value, why| ModelError::BadLimit {
+        joint: j.name.clone(),
+        field,
+        value,
+        why,
+        line,
+    };
+    if !(l.effort > 0.0 && l.effort.is_finite()) {
+        return Err(bad("effort", l.effort, "a motorised joint needs a finite effort > 0 N m"));
+    }
+    if !(l.velocity > 0.0 && l.velocity.is_finite()) {
+        return Err(bad("velocity", l.velocity, "a motorised joint needs a finite velocity > 0 rad/s"));
+    }
+    let (lower, upper) = if j.joint_type == urdf_rs::JointType::Continuous {
+        (f64::NEG_INFINITY, f64::INFINITY)
+    } else {
+        if l.lower.is_nan() || l.upper.is_nan() || l.lower > l.upper {
+            return Err(bad("lower/upper", l.lower, "lower must not exceed upper"));
+        }
+        (l.lower, l.upper)
+    };
+    Ok(JointLimits { lower, upper, velocity: l.velocity, effort: l.effort })
+}
+
+impl Model {
+    /// Loads and validates a URDF file.
+    pub fn from_urdf_file(path: impl AsRef<Path>) -> Result<Model, ModelError> {
+        let path = path.as_ref();
+        let wrap = |e: ModelError| ModelError::InFile { path: path.to_path_buf(), source: Box::new(e) };
+        let text = std::fs::read_to_string(path).map_err(|e| wrap(e.into()))?;
+        Model::from_urdf_str(&text).map_err(wrap)
+    }
+
+    /// Parses and validates URDF text.
+    pub fn from_urdf_str(text: &str) -> Result<Model, ModelError> {
+        let lines = scan(text)?;
+        let robot =
+            urdf_rs::read_from_string(text).map_err(|e| ModelError::Xml { message: e.to_string() })?;
+        Model::from_robot(&robot, &lines)
+    }
+
+    fn from_robot(robot: &urdf_rs::Robot, lines: &Lines) -> Result<Model, ModelError> {
+        use urdf_rs::JointType;
+        if robot.links.is_empty() {
+            return Err(ModelError::NoLinks);
+        }
+        let link_index: HashMap<&str, usize> =
+            robot.links.iter().enumerate().map(|(i, l)| (l.name.as_str(), i)).collect();
+        let inertias =
+            robot.links.iter().map(|l| link_inertia(l, lines)).collect::<Result<Vec<_>, _>>()?;
+
+        // Parent joint of every link; joint types and references checked.
+        let mut parent_joint: Vec<Option<usize>> = vec![None; robot.links.len()];
+        for (ji, j) in robot.joints.iter().enumerate() {
+            let line = lines.joint(&j.name);
+            match j.joint_type {
+                JointType::Revolute | JointType::Continuous | JointType::Fixed => {}
+                ref other => {
+                    return Err(ModelError::UnsupportedJointType {
+                        joint: j.name.clone(),
+                        kind: format!("{other:?}").to_lowercase(),
+                        line,
+                    })
+                }
+            }
+            if !all_finite(&j.origin) || !j.axis.xyz.iter().all(|x| x.is_finite()) {
+                return Err(ModelError::NonFinite {
+                    element: "joint",
+                    name: j.name.clone(),
+                    field: "origin or axis",
+                    line,
+                });
+            }
+            for name in [&j.parent.link, &j.child.link] {
+                if !link_index.contains_key(name.as_str()) {
+                    return Err(ModelError::UnknownLink {
+                        joint: j.name.clone(),
+                        link: name.clone(),
+                        line,
+                    });
+                }
+            }
+            let child = link_index[j.child.link.as_str()];
+            if let Some(first) = parent_joint[child] {
+                return Err(ModelError::MultipleParents {
+                    link: j.child.link.clone(),
+                    first: robot.joints[first].name.clone(),
+                    second: j.name.clone(),
+                    line,
+                });
+            }
+            parent_joint[child] = Some(ji);
+        }
+        let roots: Vec<usize> = (0..robot.links.len()).filter(|&l| parent_joint[l].is_none()).collect();
+        let root = match roots.as_slice() {
+            [] => return Err(ModelError::NoRoot),
+            [r] => *r,
+            many => {
+                return Err(ModelError::MultipleRoots {
+                    links: many.iter().map(|&l| robot.links[l].name.clone()).collect(),
+                })
+            }
+        };
+        // Every link must reach the root through its parents (else it is on a loop).
+        // anchor[l] = (link of the movable body l is fixed to, placement in that body).
+        let mut anchor: Vec<Option<(usize, Se3)>> = vec![None; robot.links.len()];
+        anchor[root] = Some((root, Se3::identity()));
+        for start in 0..robot.links.len() {
+            let mut chain = Vec::new();
+            let mut l = start;
+            while anchor[l].is_none() {
+                if chain.contains(&l) || chain.len() > robot.links.len() {
+                    return Err(ModelError::Loop {
+                        link: robot.links[l].name.clone(),
+                        line: lines.link(&robot.links[l].name),
+                    });
+                }
+                chain.push(l);
+                let j = &robot.joints[parent_joint[l].expect("non-root links have a parent")];
+                l = link_index[j.parent.link.as_str()];
+            }
+            for &c in chain.iter().rev() {
+                let j = &robot.joints[parent_joint[c].expect("non-root")];
+                let p = link_index[j.parent.link.as_str()];
+                let a = if j.joint_type == JointType::Fixed {
+                    let (body, m) = anchor[p].expect("set above");
+                    (body, m.compose(&pose(&j.origin)))
+                } else {
+                    (c, Se3::identity())
+                };
+                anchor[c] = Some(a);
+            }
+        }
+        let anchor: Vec<(usize, Se3)> = anchor.into_iter().map(|a| a.expect("all reached")).collect();
+
+        // Movable joints in file order; emit each once its parent body is emitted.
+        let movable: Vec<usize> =
+            (0..robot.joints.len()).filter(|&j| robot.joints[j].joint_type != JointType::Fixed).collect();
+        let mut body_of_link: HashMap<usize, usize> = HashMap::from([(root, 0)]);
+        let mut bodies = vec![Body {
+            name: robot.links[root].name.clone(),
+            joint_name: String::new(),
+            parent: None,
+            placement: Se3::identity(),
+            kind: JointKind::Free,
+            idx_q: 0,
+            idx_v: 0,
+            limits: JointLimits {
+                lower: f64::NEG_INFINITY,
+                upper: f64::INFINITY,
+                velocity: f64::INFINITY,
+                effort: f64::INFINITY,
+            },
+            inertia: Inertia::zero(),
+        }];
+        let mut done = vec![false; movable.len()];
+        while bodies.len() <= movable.len() {
+            let next = (0..movable.len()).find(|&k| {
+                !done[k] && {
+                    let j = &robot.joints[movable[k]];
+                    body_of_link.contains_key(&anchor[link_index[j.parent.link.as_str()]].0)
+                }
+            });
+            let k = next.expect("every movable joint's parent is reachable from the root");
+            done[k] = true;
+            let j = &robot.joints[movable[k]];
+            let line = lines.joint(&j.name);
+            let (plink, pm) = anchor[link_index[j.parent.link.as_str()]];
+            let axis = Vector3::new(j.axis.xyz[0], j.axis.xyz[1], j.axis.xyz[2]);
+            if axis.norm() < 1e-12 {
+                return Err(ModelError::ZeroAxis { joint: j.name.clone(), line });
+            }
+            let n = bodies.len() - 1;
+            let child = link_index[j.child.link.as_str()];
+            body_of_link.insert(child, bodies.len());
+            bodies.push(Body {
+                name: j.child.link.clone(),
+                joint_name: j.name.clone(),
+                parent: Some(body_of_link[&plink]),
+                placement: pm.compose(&pose(&j.origin)),
+                kind: JointKind::Revolute { axis: axis.normalize() },
+                idx_q: BASE_NQ + n,
+                idx_v: BASE_NV + n,
+                limits: joint_limits(j, line)?,
+                inertia: Inertia::zero(),
+            });
+        }
+        // Merge every link's inertia into its body; one frame per link.
+        let mut frames = Vec::with_capacity(robot.links.len());
+        for (l, link) in robot.links.iter().enumerate() {
+            let (blink, m) = anchor[l];
+            let b = body_of_link[&blink];
+            bodies[b].inertia = bodies[b].inertia.add(&m.act_inertia(&inertias[l]));
+            frames.push(Frame { name: link.name.clone(), body: b, placement: m });
+        }
+        for b in &bodies {
+            let eig = SymmetricEigen::new(b.inertia.rot_inertia).eigenvalues;
+            if b.inertia.mass <= 0.0 || eig.iter().any(|&e| e <= 0.0) {
+                return Err(ModelError::MasslessBody { link: b.name.clone() });
+            }
+        }
+        let n = bodies.len() - 1;
+        Ok(Model {
+            name: robot.name.clone(),
+            bodies,
+            frames,
+            nq: BASE_NQ + n,
+            nv: BASE_NV + n,
+            gravity: Vector3::zeros(),
+        })
+    }
+
+    /// Number of 1-DOF (motorised) joints: `nv - 6`.
+    pub fn n_joints(&self) -> usize {
+        self.nv - BASE_NV
+    }
+
+    /// Index of the frame named `name`.
+    pub fn frame_id(&self, name: &str) -> Option<usize> {
+        self.frames.iter().position(|f| f.name == name)
+    }
+
+    /// Index of the body moved by the joint named `name`.
+    pub fn joint_id(&self, name: &str) -> Option<usize> {
+        self.bodies.iter().position(|b| b.joint_name == name)
+    }
+
+    /// Total mass [kg].
+    pub fn total_mass(&self) -> f64 {
+        self.bodies.iter().map(|b| b.inertia.mass).sum()
+    }
+
+    /// The neutral configuration: base at the origin with identity attitude, all
+    /// joints at 0 rad.
+    pub fn neutral(&self) -> nalgebra::DVector<f64> {
+        let mut q = nalgebra::DVector::zeros(self.nq);
+        q[6] = 1.0;
+        q
+    }
+}
+
+/// The repository's robot file, `assets/rfsr.urdf`, as a path.
+pub fn default_urdf_path() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/rfsr.urdf")
+}
