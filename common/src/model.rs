@@ -65,7 +65,9 @@ pub enum ModelError {
     #[error("the URDF has no links")]
     NoLinks,
     /// Every link has a parent joint: the joints form a loop and there is no root.
-    #[error("the URDF has no root link: every link is the child of a joint, so the joints form a loop")]
+    #[error(
+        "the URDF has no root link: every link is the child of a joint, so the joints form a loop"
+    )]
     NoRoot,
     /// More than one link has no parent joint.
     #[error("the URDF has more than one root link: {links:?} (the floating base must be the only link without a parent joint)")]
@@ -74,7 +76,9 @@ pub enum ModelError {
         links: Vec<String>,
     },
     /// A link is not reachable from the root: it sits on a loop of joints.
-    #[error("link '{link}' (line {line}) lies on a loop of joints and is not reachable from the root")]
+    #[error(
+        "link '{link}' (line {line}) lies on a loop of joints and is not reachable from the root"
+    )]
     Loop {
         /// A link on (or below) the loop.
         link: String,
@@ -92,7 +96,9 @@ pub enum ModelError {
         line: usize,
     },
     /// A link is the child of two joints.
-    #[error("link '{link}' is the child of both joint '{first}' and joint '{second}' (line {line})")]
+    #[error(
+        "link '{link}' is the child of both joint '{first}' and joint '{second}' (line {line})"
+    )]
     MultipleParents {
         /// Link name.
         link: String,
@@ -169,7 +175,9 @@ pub enum ModelError {
     },
     /// A moving body (with everything fixed to it) has no positive-definite inertia,
     /// so the mass matrix would be singular.
-    #[error("body '{link}' carries no mass or a degenerate inertia: the mass matrix would be singular")]
+    #[error(
+        "body '{link}' carries no mass or a degenerate inertia: the mass matrix would be singular"
+    )]
     MasslessBody {
         /// The body's link name.
         link: String,
@@ -289,7 +297,9 @@ fn attribute<'a>(tag: &'a str, key: &str) -> Option<&'a str> {
         if !matches!(before, Some(c) if c.is_whitespace()) {
             continue;
         }
-        let Some(after_eq) = after.strip_prefix('=') else { continue };
+        let Some(after_eq) = after.strip_prefix('=') else {
+            continue;
+        };
         let after_eq = after_eq.trim_start();
         let quote = after_eq.chars().next()?;
         if quote != '"' && quote != '\'' {
@@ -301,8 +311,15 @@ fn attribute<'a>(tag: &'a str, key: &str) -> Option<&'a str> {
     None
 }
 
-const KNOWN_JOINT_TYPES: [&str; 7] =
-    ["revolute", "continuous", "prismatic", "fixed", "floating", "planar", "spherical"];
+const KNOWN_JOINT_TYPES: [&str; 7] = [
+    "revolute",
+    "continuous",
+    "prismatic",
+    "fixed",
+    "floating",
+    "planar",
+    "spherical",
+];
 
 /// Scans the raw text for `<link>`/`<joint>` tags: their lines, duplicate names and
 /// joint types urdf-rs would reject without saying which joint is at fault.
@@ -320,10 +337,20 @@ fn scan(text: &str) -> Result<Lines, ModelError> {
             let end = text[from..].find('>').map_or(text.len(), |e| from + e);
             let tag = &text[from..end];
             let line = text[..start].matches('\n').count() + 1;
-            let Some(name) = attribute(tag, "name") else { continue };
-            let table = if element == "link" { &mut lines.links } else { &mut lines.joints };
+            let Some(name) = attribute(tag, "name") else {
+                continue;
+            };
+            let table = if element == "link" {
+                &mut lines.links
+            } else {
+                &mut lines.joints
+            };
             if table.insert(name.to_string(), line).is_some() {
-                return Err(ModelError::DuplicateName { element, name: name.to_string(), line });
+                return Err(ModelError::DuplicateName {
+                    element,
+                    name: name.to_string(),
+                    line,
+                });
             }
             if element == "joint" {
                 if let Some(kind) = attribute(tag, "type") {
@@ -342,7 +369,10 @@ fn scan(text: &str) -> Result<Lines, ModelError> {
 }
 
 fn pose(p: &urdf_rs::Pose) -> Se3 {
-    Se3::new(rpy(p.rpy[0], p.rpy[1], p.rpy[2]), Vector3::new(p.xyz[0], p.xyz[1], p.xyz[2]))
+    Se3::new(
+        rpy(p.rpy[0], p.rpy[1], p.rpy[2]),
+        Vector3::new(p.xyz[0], p.xyz[1], p.xyz[2]),
+    )
 }
 
 fn all_finite(p: &urdf_rs::Pose) -> bool {
@@ -365,9 +395,15 @@ fn link_inertia(link: &urdf_rs::Link, lines: &Lines) -> Result<Inertia, ModelErr
         });
     }
     if m < 0.0 {
-        return Err(ModelError::NegativeMass { link: link.name.clone(), mass: m, line });
+        return Err(ModelError::NegativeMass {
+            link: link.name.clone(),
+            mass: m,
+            line,
+        });
     }
-    let local = Matrix3::new(t.ixx, t.ixy, t.ixz, t.ixy, t.iyy, t.iyz, t.ixz, t.iyz, t.izz);
+    let local = Matrix3::new(
+        t.ixx, t.ixy, t.ixz, t.ixy, t.iyy, t.iyz, t.ixz, t.iyz, t.izz,
+    );
     if m > 0.0 {
         let eig = SymmetricEigen::new(local).eigenvalues;
         if eig.iter().any(|&e| e <= 0.0) {
@@ -398,10 +434,18 @@ fn joint_limits(j: &urdf_rs::Joint, line: usize) -> Result<JointLimits, ModelErr
         line,
     };
     if !(l.effort > 0.0 && l.effort.is_finite()) {
-        return Err(bad("effort", l.effort, "a motorised joint needs a finite effort > 0 N m"));
+        return Err(bad(
+            "effort",
+            l.effort,
+            "a motorised joint needs a finite effort > 0 N m",
+        ));
     }
     if !(l.velocity > 0.0 && l.velocity.is_finite()) {
-        return Err(bad("velocity", l.velocity, "a motorised joint needs a finite velocity > 0 rad/s"));
+        return Err(bad(
+            "velocity",
+            l.velocity,
+            "a motorised joint needs a finite velocity > 0 rad/s",
+        ));
     }
     let (lower, upper) = if j.joint_type == urdf_rs::JointType::Continuous {
         (f64::NEG_INFINITY, f64::INFINITY)
@@ -411,14 +455,22 @@ fn joint_limits(j: &urdf_rs::Joint, line: usize) -> Result<JointLimits, ModelErr
         }
         (l.lower, l.upper)
     };
-    Ok(JointLimits { lower, upper, velocity: l.velocity, effort: l.effort })
+    Ok(JointLimits {
+        lower,
+        upper,
+        velocity: l.velocity,
+        effort: l.effort,
+    })
 }
 
 impl Model {
     /// Loads and validates a URDF file.
     pub fn from_urdf_file(path: impl AsRef<Path>) -> Result<Model, ModelError> {
         let path = path.as_ref();
-        let wrap = |e: ModelError| ModelError::InFile { path: path.to_path_buf(), source: Box::new(e) };
+        let wrap = |e: ModelError| ModelError::InFile {
+            path: path.to_path_buf(),
+            source: Box::new(e),
+        };
         let text = std::fs::read_to_string(path).map_err(|e| wrap(e.into()))?;
         Model::from_urdf_str(&text).map_err(wrap)
     }
@@ -426,8 +478,9 @@ impl Model {
     /// Parses and validates URDF text.
     pub fn from_urdf_str(text: &str) -> Result<Model, ModelError> {
         let lines = scan(text)?;
-        let robot =
-            urdf_rs::read_from_string(text).map_err(|e| ModelError::Xml { message: e.to_string() })?;
+        let robot = urdf_rs::read_from_string(text).map_err(|e| ModelError::Xml {
+            message: e.to_string(),
+        })?;
         Model::from_robot(&robot, &lines)
     }
 
@@ -436,10 +489,17 @@ impl Model {
         if robot.links.is_empty() {
             return Err(ModelError::NoLinks);
         }
-        let link_index: HashMap<&str, usize> =
-            robot.links.iter().enumerate().map(|(i, l)| (l.name.as_str(), i)).collect();
-        let inertias =
-            robot.links.iter().map(|l| link_inertia(l, lines)).collect::<Result<Vec<_>, _>>()?;
+        let link_index: HashMap<&str, usize> = robot
+            .links
+            .iter()
+            .enumerate()
+            .map(|(i, l)| (l.name.as_str(), i))
+            .collect();
+        let inertias = robot
+            .links
+            .iter()
+            .map(|l| link_inertia(l, lines))
+            .collect::<Result<Vec<_>, _>>()?;
 
         // Parent joint of every link; joint types and references checked.
         let mut parent_joint: Vec<Option<usize>> = vec![None; robot.links.len()];
@@ -483,7 +543,9 @@ impl Model {
             }
             parent_joint[child] = Some(ji);
         }
-        let roots: Vec<usize> = (0..robot.links.len()).filter(|&l| parent_joint[l].is_none()).collect();
+        let roots: Vec<usize> = (0..robot.links.len())
+            .filter(|&l| parent_joint[l].is_none())
+            .collect();
         let root = match roots.as_slice() {
             [] => return Err(ModelError::NoRoot),
             [r] => *r,
@@ -523,11 +585,15 @@ impl Model {
                 anchor[c] = Some(a);
             }
         }
-        let anchor: Vec<(usize, Se3)> = anchor.into_iter().map(|a| a.expect("all reached")).collect();
+        let anchor: Vec<(usize, Se3)> = anchor
+            .into_iter()
+            .map(|a| a.expect("all reached"))
+            .collect();
 
         // Movable joints in file order; emit each once its parent body is emitted.
-        let movable: Vec<usize> =
-            (0..robot.joints.len()).filter(|&j| robot.joints[j].joint_type != JointType::Fixed).collect();
+        let movable: Vec<usize> = (0..robot.joints.len())
+            .filter(|&j| robot.joints[j].joint_type != JointType::Fixed)
+            .collect();
         let mut body_of_link: HashMap<usize, usize> = HashMap::from([(root, 0)]);
         let mut bodies = vec![Body {
             name: robot.links[root].name.clone(),
@@ -560,7 +626,10 @@ impl Model {
             let (plink, pm) = anchor[link_index[j.parent.link.as_str()]];
             let axis = Vector3::new(j.axis.xyz[0], j.axis.xyz[1], j.axis.xyz[2]);
             if axis.norm() < 1e-12 {
-                return Err(ModelError::ZeroAxis { joint: j.name.clone(), line });
+                return Err(ModelError::ZeroAxis {
+                    joint: j.name.clone(),
+                    line,
+                });
             }
             let n = bodies.len() - 1;
             let child = link_index[j.child.link.as_str()];
@@ -570,7 +639,9 @@ impl Model {
                 joint_name: j.name.clone(),
                 parent: Some(body_of_link[&plink]),
                 placement: pm.compose(&pose(&j.origin)),
-                kind: JointKind::Revolute { axis: axis.normalize() },
+                kind: JointKind::Revolute {
+                    axis: axis.normalize(),
+                },
                 idx_q: BASE_NQ + n,
                 idx_v: BASE_NV + n,
                 limits: joint_limits(j, line)?,
@@ -583,12 +654,18 @@ impl Model {
             let (blink, m) = anchor[l];
             let b = body_of_link[&blink];
             bodies[b].inertia = bodies[b].inertia.add(&m.act_inertia(&inertias[l]));
-            frames.push(Frame { name: link.name.clone(), body: b, placement: m });
+            frames.push(Frame {
+                name: link.name.clone(),
+                body: b,
+                placement: m,
+            });
         }
         for b in &bodies {
             let eig = SymmetricEigen::new(b.inertia.rot_inertia).eigenvalues;
             if b.inertia.mass <= 0.0 || eig.iter().any(|&e| e <= 0.0) {
-                return Err(ModelError::MasslessBody { link: b.name.clone() });
+                return Err(ModelError::MasslessBody {
+                    link: b.name.clone(),
+                });
             }
         }
         let n = bodies.len() - 1;

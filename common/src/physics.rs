@@ -16,10 +16,11 @@
 //! The step allocates nothing; the applied joint torques are returned.
 
 use crate::dynamics::{
-    aba, crba_from_placements, integrate, integrate_in_place, nonlinear_effects, Data,
+    aba, center_of_mass, crba_from_placements, forward_kinematics_velocity, integrate,
+    integrate_in_place, nonlinear_effects, spatial_momentum, Data,
 };
 use crate::model::{Model, BASE_NV};
-use crate::spatial::Motion;
+use crate::spatial::{Force, Inertia, Motion};
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt;
 use faer::reborrow::{Reborrow, ReborrowMut};
@@ -47,11 +48,22 @@ pub struct PhysicsConfig {
     pub dt: f64,
     /// Integration scheme; default semi-implicit Euler.
     pub integrator: Integrator,
+    /// After integrating, correct the base twist so that the total spatial momentum
+    /// equals its value at the start of the step plus the impulse of gravity (the
+    /// only external wrench). Default true: plain semi-implicit Euler lets momentum
+    /// drift at O(dt) and, while the robot tumbles, grow exponentially (~(ω dt)²/2
+    /// per step); for a free-floating robot momentum is the law that matters most.
+    /// Joint rates (the motors' result) are untouched.
+    pub conserve_momentum: bool,
 }
 
 impl Default for PhysicsConfig {
     fn default() -> Self {
-        Self { dt: 1.0 / 240.0, integrator: Integrator::SemiImplicitEuler }
+        Self {
+            dt: 1.0 / 240.0,
+            integrator: Integrator::SemiImplicitEuler,
+            conserve_momentum: true,
+        }
     }
 }
 
@@ -101,7 +113,10 @@ pub struct State {
 impl State {
     /// The model's neutral configuration, at rest.
     pub fn neutral(model: &Model) -> State {
-        State { q: model.neutral(), v: DVector::zeros(model.nv) }
+        State {
+            q: model.neutral(),
+            v: DVector::zeros(model.nv),
+        }
     }
 }
 
@@ -150,7 +165,10 @@ pub struct MotorSolver {
 
 impl std::fmt::Debug for MotorSolver {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("MotorSolver").field("joints", &self.n).field("iterations", &self.iterations).finish_non_exhaustive()
+        f.debug_struct("MotorSolver")
+            .field("joints", &self.n)
+            .field("iterations", &self.iterations)
+            .finish_non_exhaustive()
     }
 }
 
@@ -192,7 +210,8 @@ impl MotorSolver {
         let n = self.n;
         let mbb: Matrix6<f64> = m.fixed_view::<BASE_NV, BASE_NV>(0, 0).into_owned();
         let chol = mbb.cholesky().ok_or(PhysicsError::SingularMassMatrix)?;
-        let col = |k: usize| -> Vector6<f64> { m.fixed_view::<BASE_NV, 1>(0, BASE_NV + k).into_owned() };
+        let col =
+            |k: usize| -> Vector6<f64> { m.fixed_view::<BASE_NV, 1>(0, BASE_NV + k).into_owned() };
         for k in 0..n {
             self.w[k] = chol.solve(&col(k));
         }
@@ -249,8 +268,14 @@ impl MotorSolver {
             }
             let mut stack = MemStack::new(&mut self.stack);
             let mut l = self.llt.as_mut().submatrix_mut(0, 0, k, k);
-            llt::factor::cholesky_in_place(l.rb_mut(), Default::default(), Par::Seq, stack, Default::default())
-                .map_err(|_| PhysicsError::SingularMassMatrix)?;
+            llt::factor::cholesky_in_place(
+                l.rb_mut(),
+                Default::default(),
+                Par::Seq,
+                stack,
+                Default::default(),
+            )
+            .map_err(|_| PhysicsError::SingularMassMatrix)?;
             stack = MemStack::new(&mut self.stack);
             let rhs = self.rhs.as_mut().submatrix_mut(0, 0, k, 1);
             llt::solve::solve_in_place_with_conj(l.rb(), Conj::No, rhs, Par::Seq, stack);
@@ -291,7 +316,9 @@ impl MotorSolver {
         loop {
             self.iterations += 1;
             if self.iterations > max_iterations {
-                return Err(PhysicsError::MotorSolver { iterations: max_iterations });
+                return Err(PhysicsError::MotorSolver {
+                    iterations: max_iterations,
+                });
             }
             self.subproblem()?;
             // Ratio test: move the free torques toward the minimiser until a bound blocks.
@@ -452,14 +479,24 @@ impl Simulator {
 
     fn check(&self, state: &State, targets: &[f64]) -> Result<(), PhysicsError> {
         let m = &self.model;
-        for (what, got, expected) in
-            [("q", state.q.len(), m.nq), ("v", state.v.len(), m.nv), ("target", targets.len(), m.n_joints())]
-        {
+        for (what, got, expected) in [
+            ("q", state.q.len(), m.nq),
+            ("v", state.v.len(), m.nv),
+            ("target", targets.len(), m.n_joints()),
+        ] {
             if got != expected {
-                return Err(PhysicsError::BadLength { what, got, expected });
+                return Err(PhysicsError::BadLength {
+                    what,
+                    got,
+                    expected,
+                });
             }
         }
-        for (what, xs) in [("q", state.q.as_slice()), ("v", state.v.as_slice()), ("target", targets)] {
+        for (what, xs) in [
+            ("q", state.q.as_slice()),
+            ("v", state.v.as_slice()),
+            ("target", targets),
+        ] {
             if let Some(index) = xs.iter().position(|x| !x.is_finite()) {
                 return Err(PhysicsError::NonFinite { what, index });
             }
@@ -491,10 +528,23 @@ impl Simulator {
             motors.hi[k] = l.effort;
         }
         motors.solve_box()?;
+        // The momentum the step must end with (used if conserve_momentum).
+        let target_momentum = self.config.conserve_momentum.then(|| {
+            let mass = model.total_mass();
+            let weight = model.gravity * mass;
+            let com = center_of_mass(model, data);
+            spatial_momentum(model, data) + Force::new(weight, com.cross(&weight)) * dt
+        });
         self.tau.fill(0.0);
-        self.tau.rows_mut(BASE_NV, motors.n).copy_from(&motors.torque);
-        self.accel.fixed_rows_mut::<BASE_NV>(0).copy_from(&motors.base_accel());
-        self.accel.rows_mut(BASE_NV, motors.n).copy_from(&motors.accel);
+        self.tau
+            .rows_mut(BASE_NV, motors.n)
+            .copy_from(&motors.torque);
+        self.accel
+            .fixed_rows_mut::<BASE_NV>(0)
+            .copy_from(&motors.base_accel());
+        self.accel
+            .rows_mut(BASE_NV, motors.n)
+            .copy_from(&motors.accel);
         // 4. Integration.
         match self.config.integrator {
             Integrator::SemiImplicitEuler => {
@@ -502,6 +552,9 @@ impl Simulator {
                 integrate_in_place(model, state.q.as_mut_slice(), state.v.as_slice(), dt);
             }
             Integrator::Rk4 => self.rk4(state)?,
+        }
+        if let Some(h) = target_momentum {
+            project_momentum(&self.model, &mut self.data, state, &h)?;
         }
         Ok(self.tau.as_slice()[BASE_NV..].as_ref())
     }
@@ -519,7 +572,13 @@ impl Simulator {
         self.rk_l.copy_from(&self.accel);
         for (c, w) in [(0.5, 2.0), (0.5, 2.0), (1.0, 1.0)] {
             // Stage configuration q0 ⊕ (c dt k_prev), velocity v0 + c dt l_prev.
-            integrate(model, self.rk_q0.as_slice(), self.rk_k.as_slice(), c * dt, self.rk_q.as_mut_slice());
+            integrate(
+                model,
+                self.rk_q0.as_slice(),
+                self.rk_k.as_slice(),
+                c * dt,
+                self.rk_q.as_mut_slice(),
+            );
             self.rk_v.copy_from(&state.v);
             self.rk_v.axpy(c * dt, &self.rk_l, 1.0);
             // Config derivative in the chart at q0: dexp⁻¹ correction on the base.
@@ -528,17 +587,57 @@ impl Simulator {
             let half = xi.cross(&vb);
             let kb = vb + half * 0.5 + xi.cross(&half) * (1.0 / 12.0);
             self.rk_k.copy_from(&self.rk_v);
-            self.rk_k.fixed_rows_mut::<BASE_NV>(0).copy_from(&kb.to_vector());
-            let l = aba(model, &mut self.data, self.rk_q.as_slice(), self.rk_v.as_slice(), self.tau.as_slice())
-                .ok_or(PhysicsError::SingularMassMatrix)?;
+            self.rk_k
+                .fixed_rows_mut::<BASE_NV>(0)
+                .copy_from(&kb.to_vector());
+            let l = aba(
+                model,
+                &mut self.data,
+                self.rk_q.as_slice(),
+                self.rk_v.as_slice(),
+                self.tau.as_slice(),
+            )
+            .ok_or(PhysicsError::SingularMassMatrix)?;
             self.rk_l.copy_from(l);
             self.rk_ksum.axpy(w, &self.rk_k, 1.0);
             self.rk_lsum.axpy(w, &self.rk_l, 1.0);
         }
-        integrate(model, self.rk_q0.as_slice(), self.rk_ksum.as_slice(), dt / 6.0, state.q.as_mut_slice());
+        integrate(
+            model,
+            self.rk_q0.as_slice(),
+            self.rk_ksum.as_slice(),
+            dt / 6.0,
+            state.q.as_mut_slice(),
+        );
         state.v.axpy(dt / 6.0, &self.rk_lsum, 1.0);
         Ok(())
     }
+}
+
+/// Corrects the base twist of `state` so that the world-frame spatial momentum
+/// equals `target` (one exact linear solve: momentum is linear in the base twist
+/// with the composite inertia of the whole robot as the matrix).
+fn project_momentum(
+    model: &Model,
+    data: &mut Data,
+    state: &mut State,
+    target: &Force,
+) -> Result<(), PhysicsError> {
+    forward_kinematics_velocity(model, data, state.q.as_slice(), state.v.as_slice());
+    let o_m_0 = data.o_m_i[0];
+    let error = o_m_0.inv_act_force(&(*target - spatial_momentum(model, data)));
+    let mut composite = Inertia::zero();
+    for (i, body) in model.bodies.iter().enumerate() {
+        composite = composite.add(&o_m_0.inv_compose(&data.o_m_i[i]).act_inertia(&body.inertia));
+    }
+    let dv = composite
+        .to_matrix()
+        .cholesky()
+        .ok_or(PhysicsError::SingularMassMatrix)?
+        .solve(&error.to_vector());
+    let mut vb = state.v.fixed_rows_mut::<BASE_NV>(0);
+    vb += dv;
+    Ok(())
 }
 
 fn motion_of(v: &DVector<f64>) -> Motion {

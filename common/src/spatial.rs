@@ -47,7 +47,10 @@ impl Default for Se3 {
 impl Se3 {
     /// The identity transform.
     pub fn identity() -> Self {
-        Self { rot: Matrix3::identity(), trans: Vector3::zeros() }
+        Self {
+            rot: Matrix3::identity(),
+            trans: Vector3::zeros(),
+        }
     }
 
     /// From a rotation matrix and a translation [m].
@@ -57,27 +60,39 @@ impl Se3 {
 
     /// From a unit quaternion and a translation [m].
     pub fn from_quaternion(q: &UnitQuaternion<f64>, trans: Vector3<f64>) -> Self {
-        Self { rot: *q.to_rotation_matrix().matrix(), trans }
+        Self {
+            rot: *q.to_rotation_matrix().matrix(),
+            trans,
+        }
     }
 
     /// `self * other`: `a_m_b * b_m_c = a_m_c`.
     #[inline]
     pub fn compose(&self, other: &Se3) -> Se3 {
-        Se3 { rot: self.rot * other.rot, trans: self.rot * other.trans + self.trans }
+        Se3 {
+            rot: self.rot * other.rot,
+            trans: self.rot * other.trans + self.trans,
+        }
     }
 
     /// The inverse transform `b_m_a`.
     #[inline]
     pub fn inverse(&self) -> Se3 {
         let rt = self.rot.transpose();
-        Se3 { rot: rt, trans: -(rt * self.trans) }
+        Se3 {
+            rot: rt,
+            trans: -(rt * self.trans),
+        }
     }
 
     /// `self.inverse() * other`, without forming the inverse.
     #[inline]
     pub fn inv_compose(&self, other: &Se3) -> Se3 {
         let rt = self.rot.transpose();
-        Se3 { rot: rt * other.rot, trans: rt * (other.trans - self.trans) }
+        Se3 {
+            rot: rt * other.rot,
+            trans: rt * (other.trans - self.trans),
+        }
     }
 
     /// Maps a point of `b` into `a` [m].
@@ -90,28 +105,40 @@ impl Se3 {
     #[inline]
     pub fn act_motion(&self, m: &Motion) -> Motion {
         let ang = self.rot * m.ang;
-        Motion { lin: self.rot * m.lin + self.trans.cross(&ang), ang }
+        Motion {
+            lin: self.rot * m.lin + self.trans.cross(&ang),
+            ang,
+        }
     }
 
     /// Motion in `a` to the same motion in `b`.
     #[inline]
     pub fn inv_act_motion(&self, m: &Motion) -> Motion {
         let rt = self.rot.transpose();
-        Motion { lin: rt * (m.lin - self.trans.cross(&m.ang)), ang: rt * m.ang }
+        Motion {
+            lin: rt * (m.lin - self.trans.cross(&m.ang)),
+            ang: rt * m.ang,
+        }
     }
 
     /// Force in `b` to the same force in `a`.
     #[inline]
     pub fn act_force(&self, f: &Force) -> Force {
         let lin = self.rot * f.lin;
-        Force { lin, ang: self.rot * f.ang + self.trans.cross(&lin) }
+        Force {
+            lin,
+            ang: self.rot * f.ang + self.trans.cross(&lin),
+        }
     }
 
     /// Force in `a` to the same force in `b`.
     #[inline]
     pub fn inv_act_force(&self, f: &Force) -> Force {
         let rt = self.rot.transpose();
-        Force { lin: rt * f.lin, ang: rt * (f.ang - self.trans.cross(&f.lin)) }
+        Force {
+            lin: rt * f.lin,
+            ang: rt * (f.ang - self.trans.cross(&f.lin)),
+        }
     }
 
     /// Inertia in `b` to the same inertia in `a`.
@@ -129,7 +156,8 @@ impl Se3 {
         let mut x = Matrix6::zeros();
         x.fixed_view_mut::<3, 3>(0, 0).copy_from(&self.rot);
         x.fixed_view_mut::<3, 3>(3, 3).copy_from(&self.rot);
-        x.fixed_view_mut::<3, 3>(0, 3).copy_from(&(skew(&self.trans) * self.rot));
+        x.fixed_view_mut::<3, 3>(0, 3)
+            .copy_from(&(skew(&self.trans) * self.rot));
         x
     }
 
@@ -164,14 +192,25 @@ impl Se3 {
         let wx2 = wx * wx;
         // Series below ~1e-4 rad keep full precision where the closed forms cancel.
         let (a, b, c) = if theta < 1e-4 {
-            (1.0 - theta2 / 6.0, 0.5 - theta2 / 24.0, 1.0 / 6.0 - theta2 / 120.0)
+            (
+                1.0 - theta2 / 6.0,
+                0.5 - theta2 / 24.0,
+                1.0 / 6.0 - theta2 / 120.0,
+            )
         } else {
             let (s, co) = theta.sin_cos();
-            (s / theta, (1.0 - co) / theta2, (theta - s) / (theta2 * theta))
+            (
+                s / theta,
+                (1.0 - co) / theta2,
+                (theta - s) / (theta2 * theta),
+            )
         };
         let rot = Matrix3::identity() + wx * a + wx2 * b;
         let v = Matrix3::identity() + wx * b + wx2 * c;
-        Se3 { rot, trans: v * xi.lin }
+        Se3 {
+            rot,
+            trans: v * xi.lin,
+        }
     }
 
     /// SE(3) logarithm, the inverse of [`Se3::exp`] for rotations below π.
@@ -188,7 +227,10 @@ impl Se3 {
             (1.0 - theta * s / (2.0 * (1.0 - c))) / theta2
         };
         let vinv = Matrix3::identity() - wx * 0.5 + wx * wx * coef;
-        Motion { lin: vinv * self.trans, ang: w }
+        Motion {
+            lin: vinv * self.trans,
+            ang: w,
+        }
     }
 }
 
@@ -216,13 +258,18 @@ impl Motion {
     /// From a `[lin; ang]` 6-vector.
     #[inline]
     pub fn from_vector(v: &Vector6<f64>) -> Self {
-        Self { lin: v.fixed_rows::<3>(0).into(), ang: v.fixed_rows::<3>(3).into() }
+        Self {
+            lin: v.fixed_rows::<3>(0).into(),
+            ang: v.fixed_rows::<3>(3).into(),
+        }
     }
 
     /// As a `[lin; ang]` 6-vector.
     #[inline]
     pub fn to_vector(&self) -> Vector6<f64> {
-        Vector6::new(self.lin.x, self.lin.y, self.lin.z, self.ang.x, self.ang.y, self.ang.z)
+        Vector6::new(
+            self.lin.x, self.lin.y, self.lin.z, self.ang.x, self.ang.y, self.ang.z,
+        )
     }
 
     /// Motion cross product `self × m` (the Lie bracket of se(3)).
@@ -254,7 +301,10 @@ impl std::ops::Add for Motion {
     type Output = Motion;
     #[inline]
     fn add(self, o: Motion) -> Motion {
-        Motion { lin: self.lin + o.lin, ang: self.ang + o.ang }
+        Motion {
+            lin: self.lin + o.lin,
+            ang: self.ang + o.ang,
+        }
     }
 }
 
@@ -262,7 +312,10 @@ impl std::ops::Sub for Motion {
     type Output = Motion;
     #[inline]
     fn sub(self, o: Motion) -> Motion {
-        Motion { lin: self.lin - o.lin, ang: self.ang - o.ang }
+        Motion {
+            lin: self.lin - o.lin,
+            ang: self.ang - o.ang,
+        }
     }
 }
 
@@ -270,7 +323,10 @@ impl std::ops::Mul<f64> for Motion {
     type Output = Motion;
     #[inline]
     fn mul(self, s: f64) -> Motion {
-        Motion { lin: self.lin * s, ang: self.ang * s }
+        Motion {
+            lin: self.lin * s,
+            ang: self.ang * s,
+        }
     }
 }
 
@@ -298,13 +354,18 @@ impl Force {
     /// From a `[lin; ang]` 6-vector.
     #[inline]
     pub fn from_vector(v: &Vector6<f64>) -> Self {
-        Self { lin: v.fixed_rows::<3>(0).into(), ang: v.fixed_rows::<3>(3).into() }
+        Self {
+            lin: v.fixed_rows::<3>(0).into(),
+            ang: v.fixed_rows::<3>(3).into(),
+        }
     }
 
     /// As a `[lin; ang]` 6-vector.
     #[inline]
     pub fn to_vector(&self) -> Vector6<f64> {
-        Vector6::new(self.lin.x, self.lin.y, self.lin.z, self.ang.x, self.ang.y, self.ang.z)
+        Vector6::new(
+            self.lin.x, self.lin.y, self.lin.z, self.ang.x, self.ang.y, self.ang.z,
+        )
     }
 }
 
@@ -312,7 +373,10 @@ impl std::ops::Add for Force {
     type Output = Force;
     #[inline]
     fn add(self, o: Force) -> Force {
-        Force { lin: self.lin + o.lin, ang: self.ang + o.ang }
+        Force {
+            lin: self.lin + o.lin,
+            ang: self.ang + o.ang,
+        }
     }
 }
 
@@ -328,7 +392,21 @@ impl std::ops::Sub for Force {
     type Output = Force;
     #[inline]
     fn sub(self, o: Force) -> Force {
-        Force { lin: self.lin - o.lin, ang: self.ang - o.ang }
+        Force {
+            lin: self.lin - o.lin,
+            ang: self.ang - o.ang,
+        }
+    }
+}
+
+impl std::ops::Mul<f64> for Force {
+    type Output = Force;
+    #[inline]
+    fn mul(self, s: f64) -> Force {
+        Force {
+            lin: self.lin * s,
+            ang: self.ang * s,
+        }
     }
 }
 
@@ -353,7 +431,11 @@ impl Default for Inertia {
 impl Inertia {
     /// The inertia of nothing.
     pub fn zero() -> Self {
-        Self { mass: 0.0, com: Vector3::zeros(), rot_inertia: Matrix3::zeros() }
+        Self {
+            mass: 0.0,
+            com: Vector3::zeros(),
+            rot_inertia: Matrix3::zeros(),
+        }
     }
 
     /// `I v`: the momentum [kg m/s; kg m^2/s] of a body moving with `v`.
@@ -361,7 +443,10 @@ impl Inertia {
     pub fn mul_motion(&self, v: &Motion) -> Force {
         // Velocity of the CoM, then momentum about the CoM shifted to the origin.
         let lin = (v.lin + v.ang.cross(&self.com)) * self.mass;
-        Force { lin, ang: self.rot_inertia * v.ang + self.com.cross(&lin) }
+        Force {
+            lin,
+            ang: self.rot_inertia * v.ang + self.com.cross(&lin),
+        }
     }
 
     /// The sum of two inertias expressed in the same frame (parallel-axis theorem).
@@ -375,7 +460,11 @@ impl Inertia {
             let d = skew(&(i.com - com));
             i.rot_inertia - d * d * i.mass
         };
-        Inertia { mass, com, rot_inertia: shift(self) + shift(o) }
+        Inertia {
+            mass,
+            com,
+            rot_inertia: shift(self) + shift(o),
+        }
     }
 
     /// The 6x6 matrix with `[f; n] = M [v; ω]`.
@@ -383,10 +472,12 @@ impl Inertia {
         let m = self.mass;
         let cx = skew(&self.com);
         let mut out = Matrix6::zeros();
-        out.fixed_view_mut::<3, 3>(0, 0).copy_from(&(Matrix3::identity() * m));
+        out.fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&(Matrix3::identity() * m));
         out.fixed_view_mut::<3, 3>(0, 3).copy_from(&(cx * -m));
         out.fixed_view_mut::<3, 3>(3, 0).copy_from(&(cx * m));
-        out.fixed_view_mut::<3, 3>(3, 3).copy_from(&(self.rot_inertia - cx * cx * m));
+        out.fixed_view_mut::<3, 3>(3, 3)
+            .copy_from(&(self.rot_inertia - cx * cx * m));
         out
     }
 
@@ -456,8 +547,20 @@ mod tests {
 
     #[test]
     fn inertia_sum_is_matrix_sum() {
-        let a = Inertia { mass: 2.0, com: Vector3::new(0.1, 0.2, 0.3), rot_inertia: Matrix3::identity() * 0.1 };
-        let b = Inertia { mass: 3.0, com: Vector3::new(-0.4, 0.0, 0.1), rot_inertia: Matrix3::identity() * 0.2 };
-        assert_relative_eq!(a.add(&b).to_matrix(), a.to_matrix() + b.to_matrix(), epsilon = 1e-12);
+        let a = Inertia {
+            mass: 2.0,
+            com: Vector3::new(0.1, 0.2, 0.3),
+            rot_inertia: Matrix3::identity() * 0.1,
+        };
+        let b = Inertia {
+            mass: 3.0,
+            com: Vector3::new(-0.4, 0.0, 0.1),
+            rot_inertia: Matrix3::identity() * 0.2,
+        };
+        assert_relative_eq!(
+            a.add(&b).to_matrix(),
+            a.to_matrix() + b.to_matrix(),
+            epsilon = 1e-12
+        );
     }
 }

@@ -25,7 +25,10 @@ pub fn aba<'a>(
         let vi = match body.parent {
             None => {
                 data.c[i] = Motion::zero();
-                Motion::new(Vector3::new(v[0], v[1], v[2]), Vector3::new(v[3], v[4], v[5]))
+                Motion::new(
+                    Vector3::new(v[0], v[1], v[2]),
+                    Vector3::new(v[3], v[4], v[5]),
+                )
             }
             Some(p) => {
                 let vj = joint_motion(&body.kind) * v[body.idx_v];
@@ -41,7 +44,9 @@ pub fn aba<'a>(
     // Pass 2: articulated inertias, leaves to root.
     for i in (1..model.bodies.len()).rev() {
         let body = &model.bodies[i];
-        let JointKind::Revolute { axis } = body.kind else { continue };
+        let JointKind::Revolute { axis } = body.kind else {
+            continue;
+        };
         let ia = data.ia[i];
         let u: Vector6<f64> = ia.fixed_view::<6, 3>(0, 3) * axis;
         let d_inv = 1.0 / axis.dot(&u.fixed_rows::<3>(3));
@@ -62,7 +67,9 @@ pub fn aba<'a>(
     let rhs = Vector6::from_column_slice(&tau[..BASE_NV]) - data.pa[0].to_vector();
     let a0 = data.ia[0].cholesky()?.solve(&rhs);
     data.a[0] = Motion::from_vector(&a0);
-    data.ddq.rows_mut(0, BASE_NV).copy_from(&(a0 - g.to_vector()));
+    data.ddq
+        .rows_mut(0, BASE_NV)
+        .copy_from(&(a0 - g.to_vector()));
     // Pass 3: accelerations, root to leaves.
     for i in 1..model.bodies.len() {
         let body = &model.bodies[i];

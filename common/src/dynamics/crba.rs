@@ -24,7 +24,8 @@ pub fn crba_from_placements(model: &Model, data: &mut Data) {
         data.ic[p] = data.ic[p].add(&moved);
     }
     let m = &mut data.mass_matrix;
-    m.fixed_view_mut::<BASE_NV, BASE_NV>(0, 0).copy_from(&data.ic[0].to_matrix());
+    m.fixed_view_mut::<BASE_NV, BASE_NV>(0, 0)
+        .copy_from(&data.ic[0].to_matrix());
     for i in 1..model.bodies.len() {
         let body = &model.bodies[i];
         let iv = body.idx_v;
@@ -38,7 +39,8 @@ pub fn crba_from_placements(model: &Model, data: &mut Data) {
             if bj.parent.is_none() {
                 let fv = f.to_vector();
                 m.fixed_view_mut::<BASE_NV, 1>(0, iv).copy_from(&fv);
-                m.fixed_view_mut::<1, BASE_NV>(iv, 0).copy_from(&fv.transpose());
+                m.fixed_view_mut::<1, BASE_NV>(iv, 0)
+                    .copy_from(&fv.transpose());
             } else {
                 let x = joint_motion(&bj.kind).dot(&f);
                 m[(bj.idx_v, iv)] = x;

@@ -56,7 +56,10 @@ pub fn forward_kinematics_velocity(model: &Model, data: &mut Data, q: &[f64], v:
     forward_kinematics(model, data, q);
     for (i, body) in model.bodies.iter().enumerate() {
         data.v[i] = match body.parent {
-            None => Motion::new(Vector3::new(v[0], v[1], v[2]), Vector3::new(v[3], v[4], v[5])),
+            None => Motion::new(
+                Vector3::new(v[0], v[1], v[2]),
+                Vector3::new(v[3], v[4], v[5]),
+            ),
             Some(p) => {
                 data.li_m_i[i].inv_act_motion(&data.v[p]) + joint_motion(&body.kind) * v[body.idx_v]
             }
@@ -72,7 +75,12 @@ pub fn frame_placement(model: &Model, data: &Data, frame: usize) -> Se3 {
 }
 
 /// Spatial velocity of frame `frame` (after [`forward_kinematics_velocity`]).
-pub fn frame_velocity(model: &Model, data: &Data, frame: usize, reference: ReferenceFrame) -> Motion {
+pub fn frame_velocity(
+    model: &Model,
+    data: &Data,
+    frame: usize,
+    reference: ReferenceFrame,
+) -> Motion {
     let f = &model.frames[frame];
     let local = f.placement.inv_act_motion(&data.v[f.body]);
     match reference {
@@ -98,7 +106,11 @@ pub fn frame_jacobian(
     let o_m_f = frame_placement(model, data, frame);
     let world_axes = reference == ReferenceFrame::LocalWorldAligned;
     let set_column = |out: &mut DMatrix<f64>, col: usize, m: Motion| {
-        let m = if world_axes { Motion::new(o_m_f.rot * m.lin, o_m_f.rot * m.ang) } else { m };
+        let m = if world_axes {
+            Motion::new(o_m_f.rot * m.lin, o_m_f.rot * m.ang)
+        } else {
+            m
+        };
         out.fixed_view_mut::<6, 1>(0, col).copy_from(&m.to_vector());
     };
     let mut j = model.frames[frame].body;
@@ -123,7 +135,10 @@ pub fn frame_jacobian(
 
 /// The base part of `q ⊕ (v dt)`: the SE(3) exponential of the body twist.
 fn integrate_base(q: &[f64], v: &[f64], dt: f64) -> [f64; BASE_NQ] {
-    let xi = Motion::new(Vector3::new(v[0], v[1], v[2]), Vector3::new(v[3], v[4], v[5])) * dt;
+    let xi = Motion::new(
+        Vector3::new(v[0], v[1], v[2]),
+        Vector3::new(v[3], v[4], v[5]),
+    ) * dt;
     let trans = base_placement(q).act_point(&Se3::exp(&xi).trans);
     let quat = UnitQuaternion::from_quaternion(Quaternion::new(q[6], q[3], q[4], q[5]))
         * UnitQuaternion::from_scaled_axis(xi.ang);

@@ -35,5 +35,10 @@ pub fn centroidal_momentum(model: &Model, data: &Data) -> (Vector3<f64>, Force) 
 
 /// Kinetic energy [J].
 pub fn kinetic_energy(model: &Model, data: &Data) -> f64 {
-    model.bodies.iter().zip(&data.v).map(|(b, v)| b.inertia.kinetic_energy(v)).sum()
+    model
+        .bodies
+        .iter()
+        .zip(&data.v)
+        .map(|(b, v)| b.inertia.kinetic_energy(v))
+        .sum()
 }

@@ -10,13 +10,22 @@ use nalgebra::{DVector, Vector3};
 /// `-g` [m/s^2] expressed in the base frame.
 #[inline]
 pub(crate) fn base_gravity_acceleration(model: &Model, data: &Data) -> Motion {
-    Motion::new(-(data.o_m_i[0].rot.transpose() * model.gravity), Vector3::zeros())
+    Motion::new(
+        -(data.o_m_i[0].rot.transpose() * model.gravity),
+        Vector3::zeros(),
+    )
 }
 
 /// Inverse dynamics. Returns `tau` [N, N m] (length nv: base wrench in the base frame,
 /// then joint torques) that produces accelerations `a` at state `(q, v)`.
 /// Result in `data.tau`; also fills `data.v`, `data.a`, `data.f`.
-pub fn rnea<'a>(model: &Model, data: &'a mut Data, q: &[f64], v: &[f64], a: &[f64]) -> &'a DVector<f64> {
+pub fn rnea<'a>(
+    model: &Model,
+    data: &'a mut Data,
+    q: &[f64],
+    v: &[f64],
+    a: &[f64],
+) -> &'a DVector<f64> {
     forward_kinematics(model, data, q);
     rnea_from_placements(model, data, v, a);
     &data.tau
@@ -24,7 +33,12 @@ pub fn rnea<'a>(model: &Model, data: &'a mut Data, q: &[f64], v: &[f64], a: &[f6
 
 /// `h(q, v)`: Coriolis, centrifugal and gravity forces (RNEA with `a = 0`), in
 /// `data.tau`.
-pub fn nonlinear_effects<'a>(model: &Model, data: &'a mut Data, q: &[f64], v: &[f64]) -> &'a DVector<f64> {
+pub fn nonlinear_effects<'a>(
+    model: &Model,
+    data: &'a mut Data,
+    q: &[f64],
+    v: &[f64],
+) -> &'a DVector<f64> {
     forward_kinematics(model, data, q);
     rnea_passes(model, data, v, None);
     &data.tau
@@ -42,8 +56,14 @@ fn rnea_passes(model: &Model, data: &mut Data, v: &[f64], a: Option<&[f64]>) {
         let inertia = &body.inertia;
         let (vi, ai) = match body.parent {
             None => (
-                Motion::new(Vector3::new(v[0], v[1], v[2]), Vector3::new(v[3], v[4], v[5])),
-                Motion::new(Vector3::new(acc(0), acc(1), acc(2)), Vector3::new(acc(3), acc(4), acc(5))) + g,
+                Motion::new(
+                    Vector3::new(v[0], v[1], v[2]),
+                    Vector3::new(v[3], v[4], v[5]),
+                ),
+                Motion::new(
+                    Vector3::new(acc(0), acc(1), acc(2)),
+                    Vector3::new(acc(3), acc(4), acc(5)),
+                ) + g,
             ),
             Some(p) => {
                 let s = joint_motion(&body.kind);

@@ -1,0 +1,70 @@
+//! The physics step and the dynamics algorithms allocate nothing once the
+//! simulator exists (a counting global allocator sees zero allocations in 2 000
+//! steps with saturating motors, for both integrators).
+
+use rfsr_common::dynamics::{aba, crba, rnea};
+use rfsr_common::{Data, Integrator, PhysicsConfig, Simulator, State};
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+struct Counting;
+
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+
+// SAFETY-free wrapper: forwards to the system allocator and counts.
+#[allow(unsafe_code)]
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// One test in this binary, so no other test thread allocates meanwhile.
+#[test]
+fn step_and_algorithms_allocate_nothing() {
+    let model = rfsr_tests::robot();
+    let mut data = Data::new(&model);
+    let tau = vec![0.5; model.nv];
+    for integrator in [Integrator::SemiImplicitEuler, Integrator::Rk4] {
+        let mut sim = Simulator::new(
+            model.clone(),
+            PhysicsConfig {
+                dt: 1.0 / 240.0,
+                integrator,
+                conserve_momentum: true,
+            },
+        );
+        let mut s = State::neutral(&model);
+        let mut targets = [0.0; 9];
+        sim.step(&mut s, &targets).unwrap();
+        let before = ALLOCATIONS.load(Ordering::SeqCst);
+        for k in 0..2000 {
+            // Wheels at +-600 rad/s saturate: the active-set path with faer runs too.
+            let sign = if (k / 100) % 2 == 0 { 1.0 } else { -1.0 };
+            targets[0] = 600.0 * sign;
+            targets[4] = 0.5 * sign;
+            sim.step(&mut s, &targets).unwrap();
+            aba(&model, &mut data, s.q.as_slice(), s.v.as_slice(), &tau).unwrap();
+            crba(&model, &mut data, s.q.as_slice());
+            rnea(&model, &mut data, s.q.as_slice(), s.v.as_slice(), &tau);
+        }
+        let after = ALLOCATIONS.load(Ordering::SeqCst);
+        assert_eq!(
+            after - before,
+            0,
+            "{integrator:?}: {} allocations in 2000 steps",
+            after - before
+        );
+    }
+}
