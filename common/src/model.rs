@@ -206,6 +206,31 @@ pub enum JointKind {
     },
 }
 
+/// A joint axis that is a positive coordinate axis of the joint frame gets a
+/// cheaper rotation in forward kinematics (two columns mixed, not a 3x3 product).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AxisKind {
+    /// `+x`.
+    X,
+    /// `+y`.
+    Y,
+    /// `+z`.
+    Z,
+    /// Any other unit axis.
+    General,
+}
+
+impl AxisKind {
+    fn of(axis: &Vector3<f64>) -> AxisKind {
+        match (axis.x, axis.y, axis.z) {
+            (1.0, 0.0, 0.0) => AxisKind::X,
+            (0.0, 1.0, 0.0) => AxisKind::Y,
+            (0.0, 0.0, 1.0) => AxisKind::Z,
+            _ => AxisKind::General,
+        }
+    }
+}
+
 /// Limits of a 1-DOF joint, from the URDF `<limit>` element.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct JointLimits {
@@ -232,6 +257,10 @@ pub struct Body {
     pub placement: Se3,
     /// Joint type and axis.
     pub kind: JointKind,
+    /// Whether the axis is a coordinate axis (a forward-kinematics shortcut).
+    pub axis_kind: AxisKind,
+    /// Whether `placement.rot` is exactly the identity (another shortcut).
+    pub placement_rot_identity: bool,
     /// Offset of this joint's coordinates in `q`.
     pub idx_q: usize,
     /// Offset of this joint's coordinates in `v` (and in `tau`).
@@ -601,6 +630,8 @@ impl Model {
             parent: None,
             placement: Se3::identity(),
             kind: JointKind::Free,
+            axis_kind: AxisKind::General,
+            placement_rot_identity: true,
             idx_q: 0,
             idx_v: 0,
             limits: JointLimits {
@@ -634,14 +665,16 @@ impl Model {
             let n = bodies.len() - 1;
             let child = link_index[j.child.link.as_str()];
             body_of_link.insert(child, bodies.len());
+            let placement = pm.compose(&pose(&j.origin));
+            let axis = axis.normalize();
             bodies.push(Body {
                 name: j.child.link.clone(),
                 joint_name: j.name.clone(),
                 parent: Some(body_of_link[&plink]),
-                placement: pm.compose(&pose(&j.origin)),
-                kind: JointKind::Revolute {
-                    axis: axis.normalize(),
-                },
+                placement,
+                kind: JointKind::Revolute { axis },
+                axis_kind: AxisKind::of(&axis),
+                placement_rot_identity: placement.rot == Matrix3::identity(),
                 idx_q: BASE_NQ + n,
                 idx_v: BASE_NV + n,
                 limits: joint_limits(j, line)?,

@@ -20,7 +20,7 @@ use crate::dynamics::{
     integrate_in_place, nonlinear_effects, spatial_momentum, Data,
 };
 use crate::model::{Model, BASE_NV};
-use crate::spatial::{Force, Inertia, Motion};
+use crate::spatial::{Force, InertiaSum, Motion};
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt;
 use faer::reborrow::{Reborrow, ReborrowMut};
@@ -617,26 +617,17 @@ impl Simulator {
 /// Corrects the base twist of `state` so that the world-frame spatial momentum
 /// equals `target` (one exact linear solve: momentum is linear in the base twist
 /// with the composite inertia of the whole robot as the matrix).
-fn project_momentum(
-    model: &Model,
-    data: &mut Data,
-    state: &mut State,
-    target: &Force,
-) -> Result<(), PhysicsError> {
+fn project_momentum(model: &Model, data: &mut Data, state: &mut State, target: &Force) -> Result<(), PhysicsError> {
     forward_kinematics_velocity(model, data, state.q.as_slice(), state.v.as_slice());
-    let o_m_0 = data.o_m_i[0];
-    let error = o_m_0.inv_act_force(&(*target - spatial_momentum(model, data)));
-    let mut composite = Inertia::zero();
-    for (i, body) in model.bodies.iter().enumerate() {
-        composite = composite.add(&o_m_0.inv_compose(&data.o_m_i[i]).act_inertia(&body.inertia));
+    let error = *target - spatial_momentum(model, data);
+    let mut composite = InertiaSum::default();
+    for inertia in &data.o_inertia {
+        composite += &inertia.into();
     }
-    let dv = composite
-        .to_matrix()
-        .cholesky()
-        .ok_or(PhysicsError::SingularMassMatrix)?
-        .solve(&error.to_vector());
+    let dv = composite.to_inertia().to_matrix().cholesky().ok_or(PhysicsError::SingularMassMatrix)?.solve(&error.to_vector());
+    let dv = data.o_m_i[0].inv_act_motion(&Motion::from_vector(&dv));
     let mut vb = state.v.fixed_rows_mut::<BASE_NV>(0);
-    vb += dv;
+    vb += dv.to_vector();
     Ok(())
 }
 

@@ -15,12 +15,24 @@ pub fn skew(x: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::new(0.0, -x.z, x.y, x.z, 0.0, -x.x, -x.y, x.x, 0.0)
 }
 
-/// Rotation matrix about a unit `axis` by `angle` [rad] (Rodrigues' formula).
+/// Rotation matrix about a unit `axis` by `angle` [rad]:
+/// `R = c I + s [a] + (1 - c) a aᵀ` (Rodrigues), entry by entry.
 #[inline]
 pub fn axis_angle(axis: &Vector3<f64>, angle: f64) -> Matrix3<f64> {
     let (s, c) = angle.sin_cos();
-    let k = skew(axis);
-    Matrix3::identity() + k * s + k * k * (1.0 - c)
+    let t = 1.0 - c;
+    let (x, y, z) = (axis.x, axis.y, axis.z);
+    Matrix3::new(
+        c + t * x * x,
+        t * x * y - s * z,
+        t * x * z + s * y,
+        t * x * y + s * z,
+        c + t * y * y,
+        t * y * z - s * x,
+        t * x * z - s * y,
+        t * y * z + s * x,
+        c + t * z * z,
+    )
 }
 
 /// Rotation matrix from roll-pitch-yaw [rad] as URDF defines it: `Rz(y) Ry(p) Rx(r)`.
@@ -449,22 +461,22 @@ impl Inertia {
         }
     }
 
-    /// The sum of two inertias expressed in the same frame (parallel-axis theorem).
+    /// The sum of two inertias expressed in the same frame (parallel-axis theorem:
+    /// each part's CoM tensor shifted by `m (|d|² I - d dᵀ)`).
+    #[inline]
     pub fn add(&self, o: &Inertia) -> Inertia {
         let mass = self.mass + o.mass;
         if mass == 0.0 {
             return Inertia::zero();
         }
         let com = (self.com * self.mass + o.com * o.mass) / mass;
-        let shift = |i: &Inertia| {
-            let d = skew(&(i.com - com));
-            i.rot_inertia - d * d * i.mass
-        };
-        Inertia {
-            mass,
-            com,
-            rot_inertia: shift(self) + shift(o),
-        }
+        // Both shifts at once: Σ m_k (|d_k|² I - d_k d_kᵀ) with d_k = c_k - c.
+        let (d1, d2) = (self.com - com, o.com - com);
+        let (m1, m2) = (self.mass, o.mass);
+        let diag = m1 * d1.norm_squared() + m2 * d2.norm_squared();
+        let outer = d1 * (d1.transpose() * m1) + d2 * (d2.transpose() * m2);
+        let shift = Matrix3::from_diagonal_element(diag) - outer;
+        Inertia { mass, com, rot_inertia: self.rot_inertia + o.rot_inertia + shift }
     }
 
     /// The 6x6 matrix with `[f; n] = M [v; ω]`.
@@ -485,6 +497,56 @@ impl Inertia {
     #[inline]
     pub fn kinetic_energy(&self, v: &Motion) -> f64 {
         0.5 * v.dot(&self.mul_motion(v))
+    }
+}
+
+/// A spatial inertia stored about the frame's *origin*: mass [kg], first moment
+/// `h = m c` [kg m] and rotational inertia about the origin `I_O = I_c - m [c]²`
+/// [kg m^2]. Sums of bodies in one frame are plain component sums, which makes it
+/// the form for composite inertias.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct InertiaSum {
+    /// Mass [kg].
+    pub mass: f64,
+    /// First moment of mass `m c` [kg m].
+    pub first_moment: Vector3<f64>,
+    /// Rotational inertia about the origin [kg m^2].
+    pub origin_inertia: Matrix3<f64>,
+}
+
+impl InertiaSum {
+    /// `I v` [kg m/s; kg m^2/s].
+    #[inline]
+    pub fn mul_motion(&self, v: &Motion) -> Force {
+        Force {
+            lin: v.lin * self.mass - self.first_moment.cross(&v.ang),
+            ang: self.origin_inertia * v.ang + self.first_moment.cross(&v.lin),
+        }
+    }
+
+    /// Back to CoM form (the robot's total: mass > 0).
+    pub fn to_inertia(&self) -> Inertia {
+        let com = self.first_moment / self.mass;
+        let shift = Matrix3::from_diagonal_element(com.norm_squared()) - com * com.transpose();
+        Inertia { mass: self.mass, com, rot_inertia: self.origin_inertia - shift * self.mass }
+    }
+}
+
+impl From<&Inertia> for InertiaSum {
+    #[inline]
+    fn from(i: &Inertia) -> InertiaSum {
+        let c = i.com;
+        let shift = Matrix3::from_diagonal_element(c.norm_squared()) - c * c.transpose();
+        InertiaSum { mass: i.mass, first_moment: c * i.mass, origin_inertia: i.rot_inertia + shift * i.mass }
+    }
+}
+
+impl std::ops::AddAssign<&InertiaSum> for InertiaSum {
+    #[inline]
+    fn add_assign(&mut self, o: &InertiaSum) {
+        self.mass += o.mass;
+        self.first_moment += o.first_moment;
+        self.origin_inertia += o.origin_inertia;
     }
 }
 

@@ -1,11 +1,13 @@
-//! Articulated-body algorithm: forward dynamics `a = M(q)^-1 (tau - h(q, v))` in O(n).
+//! Articulated-body algorithm: forward dynamics `a = M(q)^-1 (tau - h(q, v))` in
+//! O(n), with articulated inertias in world coordinates (see [`Data`]): no 6x6
+//! inertia is ever transformed between frames.
 
-use super::kinematics::{forward_kinematics, joint_motion};
-use super::rnea::base_gravity_acceleration;
+use super::kinematics::{base_twist_world, forward_kinematics};
+use super::rnea::gravity_acceleration;
 use super::Data;
-use crate::model::{JointKind, Model, BASE_NV};
+use crate::model::{Model, BASE_NV};
 use crate::spatial::{Force, Motion};
-use nalgebra::{DVector, Vector3, Vector6};
+use nalgebra::{DVector, Vector6};
 
 /// Forward dynamics: generalized accelerations [m/s^2, rad/s^2] for torques `tau`
 /// (base wrench in the base frame, then joint torques) at `(q, v)`, in `data.ddq`.
@@ -20,64 +22,52 @@ pub fn aba<'a>(
 ) -> Option<&'a DVector<f64>> {
     forward_kinematics(model, data, q);
     // Pass 1: velocities, bias accelerations, rigid-body inertias and bias forces.
+    data.v[0] = base_twist_world(data, v);
+    data.c[0] = Motion::zero();
     for (i, body) in model.bodies.iter().enumerate() {
-        let inertia = &body.inertia;
-        let vi = match body.parent {
-            None => {
-                data.c[i] = Motion::zero();
-                Motion::new(
-                    Vector3::new(v[0], v[1], v[2]),
-                    Vector3::new(v[3], v[4], v[5]),
-                )
-            }
-            Some(p) => {
-                let vj = joint_motion(&body.kind) * v[body.idx_v];
-                let vi = data.li_m_i[i].inv_act_motion(&data.v[p]) + vj;
-                data.c[i] = vi.cross(&vj);
-                vi
-            }
-        };
-        data.v[i] = vi;
+        if let Some(p) = body.parent {
+            let vj = data.o_s[i] * v[body.idx_v];
+            let vi = data.v[p] + vj;
+            data.c[i] = vi.cross(&vj);
+            data.v[i] = vi;
+        }
+        let inertia = &data.o_inertia[i];
         data.ia[i] = inertia.to_matrix();
-        data.pa[i] = vi.cross_force(&inertia.mul_motion(&vi));
+        data.pa[i] = data.v[i].cross_force(&inertia.mul_motion(&data.v[i])).to_vector();
     }
     // Pass 2: articulated inertias, leaves to root.
     for i in (1..model.bodies.len()).rev() {
         let body = &model.bodies[i];
-        let JointKind::Revolute { axis } = body.kind else {
-            continue;
-        };
+        let s = data.o_s[i].to_vector();
         let ia = data.ia[i];
-        let u: Vector6<f64> = ia.fixed_view::<6, 3>(0, 3) * axis;
-        let d_inv = 1.0 / axis.dot(&u.fixed_rows::<3>(3));
-        let uu = tau[body.idx_v] - axis.dot(&data.pa[i].ang);
-        let ia_art = ia - u * u.transpose() * d_inv;
-        let pa_art = data.pa[i].to_vector() + ia_art * data.c[i].to_vector() + u * (uu * d_inv);
+        let u: Vector6<f64> = ia * s;
+        let d_inv = 1.0 / s.dot(&u);
+        let uu = tau[body.idx_v] - s.dot(&data.pa[i]);
+        let ia_art = ia - u * (u.transpose() * d_inv);
+        let pa_art = data.pa[i] + ia_art * data.c[i].to_vector() + u * (uu * d_inv);
         data.u[i] = u;
         data.d_inv[i] = d_inv;
         data.uu[i] = uu;
         let p = body.parent.expect("non-root");
-        let li = data.li_m_i[i];
-        data.ia[p] += li.act_inertia_matrix(&ia_art);
-        let up = li.act_force(&Force::from_vector(&pa_art));
-        data.pa[p] += up;
+        data.ia[p] += ia_art;
+        data.pa[p] += pa_art;
     }
-    // Root: the free joint sees the whole articulated system.
-    let g = base_gravity_acceleration(model, data);
-    let rhs = Vector6::from_column_slice(&tau[..BASE_NV]) - data.pa[0].to_vector();
-    let a0 = data.ia[0].cholesky()?.solve(&rhs);
-    data.a[0] = Motion::from_vector(&a0);
-    data.ddq
-        .rows_mut(0, BASE_NV)
-        .copy_from(&(a0 - g.to_vector()));
+    // Root: the free joint sees the whole articulated system. Its wrench and
+    // acceleration are body-frame quantities; world coordinates here.
+    let o_m_0 = data.o_m_i[0];
+    let wrench = o_m_0.act_force(&Force::from_vector(&Vector6::from_column_slice(&tau[..BASE_NV])));
+    let a0 = data.ia[0].cholesky()?.solve(&(wrench.to_vector() - data.pa[0]));
+    let a0 = Motion::from_vector(&a0);
+    data.a[0] = a0;
+    let base = o_m_0.inv_act_motion(&(a0 - gravity_acceleration(model)));
+    data.ddq.rows_mut(0, BASE_NV).copy_from(&base.to_vector());
     // Pass 3: accelerations, root to leaves.
     for i in 1..model.bodies.len() {
         let body = &model.bodies[i];
-        let p = body.parent.expect("non-root");
-        let ai = data.li_m_i[i].inv_act_motion(&data.a[p]) + data.c[i];
+        let ai = data.a[body.parent.expect("non-root")] + data.c[i];
         let qdd = data.d_inv[i] * (data.uu[i] - data.u[i].dot(&ai.to_vector()));
         data.ddq[body.idx_v] = qdd;
-        data.a[i] = ai + joint_motion(&body.kind) * qdd;
+        data.a[i] = ai + data.o_s[i] * qdd;
     }
     Some(&data.ddq)
 }

@@ -2,9 +2,9 @@
 //! integration/difference on the configuration manifold (R^3 x SO(3) x R^n).
 
 use super::Data;
-use crate::model::{JointKind, Model, BASE_NQ, BASE_NV};
+use crate::model::{AxisKind, JointKind, Model, BASE_NQ, BASE_NV};
 use crate::spatial::{axis_angle, Motion, Se3};
-use nalgebra::{DMatrix, Quaternion, UnitQuaternion, Vector3};
+use nalgebra::{DMatrix, Matrix3, Quaternion, UnitQuaternion, Vector3};
 
 /// The frame in which a Jacobian or velocity is expressed.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -22,7 +22,7 @@ pub fn base_placement(q: &[f64]) -> Se3 {
     Se3::from_quaternion(&quat, Vector3::new(q[0], q[1], q[2]))
 }
 
-/// The motion subspace `S` of a 1-DOF body (unit rate), in its own frame.
+/// The motion subspace `S` of a 1-DOF body (unit rate), in the body's own frame.
 #[inline]
 pub fn joint_motion(kind: &JointKind) -> Motion {
     match kind {
@@ -31,39 +31,88 @@ pub fn joint_motion(kind: &JointKind) -> Motion {
     }
 }
 
-/// Fills `data.li_m_i` and `data.o_m_i` for configuration `q` (length nq).
+/// `c * R(axis, angle)` for a joint rotation, with the coordinate-axis shortcut.
+#[inline]
+fn rotate_by_joint(c: &Matrix3<f64>, kind: AxisKind, axis: &Vector3<f64>, angle: f64) -> Matrix3<f64> {
+    let mix = |a: usize, b: usize, s: f64, co: f64| {
+        let (ca, cb) = (c.column(a).into_owned(), c.column(b).into_owned());
+        (ca * co + cb * s, cb * co - ca * s)
+    };
+    let mut out = *c;
+    match kind {
+        AxisKind::X => {
+            let (s, co) = angle.sin_cos();
+            let (c1, c2) = mix(1, 2, s, co);
+            out.set_column(1, &c1);
+            out.set_column(2, &c2);
+        }
+        AxisKind::Y => {
+            let (s, co) = angle.sin_cos();
+            let (c2, c0) = mix(2, 0, s, co);
+            out.set_column(2, &c2);
+            out.set_column(0, &c0);
+        }
+        AxisKind::Z => {
+            let (s, co) = angle.sin_cos();
+            let (c0, c1) = mix(0, 1, s, co);
+            out.set_column(0, &c0);
+            out.set_column(1, &c1);
+        }
+        AxisKind::General => out = c * axis_angle(axis, angle),
+    }
+    out
+}
+
+/// Fills the placements `data.o_m_i`, world inertias `data.o_inertia` and world
+/// joint axes `data.o_s` for configuration `q` (length nq). Skipped when `data`
+/// already holds the kinematics of this exact `q`.
 pub fn forward_kinematics(model: &Model, data: &mut Data, q: &[f64]) {
     debug_assert_eq!(q.len(), model.nq);
+    if data.kinematics_valid && data.kinematics_q.as_slice() == q {
+        return;
+    }
     for (i, body) in model.bodies.iter().enumerate() {
         match (&body.kind, body.parent) {
             (JointKind::Revolute { axis }, Some(p)) => {
+                let op = &data.o_m_i[p];
                 let m = &body.placement;
-                let li = Se3::new(m.rot * axis_angle(axis, q[body.idx_q]), m.trans);
-                data.li_m_i[i] = li;
-                data.o_m_i[i] = data.o_m_i[p].compose(&li);
+                let c = if body.placement_rot_identity { op.rot } else { op.rot * m.rot };
+                let rot = rotate_by_joint(&c, body.axis_kind, axis, q[body.idx_q]);
+                let o = Se3::new(rot, op.rot * m.trans + op.trans);
+                let a = match body.axis_kind {
+                    AxisKind::X => rot.column(0).into_owned(),
+                    AxisKind::Y => rot.column(1).into_owned(),
+                    AxisKind::Z => rot.column(2).into_owned(),
+                    AxisKind::General => rot * axis,
+                };
+                data.o_s[i] = Motion::new(o.trans.cross(&a), a);
+                data.o_m_i[i] = o;
             }
             _ => {
-                let m = base_placement(q);
-                data.li_m_i[i] = m;
-                data.o_m_i[i] = m;
+                data.o_m_i[i] = base_placement(q);
+                data.o_s[i] = Motion::zero();
             }
         }
+        data.o_inertia[i] = data.o_m_i[i].act_inertia(&body.inertia);
     }
+    data.kinematics_q.copy_from_slice(q);
+    data.kinematics_valid = true;
 }
 
-/// Forward kinematics plus body velocities `data.v` for velocity `v` (length nv).
+/// The base twist of `v` (body frame) in world coordinates.
+#[inline]
+pub(crate) fn base_twist_world(data: &Data, v: &[f64]) -> Motion {
+    data.o_m_i[0].act_motion(&Motion::new(Vector3::new(v[0], v[1], v[2]), Vector3::new(v[3], v[4], v[5])))
+}
+
+/// Forward kinematics plus body velocities `data.v` (world coordinates) for
+/// velocity `v` (length nv).
 pub fn forward_kinematics_velocity(model: &Model, data: &mut Data, q: &[f64], v: &[f64]) {
     forward_kinematics(model, data, q);
-    for (i, body) in model.bodies.iter().enumerate() {
-        data.v[i] = match body.parent {
-            None => Motion::new(
-                Vector3::new(v[0], v[1], v[2]),
-                Vector3::new(v[3], v[4], v[5]),
-            ),
-            Some(p) => {
-                data.li_m_i[i].inv_act_motion(&data.v[p]) + joint_motion(&body.kind) * v[body.idx_v]
-            }
-        };
+    data.v[0] = base_twist_world(data, v);
+    for (i, body) in model.bodies.iter().enumerate().skip(1) {
+        let p = body.parent.expect("non-root");
+        data.v[i] = data.v[p] + data.o_s[i] * v[body.idx_v];
     }
 }
 
@@ -74,26 +123,25 @@ pub fn frame_placement(model: &Model, data: &Data, frame: usize) -> Se3 {
     data.o_m_i[f.body].compose(&f.placement)
 }
 
-/// Spatial velocity of frame `frame` (after [`forward_kinematics_velocity`]).
-pub fn frame_velocity(
-    model: &Model,
-    data: &Data,
-    frame: usize,
-    reference: ReferenceFrame,
-) -> Motion {
-    let f = &model.frames[frame];
-    let local = f.placement.inv_act_motion(&data.v[f.body]);
+/// Expresses a world-coordinate motion at the origin of frame `o_m_f`, in
+/// `reference` axes.
+#[inline]
+fn at_frame(m: &Motion, o_m_f: &Se3, reference: ReferenceFrame) -> Motion {
     match reference {
-        ReferenceFrame::Local => local,
-        ReferenceFrame::LocalWorldAligned => {
-            let r = frame_placement(model, data, frame).rot;
-            Motion::new(r * local.lin, r * local.ang)
-        }
+        ReferenceFrame::Local => o_m_f.inv_act_motion(m),
+        ReferenceFrame::LocalWorldAligned => Motion::new(m.lin + m.ang.cross(&o_m_f.trans), m.ang),
     }
 }
 
+/// Spatial velocity of frame `frame` at its origin (after
+/// [`forward_kinematics_velocity`]).
+pub fn frame_velocity(model: &Model, data: &Data, frame: usize, reference: ReferenceFrame) -> Motion {
+    at_frame(&data.v[model.frames[frame].body], &frame_placement(model, data, frame), reference)
+}
+
 /// The 6 x nv Jacobian of frame `frame`: `J v` is the frame's spatial velocity
-/// `[m/s; rad/s]` in `reference` (after [`forward_kinematics`]). `out` must be 6 x nv.
+/// `[m/s; rad/s]` at its origin in `reference` axes (after [`forward_kinematics`]).
+/// `out` must be 6 x nv.
 pub fn frame_jacobian(
     model: &Model,
     data: &Data,
@@ -104,32 +152,18 @@ pub fn frame_jacobian(
     debug_assert_eq!(out.shape(), (6, model.nv));
     out.fill(0.0);
     let o_m_f = frame_placement(model, data, frame);
-    let world_axes = reference == ReferenceFrame::LocalWorldAligned;
-    let set_column = |out: &mut DMatrix<f64>, col: usize, m: Motion| {
-        let m = if world_axes {
-            Motion::new(o_m_f.rot * m.lin, o_m_f.rot * m.ang)
-        } else {
-            m
-        };
-        out.fixed_view_mut::<6, 1>(0, col).copy_from(&m.to_vector());
+    let mut set_column = |col: usize, m: &Motion| {
+        out.fixed_view_mut::<6, 1>(0, col).copy_from(&at_frame(m, &o_m_f, reference).to_vector());
     };
     let mut j = model.frames[frame].body;
-    loop {
-        let f_m_j = o_m_f.inv_compose(&data.o_m_i[j]);
-        let body = &model.bodies[j];
-        match body.parent {
-            Some(p) => {
-                set_column(out, body.idx_v, f_m_j.act_motion(&joint_motion(&body.kind)));
-                j = p;
-            }
-            None => {
-                let x = f_m_j.motion_matrix();
-                for k in 0..BASE_NV {
-                    set_column(out, k, Motion::from_vector(&x.column(k).into_owned()));
-                }
-                break;
-            }
-        }
+    while let Some(p) = model.bodies[j].parent {
+        set_column(model.bodies[j].idx_v, &data.o_s[j]);
+        j = p;
+    }
+    // The base's six unit twists (body frame) in world coordinates.
+    let x = data.o_m_i[0].motion_matrix();
+    for k in 0..BASE_NV {
+        set_column(k, &Motion::from_vector(&x.column(k).into_owned()));
     }
 }
 

@@ -10,8 +10,8 @@ use nalgebra::Vector3;
 /// Constant when no external wrench acts (whatever the internal joint torques).
 pub fn spatial_momentum(model: &Model, data: &Data) -> Force {
     let mut h = Force::zero();
-    for (i, body) in model.bodies.iter().enumerate() {
-        h += data.o_m_i[i].act_force(&body.inertia.mul_motion(&data.v[i]));
+    for i in 0..model.bodies.len() {
+        h += data.o_inertia[i].mul_motion(&data.v[i]);
     }
     h
 }
@@ -19,8 +19,8 @@ pub fn spatial_momentum(model: &Model, data: &Data) -> Force {
 /// Centre of mass of the whole robot in the world [m].
 pub fn center_of_mass(model: &Model, data: &Data) -> Vector3<f64> {
     let mut sum = Vector3::zeros();
-    for (i, body) in model.bodies.iter().enumerate() {
-        sum += data.o_m_i[i].act_point(&body.inertia.com) * body.inertia.mass;
+    for inertia in &data.o_inertia[..model.bodies.len()] {
+        sum += inertia.com * inertia.mass;
     }
     sum / model.total_mass()
 }
@@ -35,10 +35,5 @@ pub fn centroidal_momentum(model: &Model, data: &Data) -> (Vector3<f64>, Force) 
 
 /// Kinetic energy [J].
 pub fn kinetic_energy(model: &Model, data: &Data) -> f64 {
-    model
-        .bodies
-        .iter()
-        .zip(&data.v)
-        .map(|(b, v)| b.inertia.kinetic_energy(v))
-        .sum()
+    (0..model.bodies.len()).map(|i| data.o_inertia[i].kinetic_energy(&data.v[i])).sum()
 }

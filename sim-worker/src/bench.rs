@@ -1,0 +1,166 @@
+//! `sim-worker bench`: single-thread timings of the dynamics algorithms and the
+//! physics step on the rfsr robot. Progress goes to stderr, the figures as one
+//! JSON object on the last line of stdout. Each figure is the median over
+//! repeated batches of calls on a realistic moving state.
+
+use crate::load_model;
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::linalg::cholesky::llt;
+use rfsr_common::dynamics::{aba, crba, rnea};
+use rfsr_common::{Data, Integrator, Model, PhysicsConfig, Simulator, State};
+use std::hint::black_box;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+/// Median time per call [ns] of `f`, over batches filling `budget`.
+fn time_ns(budget: Duration, mut f: impl FnMut()) -> f64 {
+    // Calibrate a batch of roughly 1 ms.
+    let mut batch = 16usize;
+    loop {
+        let t = Instant::now();
+        for _ in 0..batch {
+            f();
+        }
+        if t.elapsed() > Duration::from_micros(1000) || batch > 1 << 24 {
+            break;
+        }
+        batch *= 2;
+    }
+    let start = Instant::now();
+    let mut samples = Vec::new();
+    while start.elapsed() < budget || samples.len() < 5 {
+        let t = Instant::now();
+        for _ in 0..batch {
+            f();
+        }
+        samples.push(t.elapsed().as_nanos() as f64 / batch as f64);
+    }
+    samples.sort_by(|a, b| a.total_cmp(b));
+    samples[samples.len() / 2]
+}
+
+/// A moving state: folded arm, base tumbling slowly, wheels spinning.
+fn bench_state(model: &Model) -> State {
+    let mut s = State::neutral(model);
+    s.q[2] = 0.35;
+    for (k, b) in model.bodies[1..].iter().enumerate() {
+        s.q[b.idx_q] = 0.3 * (k as f64 + 1.0).sin();
+        s.v[b.idx_v] = if k < 3 { 40.0 } else { 0.5 } * (k as f64 * 0.7).cos();
+    }
+    s.v[3] = 0.05;
+    s.v[4] = -0.03;
+    s.v[5] = 0.02;
+    s
+}
+
+/// Sinusoidal, unsaturated joint-rate targets [rad/s] at step `k`.
+fn targets(k: usize, out: &mut [f64]) {
+    let t = k as f64 / 240.0;
+    for (j, x) in out.iter_mut().enumerate() {
+        *x = if j < 3 { 40.0 } else { 0.5 } * (t * (0.5 + 0.1 * j as f64)).cos();
+    }
+}
+
+fn step_ns(model: &Model, config: PhysicsConfig, budget: Duration) -> f64 {
+    let mut sim = Simulator::new(model.clone(), config);
+    let start = bench_state(model);
+    let mut s = start.clone();
+    let mut u = vec![0.0; model.n_joints()];
+    let mut k = 0usize;
+    time_ns(budget, || {
+        targets(k, &mut u);
+        k += 1;
+        if k % 2400 == 0 {
+            s = start.clone(); // stay in the same regime
+        }
+        sim.step(&mut s, black_box(&u)).expect("bench state is valid");
+    })
+}
+
+/// Cholesky factor + solve of an n x n SPD matrix: faer in place (runtime size,
+/// caller scratch) and nalgebra with compile-time size N.
+fn llt_ns<const N: usize>(m: &nalgebra::DMatrix<f64>, budget: Duration) -> (f64, f64) {
+    let n = N;
+    let sub = m.view((m.nrows() - n, m.ncols() - n), (n, n)).into_owned();
+    let mut a = faer::Mat::<f64>::zeros(n, n);
+    let mut rhs = faer::Mat::<f64>::zeros(n, 1);
+    let req = llt::factor::cholesky_in_place_scratch::<f64>(n, faer::Par::Seq, Default::default());
+    let mut buf = MemBuffer::new(req);
+    let faer_ns = time_ns(budget, || {
+        for i in 0..n {
+            for j in 0..n {
+                a[(i, j)] = sub[(i, j)];
+            }
+            rhs[(i, 0)] = 1.0;
+        }
+        let stack = MemStack::new(&mut buf);
+        llt::factor::cholesky_in_place(a.as_mut(), Default::default(), faer::Par::Seq, stack, Default::default())
+            .expect("SPD");
+        let stack = MemStack::new(&mut buf);
+        llt::solve::solve_in_place_with_conj(a.as_ref(), faer::Conj::No, rhs.as_mut(), faer::Par::Seq, stack);
+        black_box(&rhs);
+    });
+    let fixed: nalgebra::SMatrix<f64, N, N> = nalgebra::SMatrix::from_fn(|i, j| sub[(i, j)]);
+    let ones = nalgebra::SVector::<f64, N>::repeat(1.0);
+    let nalgebra_ns = time_ns(budget, || {
+        let c = black_box(fixed).cholesky().expect("SPD");
+        black_box(c.solve(&ones));
+    });
+    (faer_ns, nalgebra_ns)
+}
+
+/// Runs every measurement within about `seconds` and prints the JSON line.
+pub fn run(urdf: Option<&Path>, seconds: f64) -> anyhow::Result<()> {
+    anyhow::ensure!(seconds.is_finite() && seconds > 0.0, "unable to bench since --seconds must be > 0 (got {seconds})");
+    let model = load_model(urdf)?;
+    let budget = Duration::from_secs_f64(seconds / 9.0);
+    let mut data = Data::new(&model);
+    let s = bench_state(&model);
+    let tau: Vec<f64> = (0..model.nv).map(|k| 0.1 * k as f64).collect();
+    let (q, v) = (s.q.as_slice(), s.v.as_slice());
+    eprintln!("bench: {} bodies, nv = {}, {seconds} s budget, one thread", model.bodies.len(), model.nv);
+    // Each call includes its forward kinematics (the memo is cleared).
+    let aba_ns = time_ns(budget, || {
+        data.invalidate_kinematics();
+        black_box(aba(&model, &mut data, black_box(q), v, &tau));
+    });
+    let crba_ns = time_ns(budget, || {
+        data.invalidate_kinematics();
+        black_box(crba(&model, &mut data, black_box(q)));
+    });
+    let rnea_ns = time_ns(budget, || {
+        data.invalidate_kinematics();
+        black_box(rnea(&model, &mut data, black_box(q), v, &tau));
+    });
+    let fk_ns = time_ns(budget, || {
+        data.invalidate_kinematics();
+        rfsr_common::dynamics::forward_kinematics(&model, &mut data, black_box(q));
+    });
+    eprintln!("bench: forward kinematics {fk_ns:.0} ns");
+    eprintln!("bench: aba {aba_ns:.0} ns, crba {crba_ns:.0} ns, rnea {rnea_ns:.0} ns");
+    let euler = PhysicsConfig::default();
+    let step = step_ns(&model, euler, budget);
+    let step_plain = step_ns(&model, PhysicsConfig { conserve_momentum: false, ..euler }, budget);
+    let step_rk4 = step_ns(&model, PhysicsConfig { integrator: Integrator::Rk4, ..euler }, budget);
+    eprintln!("bench: step {step:.0} ns (without momentum correction {step_plain:.0} ns, rk4 {step_rk4:.0} ns)");
+    let m = crba(&model, &mut data, q).clone();
+    let (llt15_faer, llt15_nalgebra) = llt_ns::<15>(&m, budget);
+    let (llt9_faer, llt9_nalgebra) = llt_ns::<9>(&m, budget);
+    eprintln!("bench: cholesky+solve 15x15 faer {llt15_faer:.0} ns / nalgebra fixed {llt15_nalgebra:.0} ns; 9x9 {llt9_faer:.0} / {llt9_nalgebra:.0} ns");
+    let out = serde_json::json!({
+        "aba_ns": aba_ns,
+        "crba_ns": crba_ns,
+        "rnea_ns": rnea_ns,
+        "forward_kinematics_ns": fk_ns,
+        "step_ns": step,
+        "physics_steps_per_s": 1e9 / step,
+        "step_no_momentum_correction_ns": step_plain,
+        "step_rk4_ns": step_rk4,
+        "llt15_faer_ns": llt15_faer,
+        "llt15_nalgebra_fixed_ns": llt15_nalgebra,
+        "llt9_faer_ns": llt9_faer,
+        "llt9_nalgebra_fixed_ns": llt9_nalgebra,
+    });
+    println!("{out}");
+    Ok(())
+}

@@ -1,0 +1,16 @@
+//! The sim-worker as a library: each `sim-worker` subcommand is a module with a
+//! `run` function, so tests and other tools can call them directly.
+
+pub mod bench;
+pub mod dynamics;
+
+use anyhow::Context;
+use rfsr_common::model::default_urdf_path;
+use rfsr_common::Model;
+use std::path::Path;
+
+/// Loads the robot from `urdf`, or the repository's `assets/rfsr.urdf`.
+pub fn load_model(urdf: Option<&Path>) -> anyhow::Result<Model> {
+    let path = urdf.map(Path::to_path_buf).unwrap_or_else(default_urdf_path);
+    Model::from_urdf_file(&path).with_context(|| format!("unable to start since the robot model could not be loaded"))
+}
