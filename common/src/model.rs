@@ -269,6 +269,54 @@ pub struct Body {
     pub limits: JointLimits,
     /// Inertia of the body and everything fixed to it, in the body frame.
     pub inertia: Inertia,
+    /// Principal axes of `inertia.rot_inertia` (columns, body frame) and the
+    /// moments about them [kg m^2]: forward kinematics rotates the tensor to the
+    /// world as `Σ λ_k (R u_k)(R u_k)ᵀ`, cheaper than `R I Rᵀ`.
+    pub principal: PrincipalInertia,
+}
+
+/// A rotational inertia as principal moments and axes.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PrincipalInertia {
+    /// Principal axes as columns (body frame); exactly the identity when the
+    /// tensor is diagonal.
+    pub axes: Matrix3<f64>,
+    /// Principal moments [kg m^2].
+    pub moments: Vector3<f64>,
+    /// Whether `axes` is the identity (diagonal tensor in the body frame).
+    pub diagonal: bool,
+}
+
+impl PrincipalInertia {
+    /// Decomposes a symmetric tensor.
+    pub fn new(tensor: &Matrix3<f64>) -> PrincipalInertia {
+        let off_diagonal = [tensor[(0, 1)], tensor[(0, 2)], tensor[(1, 2)]];
+        if off_diagonal.iter().all(|&x| x == 0.0) {
+            return PrincipalInertia { axes: Matrix3::identity(), moments: tensor.diagonal(), diagonal: true };
+        }
+        let eig = SymmetricEigen::new(*tensor);
+        PrincipalInertia { axes: eig.eigenvectors, moments: eig.eigenvalues, diagonal: false }
+    }
+
+    /// The tensor in a frame rotated by `rot`: `rot I rotᵀ`.
+    #[inline]
+    pub fn rotated(&self, rot: &Matrix3<f64>) -> Matrix3<f64> {
+        let r = if self.diagonal { *rot } else { rot * self.axes };
+        let mut out = Matrix3::zeros();
+        for k in 0..3 {
+            let c = r.column(k);
+            let w = c * self.moments[k];
+            for a in 0..3 {
+                for b in a..3 {
+                    out[(a, b)] += w[a] * c[b];
+                }
+            }
+        }
+        out[(1, 0)] = out[(0, 1)];
+        out[(2, 0)] = out[(0, 2)];
+        out[(2, 1)] = out[(1, 2)];
+        out
+    }
 }
 
 /// A named frame rigidly attached to a body (one per URDF link).
@@ -641,6 +689,7 @@ impl Model {
                 effort: f64::INFINITY,
             },
             inertia: Inertia::zero(),
+            principal: PrincipalInertia::new(&Matrix3::zeros()),
         }];
         let mut done = vec![false; movable.len()];
         while bodies.len() <= movable.len() {
@@ -679,6 +728,7 @@ impl Model {
                 idx_v: BASE_NV + n,
                 limits: joint_limits(j, line)?,
                 inertia: Inertia::zero(),
+                principal: PrincipalInertia::new(&Matrix3::zeros()),
             });
         }
         // Merge every link's inertia into its body; one frame per link.
@@ -692,6 +742,9 @@ impl Model {
                 body: b,
                 placement: m,
             });
+        }
+        for b in bodies.iter_mut() {
+            b.principal = PrincipalInertia::new(&b.inertia.rot_inertia);
         }
         for b in &bodies {
             let eig = SymmetricEigen::new(b.inertia.rot_inertia).eigenvalues;

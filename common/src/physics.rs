@@ -230,13 +230,13 @@ impl MotorSolver {
 
     /// `tau_F = (S a + h~)_F` for the free joints, with `a` = current `accel`.
     fn free_torques(&mut self) {
-        for i in 0..self.n {
+        let n = self.n;
+        let (s, accel) = (self.s.as_slice(), self.accel.as_slice());
+        for i in 0..n {
             if self.bound[i] == Bound::Free {
-                let mut t = self.htilde[i];
-                for k in 0..self.n {
-                    t += self.s(i, k) * self.accel[k];
-                }
-                self.target_tau[i] = t;
+                let row = &s[i * n..(i + 1) * n];
+                let dot: f64 = row.iter().zip(accel).map(|(x, y)| x * y).sum();
+                self.target_tau[i] = self.htilde[i] + dot;
             }
         }
     }

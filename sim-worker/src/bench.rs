@@ -119,6 +119,8 @@ pub fn run(urdf: Option<&Path>, seconds: f64) -> anyhow::Result<()> {
     let tau: Vec<f64> = (0..model.nv).map(|k| 0.1 * k as f64).collect();
     let (q, v) = (s.q.as_slice(), s.v.as_slice());
     eprintln!("bench: {} bodies, nv = {}, {seconds} s budget, one thread", model.bodies.len(), model.nv);
+    // Warm up (CPU frequency, caches) before the first figure.
+    step_ns(&model, PhysicsConfig::default(), budget);
     // Each call includes its forward kinematics (the memo is cleared).
     let aba_ns = time_ns(budget, || {
         data.invalidate_kinematics();

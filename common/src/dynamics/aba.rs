@@ -7,7 +7,15 @@ use super::rnea::gravity_acceleration;
 use super::Data;
 use crate::model::{Model, BASE_NV};
 use crate::spatial::{Force, Motion};
-use nalgebra::{DVector, Vector6};
+use nalgebra::{DVector, Matrix6, Vector6};
+
+/// `(&xs[i], &mut xs[p])` for `p < i` (a body and its parent).
+#[inline]
+fn pair_mut(xs: &mut [Matrix6<f64>], i: usize, p: usize) -> (&Matrix6<f64>, &mut Matrix6<f64>) {
+    debug_assert!(p < i);
+    let (head, tail) = xs.split_at_mut(i);
+    (&tail[0], &mut head[p])
+}
 
 /// Forward dynamics: generalized accelerations [m/s^2, rad/s^2] for torques `tau`
 /// (base wrench in the base frame, then joint torques) at `(q, v)`, in `data.ddq`.
@@ -35,21 +43,29 @@ pub fn aba<'a>(
         data.ia[i] = inertia.to_matrix();
         data.pa[i] = data.v[i].cross_force(&inertia.mul_motion(&data.v[i])).to_vector();
     }
-    // Pass 2: articulated inertias, leaves to root.
+    // Pass 2: articulated inertias, leaves to root. With U = I_A S, D = Sᵀ U,
+    // u = tau - Sᵀ p_A: the parent receives I_A - U Uᵀ/D and
+    // p_A + I_A c + U (u - Uᵀ c)/D (the second written without forming the first).
     for i in (1..model.bodies.len()).rev() {
         let body = &model.bodies[i];
         let s = data.o_s[i].to_vector();
-        let ia = data.ia[i];
-        let u: Vector6<f64> = ia * s;
+        let c = data.c[i].to_vector();
+        let p = body.parent.expect("non-root");
+        let (child, parent) = pair_mut(&mut data.ia, i, p);
+        let u: Vector6<f64> = *child * s;
         let d_inv = 1.0 / s.dot(&u);
         let uu = tau[body.idx_v] - s.dot(&data.pa[i]);
-        let ia_art = ia - u * (u.transpose() * d_inv);
-        let pa_art = data.pa[i] + ia_art * data.c[i].to_vector() + u * (uu * d_inv);
+        let pa_art = data.pa[i] + *child * c + u * ((uu - u.dot(&c)) * d_inv);
+        // parent += child - u uᵀ / D, one pass over the 36 entries.
+        for col in 0..6 {
+            let w = u[col] * d_inv;
+            for row in 0..6 {
+                parent[(row, col)] += child[(row, col)] - u[row] * w;
+            }
+        }
         data.u[i] = u;
         data.d_inv[i] = d_inv;
         data.uu[i] = uu;
-        let p = body.parent.expect("non-root");
-        data.ia[p] += ia_art;
         data.pa[p] += pa_art;
     }
     // Root: the free joint sees the whole articulated system. Its wrench and

@@ -3,7 +3,7 @@
 
 use super::Data;
 use crate::model::{AxisKind, JointKind, Model, BASE_NQ, BASE_NV};
-use crate::spatial::{axis_angle, Motion, Se3};
+use crate::spatial::{axis_angle, Inertia, Motion, Se3};
 use nalgebra::{DMatrix, Matrix3, Quaternion, UnitQuaternion, Vector3};
 
 /// The frame in which a Jacobian or velocity is expressed.
@@ -93,7 +93,12 @@ pub fn forward_kinematics(model: &Model, data: &mut Data, q: &[f64]) {
                 data.o_s[i] = Motion::zero();
             }
         }
-        data.o_inertia[i] = data.o_m_i[i].act_inertia(&body.inertia);
+        let o = &data.o_m_i[i];
+        data.o_inertia[i] = Inertia {
+            mass: body.inertia.mass,
+            com: o.act_point(&body.inertia.com),
+            rot_inertia: body.principal.rotated(&o.rot),
+        };
     }
     data.kinematics_q.copy_from_slice(q);
     data.kinematics_valid = true;
