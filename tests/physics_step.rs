@@ -248,7 +248,9 @@ fn locked_joints_move_as_one_rigid_body() {
         let twist = Motion::new(Vector3::new(0.1, -0.05, 0.02), Vector3::new(0.3, -0.2, 0.5));
         s.v.fixed_rows_mut::<6>(0).copy_from(&twist.to_vector());
         crba(&model, &mut data, s.q.as_slice());
-        let composite = data.o_m_i[0].inverse().act_inertia(&data.ic[0].to_inertia());
+        let composite = data.o_m_i[0]
+            .inverse()
+            .act_inertia(&data.ic[0].to_inertia());
         let start = base_placement(s.q.as_slice());
         let duration = 3.0;
         for _ in 0..(duration * 960.0) as usize {

@@ -25,7 +25,13 @@ fn main() {
         data.invalidate_kinematics();
         black_box(crba(&model, &mut data, s.q.as_slice()));
         data.invalidate_kinematics();
-        black_box(rnea(&model, &mut data, s.q.as_slice(), s.v.as_slice(), &tau));
+        black_box(rnea(
+            &model,
+            &mut data,
+            s.q.as_slice(),
+            s.v.as_slice(),
+            &tau,
+        ));
     }
     let mut sim = Simulator::new(model.clone(), PhysicsConfig::default());
     let mut u = vec![0.0; 9];

@@ -3,10 +3,11 @@
 //! Everything the two binaries (`sim-worker`, `learner`) do lives here so that tests
 //! reach it: spatial algebra ([`spatial`]), the robot model loaded from URDF
 //! ([`model`]), floating-base rigid-body dynamics in Pinocchio's conventions
-//! ([`dynamics`]) and the physics step with coupled implicit velocity motors
-//! ([`physics`]). All physical quantities are SI (m, kg, s, rad, N, N m) in f64.
+//! ([`dynamics`]), the physics step with coupled implicit velocity motors
+//! ([`physics`]) and the RFSR environment ([`env`]). All physical quantities are SI (m, kg, s, rad, N, N m) in f64.
 
 pub mod dynamics;
+pub mod env;
 pub mod model;
 pub mod physics;
 pub mod spatial;

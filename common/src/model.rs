@@ -292,10 +292,18 @@ impl PrincipalInertia {
     pub fn new(tensor: &Matrix3<f64>) -> PrincipalInertia {
         let off_diagonal = [tensor[(0, 1)], tensor[(0, 2)], tensor[(1, 2)]];
         if off_diagonal.iter().all(|&x| x == 0.0) {
-            return PrincipalInertia { axes: Matrix3::identity(), moments: tensor.diagonal(), diagonal: true };
+            return PrincipalInertia {
+                axes: Matrix3::identity(),
+                moments: tensor.diagonal(),
+                diagonal: true,
+            };
         }
         let eig = SymmetricEigen::new(*tensor);
-        PrincipalInertia { axes: eig.eigenvectors, moments: eig.eigenvalues, diagonal: false }
+        PrincipalInertia {
+            axes: eig.eigenvectors,
+            moments: eig.eigenvalues,
+            diagonal: false,
+        }
     }
 
     /// The tensor in a frame rotated by `rot`: `rot I rotᵀ`.

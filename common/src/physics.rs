@@ -467,6 +467,11 @@ impl Simulator {
         &mut self.data
     }
 
+    /// The model and the mutable scratch together.
+    pub fn model_and_data(&mut self) -> (&Model, &mut Data) {
+        (&self.model, &mut self.data)
+    }
+
     /// Generalized accelerations of the last step (its first stage for RK4).
     pub fn last_acceleration(&self) -> &DVector<f64> {
         &self.accel
@@ -617,14 +622,24 @@ impl Simulator {
 /// Corrects the base twist of `state` so that the world-frame spatial momentum
 /// equals `target` (one exact linear solve: momentum is linear in the base twist
 /// with the composite inertia of the whole robot as the matrix).
-fn project_momentum(model: &Model, data: &mut Data, state: &mut State, target: &Force) -> Result<(), PhysicsError> {
+fn project_momentum(
+    model: &Model,
+    data: &mut Data,
+    state: &mut State,
+    target: &Force,
+) -> Result<(), PhysicsError> {
     forward_kinematics_velocity(model, data, state.q.as_slice(), state.v.as_slice());
     let error = *target - spatial_momentum(model, data);
     let mut composite = InertiaSum::default();
     for inertia in &data.o_inertia {
         composite += &inertia.into();
     }
-    let dv = composite.to_inertia().to_matrix().cholesky().ok_or(PhysicsError::SingularMassMatrix)?.solve(&error.to_vector());
+    let dv = composite
+        .to_inertia()
+        .to_matrix()
+        .cholesky()
+        .ok_or(PhysicsError::SingularMassMatrix)?
+        .solve(&error.to_vector());
     let dv = data.o_m_i[0].inv_act_motion(&Motion::from_vector(&dv));
     let mut vb = state.v.fixed_rows_mut::<BASE_NV>(0);
     vb += dv.to_vector();

@@ -476,7 +476,11 @@ impl Inertia {
         let diag = m1 * d1.norm_squared() + m2 * d2.norm_squared();
         let outer = d1 * (d1.transpose() * m1) + d2 * (d2.transpose() * m2);
         let shift = Matrix3::from_diagonal_element(diag) - outer;
-        Inertia { mass, com, rot_inertia: self.rot_inertia + o.rot_inertia + shift }
+        Inertia {
+            mass,
+            com,
+            rot_inertia: self.rot_inertia + o.rot_inertia + shift,
+        }
     }
 
     /// The 6x6 matrix with `[f; n] = M [v; ω]`.
@@ -528,7 +532,11 @@ impl InertiaSum {
     pub fn to_inertia(&self) -> Inertia {
         let com = self.first_moment / self.mass;
         let shift = Matrix3::from_diagonal_element(com.norm_squared()) - com * com.transpose();
-        Inertia { mass: self.mass, com, rot_inertia: self.origin_inertia - shift * self.mass }
+        Inertia {
+            mass: self.mass,
+            com,
+            rot_inertia: self.origin_inertia - shift * self.mass,
+        }
     }
 }
 
@@ -537,7 +545,11 @@ impl From<&Inertia> for InertiaSum {
     fn from(i: &Inertia) -> InertiaSum {
         let c = i.com;
         let shift = Matrix3::from_diagonal_element(c.norm_squared()) - c * c.transpose();
-        InertiaSum { mass: i.mass, first_moment: c * i.mass, origin_inertia: i.rot_inertia + shift * i.mass }
+        InertiaSum {
+            mass: i.mass,
+            first_moment: c * i.mass,
+            origin_inertia: i.rot_inertia + shift * i.mass,
+        }
     }
 }
 

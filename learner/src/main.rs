@@ -26,9 +26,14 @@ enum Command {
 }
 
 fn main() -> std::process::ExitCode {
-    let Cli { command: Command::Train { config } } = Cli::parse();
+    let Cli {
+        command: Command::Train { config },
+    } = Cli::parse();
     if !config.is_file() {
-        eprintln!("error: unable to train since the config file {} does not exist", config.display());
+        eprintln!(
+            "error: unable to train since the config file {} does not exist",
+            config.display()
+        );
         return std::process::ExitCode::FAILURE;
     }
     eprintln!(

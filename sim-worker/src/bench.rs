@@ -73,7 +73,8 @@ fn step_ns(model: &Model, config: PhysicsConfig, budget: Duration) -> f64 {
         if k % 2400 == 0 {
             s = start.clone(); // stay in the same regime
         }
-        sim.step(&mut s, black_box(&u)).expect("bench state is valid");
+        sim.step(&mut s, black_box(&u))
+            .expect("bench state is valid");
     })
 }
 
@@ -94,10 +95,22 @@ fn llt_ns<const N: usize>(m: &nalgebra::DMatrix<f64>, budget: Duration) -> (f64,
             rhs[(i, 0)] = 1.0;
         }
         let stack = MemStack::new(&mut buf);
-        llt::factor::cholesky_in_place(a.as_mut(), Default::default(), faer::Par::Seq, stack, Default::default())
-            .expect("SPD");
+        llt::factor::cholesky_in_place(
+            a.as_mut(),
+            Default::default(),
+            faer::Par::Seq,
+            stack,
+            Default::default(),
+        )
+        .expect("SPD");
         let stack = MemStack::new(&mut buf);
-        llt::solve::solve_in_place_with_conj(a.as_ref(), faer::Conj::No, rhs.as_mut(), faer::Par::Seq, stack);
+        llt::solve::solve_in_place_with_conj(
+            a.as_ref(),
+            faer::Conj::No,
+            rhs.as_mut(),
+            faer::Par::Seq,
+            stack,
+        );
         black_box(&rhs);
     });
     let fixed: nalgebra::SMatrix<f64, N, N> = nalgebra::SMatrix::from_fn(|i, j| sub[(i, j)]);
@@ -111,14 +124,21 @@ fn llt_ns<const N: usize>(m: &nalgebra::DMatrix<f64>, budget: Duration) -> (f64,
 
 /// Runs every measurement within about `seconds` and prints the JSON line.
 pub fn run(urdf: Option<&Path>, seconds: f64) -> anyhow::Result<()> {
-    anyhow::ensure!(seconds.is_finite() && seconds > 0.0, "unable to bench since --seconds must be > 0 (got {seconds})");
+    anyhow::ensure!(
+        seconds.is_finite() && seconds > 0.0,
+        "unable to bench since --seconds must be > 0 (got {seconds})"
+    );
     let model = load_model(urdf)?;
     let budget = Duration::from_secs_f64(seconds / 9.0);
     let mut data = Data::new(&model);
     let s = bench_state(&model);
     let tau: Vec<f64> = (0..model.nv).map(|k| 0.1 * k as f64).collect();
     let (q, v) = (s.q.as_slice(), s.v.as_slice());
-    eprintln!("bench: {} bodies, nv = {}, {seconds} s budget, one thread", model.bodies.len(), model.nv);
+    eprintln!(
+        "bench: {} bodies, nv = {}, {seconds} s budget, one thread",
+        model.bodies.len(),
+        model.nv
+    );
     // Warm up (CPU frequency, caches) before the first figure.
     step_ns(&model, PhysicsConfig::default(), budget);
     // Each call includes its forward kinematics (the memo is cleared).
@@ -142,8 +162,22 @@ pub fn run(urdf: Option<&Path>, seconds: f64) -> anyhow::Result<()> {
     eprintln!("bench: aba {aba_ns:.0} ns, crba {crba_ns:.0} ns, rnea {rnea_ns:.0} ns");
     let euler = PhysicsConfig::default();
     let step = step_ns(&model, euler, budget);
-    let step_plain = step_ns(&model, PhysicsConfig { conserve_momentum: false, ..euler }, budget);
-    let step_rk4 = step_ns(&model, PhysicsConfig { integrator: Integrator::Rk4, ..euler }, budget);
+    let step_plain = step_ns(
+        &model,
+        PhysicsConfig {
+            conserve_momentum: false,
+            ..euler
+        },
+        budget,
+    );
+    let step_rk4 = step_ns(
+        &model,
+        PhysicsConfig {
+            integrator: Integrator::Rk4,
+            ..euler
+        },
+        budget,
+    );
     eprintln!("bench: step {step:.0} ns (without momentum correction {step_plain:.0} ns, rk4 {step_rk4:.0} ns)");
     let m = crba(&model, &mut data, q).clone();
     let (llt15_faer, llt15_nalgebra) = llt_ns::<15>(&m, budget);

@@ -33,7 +33,12 @@ fn check(name: &str, x: &[f64], expected: usize) -> anyhow::Result<()> {
 
 /// Reads queries from `input` until EOF, writes one JSON answer per line to
 /// `output`. Stops at the first bad line with an error naming its line number.
-pub fn run(urdf: Option<&Path>, mass_matrix: bool, input: impl BufRead, mut output: impl Write) -> anyhow::Result<()> {
+pub fn run(
+    urdf: Option<&Path>,
+    mass_matrix: bool,
+    input: impl BufRead,
+    mut output: impl Write,
+) -> anyhow::Result<()> {
     let model = load_model(urdf)?;
     let mut data = Data::new(&model);
     for (n, line) in input.lines().enumerate() {
@@ -56,7 +61,8 @@ pub fn run(urdf: Option<&Path>, mass_matrix: bool, input: impl BufRead, mut outp
             let mut out = serde_json::json!({ "a": a.as_slice() });
             if mass_matrix {
                 let m = crba(&model, &mut data, &query.q);
-                let rows: Vec<Vec<f64>> = m.row_iter().map(|r| r.iter().copied().collect()).collect();
+                let rows: Vec<Vec<f64>> =
+                    m.row_iter().map(|r| r.iter().copied().collect()).collect();
                 out["M"] = serde_json::json!(rows);
             }
             Ok(out.to_string())

@@ -11,6 +11,9 @@ use std::path::Path;
 
 /// Loads the robot from `urdf`, or the repository's `assets/rfsr.urdf`.
 pub fn load_model(urdf: Option<&Path>) -> anyhow::Result<Model> {
-    let path = urdf.map(Path::to_path_buf).unwrap_or_else(default_urdf_path);
-    Model::from_urdf_file(&path).with_context(|| format!("unable to start since the robot model could not be loaded"))
+    let path = urdf
+        .map(Path::to_path_buf)
+        .unwrap_or_else(default_urdf_path);
+    Model::from_urdf_file(&path)
+        .with_context(|| format!("unable to start since the robot model could not be loaded"))
 }

@@ -40,9 +40,12 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Dynamics { urdf, mass_matrix } => {
-            sim_worker::dynamics::run(urdf.as_deref(), mass_matrix, std::io::stdin().lock(), std::io::stdout().lock())
-        }
+        Command::Dynamics { urdf, mass_matrix } => sim_worker::dynamics::run(
+            urdf.as_deref(),
+            mass_matrix,
+            std::io::stdin().lock(),
+            std::io::stdout().lock(),
+        ),
         Command::Bench { seconds, urdf } => sim_worker::bench::run(urdf.as_deref(), seconds),
     };
     match result {

@@ -13,7 +13,12 @@ fn sim_worker(args: &[&str], stdin: &str) -> (i32, String, String) {
         .stderr(Stdio::piped())
         .spawn()
         .expect("sim-worker starts");
-    child.stdin.take().unwrap().write_all(stdin.as_bytes()).unwrap();
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(stdin.as_bytes())
+        .unwrap();
     let out = child.wait_with_output().unwrap();
     (
         out.status.code().unwrap_or(-1),
@@ -37,16 +42,21 @@ fn dynamics_answers_every_line_with_aba() {
     let input = format!("{}\n{}\n", query(0.3), query(-1.0));
     let (code, out, err) = sim_worker(&["dynamics", "--mass-matrix"], &input);
     assert_eq!(code, 0, "{err}");
-    let lines: Vec<serde_json::Value> = out.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let lines: Vec<serde_json::Value> = out
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
     assert_eq!(lines.len(), 2);
     // Check against the library: M a + h = tau is verified by the tests of common;
     // here: the answer is ABA of this state, and M is symmetric 15 x 15.
-    let model = rfsr_common::Model::from_urdf_file(rfsr_common::model::default_urdf_path()).unwrap();
+    let model =
+        rfsr_common::Model::from_urdf_file(rfsr_common::model::default_urdf_path()).unwrap();
     let mut data = rfsr_common::Data::new(&model);
     for (line, q3) in lines.iter().zip([0.3, -1.0]) {
         let input: serde_json::Value = serde_json::from_str(&query(q3)).unwrap();
         let get = |k: &str| -> Vec<f64> { serde_json::from_value(input[k].clone()).unwrap() };
-        let a = rfsr_common::dynamics::aba(&model, &mut data, &get("q"), &get("v"), &get("tau")).unwrap();
+        let a = rfsr_common::dynamics::aba(&model, &mut data, &get("q"), &get("v"), &get("tau"))
+            .unwrap();
         let answer: Vec<f64> = serde_json::from_value(line["a"].clone()).unwrap();
         assert_eq!(answer.len(), 15);
         for (x, y) in answer.iter().zip(a.iter()) {
@@ -62,9 +72,18 @@ fn dynamics_answers_every_line_with_aba() {
 fn bad_lines_are_one_clear_error_and_a_non_zero_exit() {
     let cases = [
         ("{not json", "invalid JSON"),
-        (r#"{"q":[1,2],"v":[],"tau":[]}"#, "\"q\" has 2 entries, expected 16"),
+        (
+            r#"{"q":[1,2],"v":[],"tau":[]}"#,
+            "\"q\" has 2 entries, expected 16",
+        ),
         (&query(0.0).replace("0.35", "NaN"), "invalid JSON"),
-        (&query(0.0).replace("\"q\":[0.0,0.0,0.35,0.0,0.0,0.0,1.0", "\"q\":[0.0,0.0,0.35,0.0,0.0,0.0,2.0"), "unit quaternion"),
+        (
+            &query(0.0).replace(
+                "\"q\":[0.0,0.0,0.35,0.0,0.0,0.0,1.0",
+                "\"q\":[0.0,0.0,0.35,0.0,0.0,0.0,2.0",
+            ),
+            "unit quaternion",
+        ),
         (r#"{"q":[],"v":[],"tau":[],"extra":1}"#, "unknown field"),
     ];
     for (bad, expected) in cases {
@@ -74,7 +93,10 @@ fn bad_lines_are_one_clear_error_and_a_non_zero_exit() {
         assert_eq!(out.lines().count(), 1, "the good first line was answered");
         assert_eq!(err.trim().lines().count(), 1, "one error line: {err}");
         assert!(err.contains("line 2"), "names the line: {err}");
-        assert!(err.contains(expected) || expected == "unit quaternion" && err.contains("norm"), "{err}");
+        assert!(
+            err.contains(expected) || expected == "unit quaternion" && err.contains("norm"),
+            "{err}"
+        );
         assert!(!err.contains("panicked"), "{err}");
     }
 }
@@ -83,7 +105,10 @@ fn bad_lines_are_one_clear_error_and_a_non_zero_exit() {
 fn missing_urdf_is_a_clear_error() {
     let (code, _, err) = sim_worker(&["dynamics", "--urdf", "/nonexistent.urdf"], "");
     assert_ne!(code, 0);
-    assert!(err.contains("/nonexistent.urdf") && err.trim().lines().count() == 1, "{err}");
+    assert!(
+        err.contains("/nonexistent.urdf") && err.trim().lines().count() == 1,
+        "{err}"
+    );
 }
 
 #[test]
@@ -91,7 +116,16 @@ fn bench_prints_its_figures_as_the_last_json_line() {
     let (code, out, err) = sim_worker(&["bench", "--seconds", "0.2"], "");
     assert_eq!(code, 0, "{err}");
     let last: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
-    for key in ["aba_ns", "crba_ns", "rnea_ns", "step_ns", "physics_steps_per_s"] {
-        assert!(last[key].as_f64().is_some_and(|x| x > 0.0), "{key} in {last}");
+    for key in [
+        "aba_ns",
+        "crba_ns",
+        "rnea_ns",
+        "step_ns",
+        "physics_steps_per_s",
+    ] {
+        assert!(
+            last[key].as_f64().is_some_and(|x| x > 0.0),
+            "{key} in {last}"
+        );
     }
 }

@@ -41,7 +41,9 @@ pub fn aba<'a>(
         }
         let inertia = &data.o_inertia[i];
         data.ia[i] = inertia.to_matrix();
-        data.pa[i] = data.v[i].cross_force(&inertia.mul_motion(&data.v[i])).to_vector();
+        data.pa[i] = data.v[i]
+            .cross_force(&inertia.mul_motion(&data.v[i]))
+            .to_vector();
     }
     // Pass 2: articulated inertias, leaves to root. With U = I_A S, D = Sᵀ U,
     // u = tau - Sᵀ p_A: the parent receives I_A - U Uᵀ/D and
@@ -71,8 +73,12 @@ pub fn aba<'a>(
     // Root: the free joint sees the whole articulated system. Its wrench and
     // acceleration are body-frame quantities; world coordinates here.
     let o_m_0 = data.o_m_i[0];
-    let wrench = o_m_0.act_force(&Force::from_vector(&Vector6::from_column_slice(&tau[..BASE_NV])));
-    let a0 = data.ia[0].cholesky()?.solve(&(wrench.to_vector() - data.pa[0]));
+    let wrench = o_m_0.act_force(&Force::from_vector(&Vector6::from_column_slice(
+        &tau[..BASE_NV],
+    )));
+    let a0 = data.ia[0]
+        .cholesky()?
+        .solve(&(wrench.to_vector() - data.pa[0]));
     let a0 = Motion::from_vector(&a0);
     data.a[0] = a0;
     let base = o_m_0.inv_act_motion(&(a0 - gravity_acceleration(model)));

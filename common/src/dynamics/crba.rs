@@ -27,7 +27,8 @@ pub fn crba_from_placements(model: &Model, data: &mut Data) {
     let o_m_0 = data.o_m_i[0];
     let m = &mut data.mass_matrix;
     let base = o_m_0.inverse().act_inertia(&data.ic[0].to_inertia());
-    m.fixed_view_mut::<BASE_NV, BASE_NV>(0, 0).copy_from(&base.to_matrix());
+    m.fixed_view_mut::<BASE_NV, BASE_NV>(0, 0)
+        .copy_from(&base.to_matrix());
     for i in 1..model.bodies.len() {
         let iv = model.bodies[i].idx_v;
         let f = data.ic[i].mul_motion(&data.o_s[i]);
@@ -42,6 +43,7 @@ pub fn crba_from_placements(model: &Model, data: &mut Data) {
         }
         let fb = o_m_0.inv_act_force(&f).to_vector();
         m.fixed_view_mut::<BASE_NV, 1>(0, iv).copy_from(&fb);
-        m.fixed_view_mut::<1, BASE_NV>(iv, 0).copy_from(&fb.transpose());
+        m.fixed_view_mut::<1, BASE_NV>(iv, 0)
+            .copy_from(&fb.transpose());
     }
 }

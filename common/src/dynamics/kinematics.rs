@@ -33,7 +33,12 @@ pub fn joint_motion(kind: &JointKind) -> Motion {
 
 /// `c * R(axis, angle)` for a joint rotation, with the coordinate-axis shortcut.
 #[inline]
-fn rotate_by_joint(c: &Matrix3<f64>, kind: AxisKind, axis: &Vector3<f64>, angle: f64) -> Matrix3<f64> {
+fn rotate_by_joint(
+    c: &Matrix3<f64>,
+    kind: AxisKind,
+    axis: &Vector3<f64>,
+    angle: f64,
+) -> Matrix3<f64> {
     let mix = |a: usize, b: usize, s: f64, co: f64| {
         let (ca, cb) = (c.column(a).into_owned(), c.column(b).into_owned());
         (ca * co + cb * s, cb * co - ca * s)
@@ -76,7 +81,11 @@ pub fn forward_kinematics(model: &Model, data: &mut Data, q: &[f64]) {
             (JointKind::Revolute { axis }, Some(p)) => {
                 let op = &data.o_m_i[p];
                 let m = &body.placement;
-                let c = if body.placement_rot_identity { op.rot } else { op.rot * m.rot };
+                let c = if body.placement_rot_identity {
+                    op.rot
+                } else {
+                    op.rot * m.rot
+                };
                 let rot = rotate_by_joint(&c, body.axis_kind, axis, q[body.idx_q]);
                 let o = Se3::new(rot, op.rot * m.trans + op.trans);
                 let a = match body.axis_kind {
@@ -107,7 +116,10 @@ pub fn forward_kinematics(model: &Model, data: &mut Data, q: &[f64]) {
 /// The base twist of `v` (body frame) in world coordinates.
 #[inline]
 pub(crate) fn base_twist_world(data: &Data, v: &[f64]) -> Motion {
-    data.o_m_i[0].act_motion(&Motion::new(Vector3::new(v[0], v[1], v[2]), Vector3::new(v[3], v[4], v[5])))
+    data.o_m_i[0].act_motion(&Motion::new(
+        Vector3::new(v[0], v[1], v[2]),
+        Vector3::new(v[3], v[4], v[5]),
+    ))
 }
 
 /// Forward kinematics plus body velocities `data.v` (world coordinates) for
@@ -140,8 +152,17 @@ fn at_frame(m: &Motion, o_m_f: &Se3, reference: ReferenceFrame) -> Motion {
 
 /// Spatial velocity of frame `frame` at its origin (after
 /// [`forward_kinematics_velocity`]).
-pub fn frame_velocity(model: &Model, data: &Data, frame: usize, reference: ReferenceFrame) -> Motion {
-    at_frame(&data.v[model.frames[frame].body], &frame_placement(model, data, frame), reference)
+pub fn frame_velocity(
+    model: &Model,
+    data: &Data,
+    frame: usize,
+    reference: ReferenceFrame,
+) -> Motion {
+    at_frame(
+        &data.v[model.frames[frame].body],
+        &frame_placement(model, data, frame),
+        reference,
+    )
 }
 
 /// The 6 x nv Jacobian of frame `frame`: `J v` is the frame's spatial velocity
@@ -158,7 +179,8 @@ pub fn frame_jacobian(
     out.fill(0.0);
     let o_m_f = frame_placement(model, data, frame);
     let mut set_column = |col: usize, m: &Motion| {
-        out.fixed_view_mut::<6, 1>(0, col).copy_from(&at_frame(m, &o_m_f, reference).to_vector());
+        out.fixed_view_mut::<6, 1>(0, col)
+            .copy_from(&at_frame(m, &o_m_f, reference).to_vector());
     };
     let mut j = model.frames[frame].body;
     while let Some(p) = model.bodies[j].parent {

@@ -35,5 +35,7 @@ pub fn centroidal_momentum(model: &Model, data: &Data) -> (Vector3<f64>, Force) 
 
 /// Kinetic energy [J].
 pub fn kinetic_energy(model: &Model, data: &Data) -> f64 {
-    (0..model.bodies.len()).map(|i| data.o_inertia[i].kinetic_energy(&data.v[i])).sum()
+    (0..model.bodies.len())
+        .map(|i| data.o_inertia[i].kinetic_energy(&data.v[i]))
+        .sum()
 }

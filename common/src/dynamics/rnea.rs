@@ -16,7 +16,13 @@ pub(crate) fn gravity_acceleration(model: &Model) -> Motion {
 /// Inverse dynamics. Returns `tau` [N, N m] (length nv: base wrench in the base
 /// frame, then joint torques) that produces accelerations `a` at state `(q, v)`.
 /// Result in `data.tau`; also fills `data.v`, `data.a`, `data.f`.
-pub fn rnea<'a>(model: &Model, data: &'a mut Data, q: &[f64], v: &[f64], a: &[f64]) -> &'a DVector<f64> {
+pub fn rnea<'a>(
+    model: &Model,
+    data: &'a mut Data,
+    q: &[f64],
+    v: &[f64],
+    a: &[f64],
+) -> &'a DVector<f64> {
     forward_kinematics(model, data, q);
     rnea_passes(model, data, v, Some(a));
     &data.tau
@@ -24,7 +30,12 @@ pub fn rnea<'a>(model: &Model, data: &'a mut Data, q: &[f64], v: &[f64], a: &[f6
 
 /// `h(q, v)`: Coriolis, centrifugal and gravity forces (RNEA with `a = 0`), in
 /// `data.tau`.
-pub fn nonlinear_effects<'a>(model: &Model, data: &'a mut Data, q: &[f64], v: &[f64]) -> &'a DVector<f64> {
+pub fn nonlinear_effects<'a>(
+    model: &Model,
+    data: &'a mut Data,
+    q: &[f64],
+    v: &[f64],
+) -> &'a DVector<f64> {
     forward_kinematics(model, data, q);
     rnea_passes(model, data, v, None);
     &data.tau

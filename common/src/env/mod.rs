@@ -1,0 +1,19 @@
+//! The RFSR environment (SPEC §4): config, task, rewards, vectorized stepping,
+//! inverse kinematics and the model-based baseline controller.
+
+mod baseline;
+mod config;
+mod ik;
+mod reward;
+mod task;
+mod vec;
+
+pub use baseline::{BaselineController, BaselineGains};
+pub use config::{
+    ActionSection, ConfigError, EnvConfig, ObservationKind, ObservationSection, PhysicsSection,
+    ResetSection, RewardKind, RewardSection, TaskSection, DEFAULT_HOME,
+};
+pub use ik::{solve_ik, IkResult};
+pub use reward::{penalty, reward, scheduled, Errors};
+pub use task::{obs_dim, target_rotation, Env, EnvError, StepInfo, ACTION_DIM, PAPER_OBS_DIM};
+pub use vec::VecEnv;

@@ -1,0 +1,411 @@
+//! One RFSR environment (SPEC §4): the paper's task on our simulator.
+//!
+//! Owns [`Env`]: reset (paper start or randomized), the 9-D action in [-1, 1]
+//! scaled to wheel and joint rate targets, the physics step, the three errors,
+//! the observation and the reward, with *terminated* (success) and *truncated*
+//! (step cap) kept apart. A step reads: check action → scale → physics →
+//! kinematics → errors → reward → done flags.
+
+use super::config::{EnvConfig, ObservationKind};
+use super::reward::{reward, Errors};
+use crate::dynamics::{forward_kinematics_velocity, frame_placement};
+use crate::physics::{PhysicsError, Simulator, State};
+use crate::spatial::Se3;
+use crate::{Model, ModelError};
+use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Number of actions: 3 wheels + 6 arm joints.
+pub const ACTION_DIM: usize = 9;
+/// Length of the paper's observation.
+pub const PAPER_OBS_DIM: usize = 20;
+
+/// Why the environment could not be built or stepped.
+#[derive(Debug, thiserror::Error)]
+pub enum EnvError {
+    /// The robot could not be loaded.
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    /// A joint or frame named in the config is not in the robot.
+    #[error("config names {what} '{name}', which the robot has not")]
+    UnknownName {
+        /// "joint" or "frame".
+        what: &'static str,
+        /// The name.
+        name: String,
+    },
+    /// An action entry is NaN or infinite (never stepped).
+    #[error("unable to step since action[{index}] = {value} is not finite")]
+    NonFiniteAction {
+        /// Its index.
+        index: usize,
+        /// Its value.
+        value: f32,
+    },
+    /// The action has the wrong length.
+    #[error("unable to step since the action has {got} entries, expected {ACTION_DIM}")]
+    ActionLength {
+        /// Its length.
+        got: usize,
+    },
+    /// The physics step failed.
+    #[error(transparent)]
+    Physics(#[from] PhysicsError),
+}
+
+/// What a step reports besides the observation.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StepInfo {
+    /// Reward of this step.
+    pub reward: f64,
+    /// Success: the episode ended in a goal state.
+    pub terminated: bool,
+    /// The step cap was reached without success.
+    pub truncated: bool,
+    /// Errors after the step.
+    pub errors: Errors,
+    /// Joint torques applied during the step [N m], model (URDF) order.
+    pub torques: [f64; ACTION_DIM],
+}
+
+/// The tool orientation at the target: approach axis (tool x) along world +z,
+/// tool y along world +x rotated by `roll` about the approach axis.
+pub fn target_rotation(roll: f64) -> UnitQuaternion<f64> {
+    let base = Matrix3::<f64>::from_columns(&[Vector3::z(), Vector3::x(), Vector3::y()]);
+    UnitQuaternion::from_matrix(
+        &(base * *Rotation3::from_axis_angle(&Vector3::x_axis(), roll).matrix()),
+    )
+}
+
+/// A uniformly random axis times an angle uniform in [0, max].
+fn random_rotation(rng: &mut impl Rng, max: f64) -> UnitQuaternion<f64> {
+    if max == 0.0 {
+        return UnitQuaternion::identity();
+    }
+    let axis = loop {
+        let v = Vector3::new(
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+        );
+        let n = v.norm();
+        if n > 1e-3 && n <= 1.0 {
+            break v / n;
+        }
+    };
+    UnitQuaternion::from_scaled_axis(axis * rng.random_range(0.0..=max))
+}
+
+/// Quaternion as (x, y, z, w) with w >= 0 (one of the two signs, fixed).
+fn canonical(q: &UnitQuaternion<f64>) -> [f64; 4] {
+    let c = q.coords;
+    let s = if c.w < 0.0 { -1.0 } else { 1.0 };
+    [c.x * s, c.y * s, c.z * s, c.w * s]
+}
+
+/// One environment.
+#[derive(Debug)]
+pub struct Env {
+    config: EnvConfig,
+    sim: Simulator,
+    state: State,
+    tool: usize,
+    /// Model joint index (0-based, body - 1) of each action entry.
+    action_joint: [usize; ACTION_DIM],
+    /// Rate target [rad/s] of action 1 for each action entry.
+    action_scale: [f64; ACTION_DIM],
+    targets: [f64; ACTION_DIM],
+    target_position: Vector3<f64>,
+    target_rotation: UnitQuaternion<f64>,
+    prev_action: [f64; ACTION_DIM],
+    action: [f64; ACTION_DIM],
+    steps: u32,
+    errors: Errors,
+    tool_pose: Se3,
+    rng: ChaCha8Rng,
+}
+
+impl Env {
+    /// An environment for `config` with its own random stream `(seed, stream)`,
+    /// reset to its first episode.
+    pub fn new(config: &EnvConfig, seed: u64, stream: u64) -> Result<Env, EnvError> {
+        let model = Model::from_urdf_file(&config.physics.urdf)?;
+        Env::with_model(config, model, seed, stream)
+    }
+
+    /// As [`Env::new`] with an already loaded model.
+    pub fn with_model(
+        config: &EnvConfig,
+        model: Model,
+        seed: u64,
+        stream: u64,
+    ) -> Result<Env, EnvError> {
+        let tool =
+            model
+                .frame_id(&config.task.tool_frame)
+                .ok_or_else(|| EnvError::UnknownName {
+                    what: "frame",
+                    name: config.task.tool_frame.clone(),
+                })?;
+        let mut action_joint = [0; ACTION_DIM];
+        let mut action_scale = [0.0; ACTION_DIM];
+        let names = config
+            .task
+            .wheel_joints
+            .iter()
+            .chain(config.task.arm_joints.iter());
+        for (k, name) in names.enumerate() {
+            let body = model.joint_id(name).ok_or_else(|| EnvError::UnknownName {
+                what: "joint",
+                name: name.clone(),
+            })?;
+            action_joint[k] = body - 1;
+            action_scale[k] = if k < 3 {
+                config.action.wheel_speed
+            } else {
+                config.action.joint_speed
+            };
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        rng.set_stream(stream);
+        let state = State::neutral(&model);
+        let sim = Simulator::new(model, config.physics_config());
+        let mut env = Env {
+            config: config.clone(),
+            sim,
+            state,
+            tool,
+            action_joint,
+            action_scale,
+            targets: [0.0; ACTION_DIM],
+            target_position: Vector3::zeros(),
+            target_rotation: UnitQuaternion::identity(),
+            prev_action: [0.0; ACTION_DIM],
+            action: [0.0; ACTION_DIM],
+            steps: 0,
+            errors: Errors::default(),
+            tool_pose: Se3::identity(),
+            rng,
+        };
+        env.reset();
+        Ok(env)
+    }
+
+    /// Starts a new episode: the paper's start, plus the config's randomization.
+    pub fn reset(&mut self) {
+        let c = &self.config;
+        let model = self.sim.model();
+        let mut s = State::neutral(model);
+        s.q[2] = 0.35; // paper: base CoM at (0, 0, 0.35) m
+        let base = random_rotation(&mut self.rng, c.reset.base_attitude_noise);
+        s.q.rows_mut(3, 4).copy_from_slice(&canonical(&base));
+        for (k, &angle) in c.reset.home_joints.iter().enumerate() {
+            let noise = if c.reset.joint_noise > 0.0 {
+                self.rng
+                    .random_range(-c.reset.joint_noise..=c.reset.joint_noise)
+            } else {
+                0.0
+            };
+            s.q[model.bodies[self.action_joint[3 + k] + 1].idx_q] = angle + noise;
+        }
+        let mut target = Vector3::from(c.task.target_position);
+        if c.reset.target_position_noise > 0.0 {
+            let n = c.reset.target_position_noise;
+            for k in 0..3 {
+                target[k] += self.rng.random_range(-n..=n);
+            }
+        }
+        self.target_position = target;
+        self.target_rotation = random_rotation(&mut self.rng, c.reset.target_orientation_noise)
+            * target_rotation(c.task.target_roll);
+        self.state = s;
+        self.prev_action = [0.0; ACTION_DIM];
+        self.steps = 0;
+        self.update_errors();
+    }
+
+    /// Kinematics of the current state -> tool pose and the three errors.
+    fn update_errors(&mut self) {
+        let (model, data) = self.sim.model_and_data();
+        forward_kinematics_velocity(
+            model,
+            data,
+            self.state.q.as_slice(),
+            self.state.v.as_slice(),
+        );
+        self.tool_pose = frame_placement(model, data, self.tool);
+        let tool_rot = UnitQuaternion::from_matrix(&self.tool_pose.rot);
+        let base_rot = UnitQuaternion::from_matrix(&data.o_m_i[0].rot);
+        self.errors = Errors {
+            position: (self.target_position - self.tool_pose.trans).norm(),
+            orientation: (self.target_rotation * tool_rot.inverse()).angle(),
+            base: base_rot.angle(),
+            base_rate: self.state.v.fixed_rows::<3>(3).norm(),
+        };
+    }
+
+    /// Applies `action` (9 entries in [-1, 1]; clipped; NaN/inf rejected before
+    /// anything moves) for one physics step.
+    pub fn step(&mut self, action: &[f32]) -> Result<StepInfo, EnvError> {
+        if action.len() != ACTION_DIM {
+            return Err(EnvError::ActionLength { got: action.len() });
+        }
+        if let Some((index, &value)) = action.iter().enumerate().find(|(_, a)| !a.is_finite()) {
+            return Err(EnvError::NonFiniteAction { index, value });
+        }
+        for k in 0..ACTION_DIM {
+            let a = f64::from(action[k]).clamp(-1.0, 1.0);
+            self.action[k] = a;
+            self.targets[self.action_joint[k]] = a * self.action_scale[k];
+        }
+        let mut torques = [0.0; ACTION_DIM];
+        let applied = self.sim.step(&mut self.state, &self.targets)?;
+        for k in 0..ACTION_DIM {
+            torques[k] = applied[k];
+        }
+        self.steps += 1;
+        self.update_errors();
+        let t = &self.config.task;
+        let e = &self.errors;
+        let terminated = e.position < t.success_position
+            && e.orientation < t.success_orientation
+            && e.base < t.success_base;
+        let truncated = !terminated && self.steps >= t.max_steps;
+        let r = reward(
+            &self.config.reward,
+            e,
+            &self.action,
+            &self.prev_action,
+            terminated,
+        );
+        self.prev_action = self.action;
+        Ok(StepInfo {
+            reward: r,
+            terminated,
+            truncated,
+            errors: self.errors,
+            torques,
+        })
+    }
+
+    /// Length of the observation vector.
+    pub fn obs_dim(&self) -> usize {
+        obs_dim(&self.config)
+    }
+
+    /// Writes the observation (SPEC §4 order) into `out` (length [`Env::obs_dim`]):
+    /// base quaternion (x, y, z, w; w >= 0), 6 arm joint angles [rad], tool
+    /// position [m, world], tool quaternion (x, y, z, w; w >= 0), base angular
+    /// velocity [rad/s, base frame]; extended: target position and quaternion,
+    /// then optionally arm joint rates and wheel speeds [rad/s].
+    pub fn observe(&self, out: &mut [f32]) {
+        let model = self.sim.model();
+        let q = &self.state.q;
+        let v = &self.state.v;
+        let mut k = 0;
+        let mut put = |x: f64| {
+            out[k] = x as f32;
+            k += 1;
+        };
+        let base =
+            UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[6], q[3], q[4], q[5]));
+        canonical(&base).into_iter().for_each(&mut put);
+        for j in 3..ACTION_DIM {
+            put(q[model.bodies[self.action_joint[j] + 1].idx_q]);
+        }
+        self.tool_pose.trans.iter().for_each(|&x| put(x));
+        canonical(&UnitQuaternion::from_matrix(&self.tool_pose.rot))
+            .into_iter()
+            .for_each(&mut put);
+        (3..6).for_each(|i| put(v[i]));
+        let o = &self.config.observation;
+        if o.kind == ObservationKind::Extended {
+            self.target_position.iter().for_each(|&x| put(x));
+            canonical(&self.target_rotation)
+                .into_iter()
+                .for_each(&mut put);
+            if o.joint_rates {
+                (3..ACTION_DIM).for_each(|j| put(v[model.bodies[self.action_joint[j] + 1].idx_v]));
+            }
+            if o.wheel_speeds {
+                (0..3).for_each(|j| put(v[model.bodies[self.action_joint[j] + 1].idx_v]));
+            }
+        }
+    }
+
+    /// The robot's state.
+    pub fn state(&self) -> &State {
+        &self.state
+    }
+
+    /// Replaces the robot's state (for tests and tools); errors are recomputed.
+    pub fn set_state(&mut self, state: State) {
+        self.state = state;
+        self.update_errors();
+    }
+
+    /// Errors of the current state.
+    pub fn errors(&self) -> Errors {
+        self.errors
+    }
+
+    /// Steps taken in this episode.
+    pub fn steps(&self) -> u32 {
+        self.steps
+    }
+
+    /// The current target: position [m] and tool orientation (world).
+    pub fn target(&self) -> (Vector3<f64>, UnitQuaternion<f64>) {
+        (self.target_position, self.target_rotation)
+    }
+
+    /// The tool's world placement.
+    pub fn tool_pose(&self) -> Se3 {
+        self.tool_pose
+    }
+
+    /// The tool frame's index in the model.
+    pub fn tool_frame(&self) -> usize {
+        self.tool
+    }
+
+    /// Model joint index (body - 1) of each action entry.
+    pub fn action_joints(&self) -> &[usize; ACTION_DIM] {
+        &self.action_joint
+    }
+
+    /// Rate target [rad/s] at action 1 for each action entry.
+    pub fn action_scales(&self) -> &[f64; ACTION_DIM] {
+        &self.action_scale
+    }
+
+    /// The config.
+    pub fn config(&self) -> &EnvConfig {
+        &self.config
+    }
+
+    /// The simulator (model, scratch).
+    pub fn simulator(&mut self) -> &mut Simulator {
+        &mut self.sim
+    }
+
+    /// The robot model.
+    pub fn model(&self) -> &Model {
+        self.sim.model()
+    }
+}
+
+/// Observation length for `config`.
+pub fn obs_dim(config: &EnvConfig) -> usize {
+    let o = &config.observation;
+    match o.kind {
+        ObservationKind::Paper => PAPER_OBS_DIM,
+        ObservationKind::Extended => {
+            PAPER_OBS_DIM
+                + 7
+                + if o.joint_rates { 6 } else { 0 }
+                + if o.wheel_speeds { 3 } else { 0 }
+        }
+    }
+}

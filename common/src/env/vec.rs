@@ -1,0 +1,128 @@
+//! K environments stepped as one batch, structure of arrays: observations,
+//! rewards and flags in flat buffers the learner (or a rollout message) reads
+//! directly. Episodes end and reset automatically; the observation that ended an
+//! episode is kept in `final_obs` for bootstrapping truncated episodes. Each
+//! environment has its own ChaCha8 stream of one seed: same seed, same trajectories,
+//! bit for bit. Stepping allocates nothing.
+
+use super::config::EnvConfig;
+use super::task::{obs_dim, Env, EnvError, ACTION_DIM};
+use crate::Model;
+
+/// A finished episode's statistics.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EpisodeStats {
+    /// Which environment.
+    pub env: usize,
+    /// Sum of rewards.
+    pub ret: f64,
+    /// Steps.
+    pub length: u32,
+    /// Ended by success (terminated) rather than the step cap.
+    pub success: bool,
+}
+
+/// The batch of environments.
+#[derive(Debug)]
+pub struct VecEnv {
+    envs: Vec<Env>,
+    obs_dim: usize,
+    /// Current observations, `[K, obs_dim]` row-major (after any auto-reset).
+    pub obs: Vec<f32>,
+    /// Observation that ended the episode, `[K, obs_dim]`; meaningful where
+    /// `terminated[k] || truncated[k]` after the last step.
+    pub final_obs: Vec<f32>,
+    /// Rewards of the last step, `[K]`.
+    pub rewards: Vec<f32>,
+    /// Success on the last step, `[K]`.
+    pub terminated: Vec<bool>,
+    /// Step cap on the last step, `[K]`.
+    pub truncated: Vec<bool>,
+    /// Joint torques applied during the last step [N m], `[K, 9]`.
+    pub torques: Vec<f64>,
+    /// Episodes that ended on the last step.
+    pub finished: Vec<EpisodeStats>,
+    returns: Vec<f64>,
+}
+
+impl VecEnv {
+    /// `k` environments of `config`, environment `i` on stream `i` of `seed`.
+    pub fn new(config: &EnvConfig, k: usize, seed: u64) -> Result<VecEnv, EnvError> {
+        let model = Model::from_urdf_file(&config.physics.urdf)?;
+        let envs = (0..k)
+            .map(|i| Env::with_model(config, model.clone(), seed, i as u64))
+            .collect::<Result<Vec<_>, _>>()?;
+        let d = obs_dim(config);
+        let mut v = VecEnv {
+            envs,
+            obs_dim: d,
+            obs: vec![0.0; k * d],
+            final_obs: vec![0.0; k * d],
+            rewards: vec![0.0; k],
+            terminated: vec![false; k],
+            truncated: vec![false; k],
+            torques: vec![0.0; k * ACTION_DIM],
+            finished: Vec::with_capacity(k),
+            returns: vec![0.0; k],
+        };
+        for (i, env) in v.envs.iter().enumerate() {
+            env.observe(&mut v.obs[i * d..(i + 1) * d]);
+        }
+        Ok(v)
+    }
+
+    /// Number of environments.
+    pub fn len(&self) -> usize {
+        self.envs.len()
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.envs.is_empty()
+    }
+
+    /// Observation length.
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+
+    /// The environments (read-only).
+    pub fn envs(&self) -> &[Env] {
+        &self.envs
+    }
+
+    /// Steps every environment with its row of `actions` (`[K, 9]`, row-major).
+    /// All actions are checked before any environment moves.
+    pub fn step(&mut self, actions: &[f32]) -> Result<(), EnvError> {
+        if actions.len() != self.envs.len() * ACTION_DIM {
+            return Err(EnvError::ActionLength { got: actions.len() });
+        }
+        if let Some((index, &value)) = actions.iter().enumerate().find(|(_, a)| !a.is_finite()) {
+            return Err(EnvError::NonFiniteAction { index, value });
+        }
+        self.finished.clear();
+        let d = self.obs_dim;
+        for (i, env) in self.envs.iter_mut().enumerate() {
+            let info = env.step(&actions[i * ACTION_DIM..(i + 1) * ACTION_DIM])?;
+            self.rewards[i] = info.reward as f32;
+            self.terminated[i] = info.terminated;
+            self.truncated[i] = info.truncated;
+            self.torques[i * ACTION_DIM..(i + 1) * ACTION_DIM].copy_from_slice(&info.torques);
+            self.returns[i] += info.reward;
+            let row = i * d..(i + 1) * d;
+            if info.terminated || info.truncated {
+                env.observe(&mut self.final_obs[row.clone()]);
+                self.finished.push(EpisodeStats {
+                    env: i,
+                    ret: self.returns[i],
+                    length: env.steps(),
+                    success: info.terminated,
+                });
+                self.returns[i] = 0.0;
+                env.reset();
+            }
+            env.observe(&mut self.obs[row]);
+        }
+        Ok(())
+    }
+}

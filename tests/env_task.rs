@@ -1,0 +1,269 @@
+//! The environment as the paper defines it and as learners use it: the config
+//! loads with clear errors, the target is reachable (IK), the model-based baseline
+//! solves the task within the cap, observations follow SPEC's layout, episodes end
+//! as terminated or truncated (never confused), auto-reset keeps the final
+//! observation, and seeded runs are bitwise reproducible.
+
+use nalgebra::{UnitQuaternion, Vector3};
+use rand::Rng;
+use rfsr_common::env::{
+    solve_ik, BaselineController, BaselineGains, ConfigError, Env, EnvConfig, EnvError,
+    ObservationKind, VecEnv,
+};
+use rfsr_common::spatial::Se3;
+use std::path::Path;
+
+fn paper() -> EnvConfig {
+    EnvConfig::from_file(Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/paper.toml"))
+        .expect("paper.toml loads")
+}
+
+#[test]
+fn paper_config_is_the_default_setup() {
+    let c = paper();
+    let mut d = EnvConfig::paper();
+    d.physics.urdf = c.physics.urdf.clone();
+    assert_eq!(c, d, "configs/paper.toml states the documented defaults");
+    assert!(c.physics.urdf.exists());
+}
+
+#[test]
+fn config_errors_name_the_key() {
+    let e = EnvConfig::from_toml_str("[task]\nmax_stepz = 3\n").unwrap_err();
+    assert!(
+        matches!(e, ConfigError::Parse { .. }) && e.to_string().contains("max_stepz"),
+        "{e}"
+    );
+    assert!(e.to_string().contains("line 2"), "{e}");
+    let e = EnvConfig::from_toml_str("[reward]\nthreshold = \"high\"\n").unwrap_err();
+    assert!(e.to_string().contains("threshold"), "{e}");
+    let e = EnvConfig::from_toml_str("[action]\njoint_speed = -1.0\n").unwrap_err();
+    assert!(
+        matches!(
+            e,
+            ConfigError::OutOfRange {
+                key: "action.joint_speed",
+                ..
+            }
+        ),
+        "{e}"
+    );
+    let e = EnvConfig::from_toml_str("[reset]\ntarget_position_noise = 0.1\n").unwrap_err();
+    assert!(
+        matches!(
+            e,
+            ConfigError::OutOfRange {
+                key: "observation.kind",
+                ..
+            }
+        ),
+        "{e}"
+    );
+    let e = EnvConfig::from_file("/no/such.toml").unwrap_err();
+    assert!(e.to_string().contains("/no/such.toml"), "{e}");
+}
+
+/// From the paper's start (base at (0, 0, 0.35) m, level; arm folded), damped
+/// least squares on the arm reaches the target within 1 mm and 0.01 rad.
+#[test]
+fn target_pose_is_reachable() {
+    let env = Env::new(&paper(), 0, 0).unwrap();
+    let (p, r) = env.target();
+    let target = Se3::from_quaternion(&r, p);
+    let arm: Vec<usize> = env.action_joints()[3..].to_vec();
+    let ik = solve_ik(
+        env.model(),
+        &env.state().q,
+        env.tool_frame(),
+        &target,
+        &arm,
+        0.05,
+        500,
+    );
+    eprintln!(
+        "IK: {:.2e} m, {:.2e} rad after {} iterations",
+        ik.position_error, ik.orientation_error, ik.iterations
+    );
+    assert!(ik.position_error < 1e-3 && ik.orientation_error < 0.01);
+    // The start is at least 0.5 m from the target (SPEC §4).
+    assert!(env.errors().position > 0.5);
+}
+
+/// The model-based baseline reaches the paper's success thresholds from the
+/// default start within the 5000-step cap.
+#[test]
+fn baseline_controller_solves_the_task() {
+    let mut env = Env::new(&paper(), 0, 0).unwrap();
+    let mut ctl = BaselineController::new(&env, BaselineGains::default());
+    let mut worst_base: f64 = 0.0;
+    let mut outcome = None;
+    for _ in 0..5000 {
+        let a = ctl.action(&mut env);
+        let info = env.step(&a).unwrap();
+        worst_base = worst_base.max(info.errors.base);
+        if info.terminated || info.truncated {
+            outcome = Some((info.terminated, env.steps(), info.errors));
+            break;
+        }
+    }
+    let (success, steps, errors) = outcome.expect("episode ended");
+    eprintln!("baseline: success {success} after {steps} steps, worst base attitude {worst_base:.4} rad, final {errors:?}");
+    assert!(success, "baseline reaches the goal");
+    assert!(worst_base < 0.15);
+}
+
+#[test]
+fn observation_follows_the_spec_layout() {
+    let mut env = Env::new(&paper(), 0, 0).unwrap();
+    let mut r = rand::rng();
+    for _ in 0..50 {
+        let a: Vec<f32> = (0..9).map(|_| r.random_range(-1.0..1.0)).collect();
+        env.step(&a).unwrap();
+    }
+    let mut o = vec![0.0f32; env.obs_dim()];
+    assert_eq!(o.len(), 20);
+    env.observe(&mut o);
+    let s = env.state();
+    let q =
+        UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(s.q[6], s.q[3], s.q[4], s.q[5]));
+    let sign = if q.w < 0.0 { -1.0 } else { 1.0 };
+    for k in 0..4 {
+        assert!((o[k] as f64 - sign * q.coords[k]).abs() < 1e-6);
+    }
+    for k in 0..6 {
+        assert!(
+            (o[4 + k] as f64 - s.q[10 + k]).abs() < 1e-6,
+            "arm joint {k}"
+        );
+    }
+    let tool = env.tool_pose();
+    for k in 0..3 {
+        assert!((o[10 + k] as f64 - tool.trans[k]).abs() < 1e-6);
+        assert!((o[17 + k] as f64 - s.v[3 + k]).abs() < 1e-5);
+    }
+    let tq = UnitQuaternion::from_matrix(&tool.rot);
+    let quat = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+        o[16] as f64,
+        o[13] as f64,
+        o[14] as f64,
+        o[15] as f64,
+    ));
+    assert!(quat.angle_to(&tq) < 1e-5 && o[16] >= 0.0);
+    // The errors agree with the observation.
+    let (p, _) = env.target();
+    assert!(
+        ((p - Vector3::new(o[10] as f64, o[11] as f64, o[12] as f64)).norm()
+            - env.errors().position)
+            .abs()
+            < 1e-5
+    );
+}
+
+#[test]
+fn extended_observation_carries_the_target() {
+    let mut c = paper();
+    c.observation.kind = ObservationKind::Extended;
+    c.observation.joint_rates = true;
+    c.observation.wheel_speeds = true;
+    c.reset.target_position_noise = 0.05;
+    c.validate().unwrap();
+    let env = Env::new(&c, 3, 0).unwrap();
+    let mut o = vec![0.0f32; env.obs_dim()];
+    assert_eq!(o.len(), 20 + 7 + 6 + 3);
+    env.observe(&mut o);
+    let (p, _) = env.target();
+    for k in 0..3 {
+        assert_eq!(o[20 + k], p[k] as f32);
+    }
+    assert!((p - Vector3::new(-0.25, 0.6, 1.25)).amax() <= 0.05);
+}
+
+#[test]
+fn terminated_and_truncated_stay_distinct() {
+    let mut c = paper();
+    c.task.max_steps = 10;
+    let mut env = Env::new(&c, 0, 0).unwrap();
+    for k in 1..=10 {
+        let info = env.step(&[0.0; 9]).unwrap();
+        assert!(!info.terminated);
+        assert_eq!(info.truncated, k == 10);
+    }
+    // Thresholds wide enough that the start already succeeds: terminated, not truncated.
+    c.task.success_position = 10.0;
+    c.task.success_orientation = 4.0;
+    c.task.max_steps = 1;
+    let mut env = Env::new(&c, 0, 0).unwrap();
+    let info = env.step(&[0.0; 9]).unwrap();
+    assert!(info.terminated && !info.truncated);
+    assert!(info.reward > 50.0, "success bonus paid");
+}
+
+#[test]
+fn non_finite_actions_are_rejected_before_stepping() {
+    let mut env = Env::new(&paper(), 0, 0).unwrap();
+    let before = env.state().clone();
+    let mut a = [0.1f32; 9];
+    a[2] = f32::NAN;
+    assert!(matches!(
+        env.step(&a),
+        Err(EnvError::NonFiniteAction { index: 2, .. })
+    ));
+    a[2] = f32::INFINITY;
+    assert!(env.step(&a).is_err());
+    assert_eq!(env.state(), &before);
+    assert_eq!(env.steps(), 0);
+}
+
+fn randomized() -> EnvConfig {
+    let mut c = paper();
+    c.reset.joint_noise = 0.2;
+    c.reset.base_attitude_noise = 0.1;
+    c.reset.target_position_noise = 0.05;
+    c.reset.target_orientation_noise = 0.1;
+    c.observation.kind = ObservationKind::Extended;
+    c.task.max_steps = 40;
+    c.validate().unwrap();
+    c
+}
+
+fn run(seed: u64) -> Vec<u32> {
+    let mut v = VecEnv::new(&randomized(), 4, seed).unwrap();
+    let mut r = rfsr_tests::rng(99);
+    let mut trace: Vec<u32> = v.obs.iter().map(|x| x.to_bits()).collect();
+    for _ in 0..100 {
+        let a: Vec<f32> = (0..36).map(|_| r.random_range(-1.0..1.0)).collect();
+        v.step(&a).unwrap();
+        trace.extend(v.obs.iter().chain(&v.rewards).map(|x| x.to_bits()));
+    }
+    trace
+}
+
+#[test]
+fn same_seed_same_trajectories_bit_for_bit() {
+    assert_eq!(run(7), run(7));
+    assert_ne!(run(7), run(8));
+}
+
+#[test]
+fn auto_reset_keeps_the_final_observation() {
+    let mut v = VecEnv::new(&randomized(), 3, 1).unwrap();
+    let start: Vec<f32> = v.obs.clone();
+    let d = v.obs_dim();
+    for k in 1..=40 {
+        let before = v.obs.clone();
+        v.step(&[0.3f32; 27]).unwrap();
+        if k < 40 {
+            assert!(v.finished.is_empty());
+            assert_ne!(before, v.obs);
+        }
+    }
+    assert!(v.truncated.iter().all(|&t| t) && v.terminated.iter().all(|&t| !t));
+    assert_eq!(v.finished.len(), 3);
+    assert!(v.finished.iter().all(|e| e.length == 40 && !e.success));
+    for i in 0..3 {
+        // New episode: a fresh random start (different from the first one), and the
+        // final observation is not the reset one.
+        assert_ne!(v.obs[i * d..(i + 1) * d], start[i * d..(i + 1) * d]);
+        assert_ne!(v.final_obs[i * d..(i + 1) * d], v.obs[i * d..(i + 1) * d]);
+    }
+}
