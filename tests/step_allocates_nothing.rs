@@ -1,6 +1,7 @@
-//! The physics step and the dynamics algorithms allocate nothing once the
-//! simulator exists (a counting global allocator sees zero allocations in 2 000
-//! steps with saturating motors, for both integrators).
+//! The physics step, the dynamics algorithms and the environment batch step
+//! allocate nothing once built (a counting global allocator sees zero allocations
+//! in 2 000 physics steps with saturating motors, both integrators, and in 500
+//! batch steps of 4 environments with auto-resets).
 
 use rfsr_common::dynamics::{aba, crba, rnea};
 use rfsr_common::{Data, Integrator, PhysicsConfig, Simulator, State};

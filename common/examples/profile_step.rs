@@ -14,7 +14,10 @@ fn main() {
         s.q[b.idx_q] = 0.3 * (k as f64 + 1.0).sin();
         s.v[b.idx_v] = if k < 3 { 40.0 } else { 0.5 } * (k as f64 * 0.7).cos();
     }
-    let n = 10_000;
+    let n: usize = std::env::var("N")
+        .ok()
+        .and_then(|x| x.parse().ok())
+        .unwrap_or(10_000);
     let mut data = Data::new(&model);
     let tau = vec![0.1; model.nv];
     for _ in 0..n {
@@ -42,5 +45,27 @@ fn main() {
         }
         sim.step(&mut s, &u).expect("valid");
     }
-    println!("{}", s.q[0]);
+    // Environment steps with random actions (drawn beforehand).
+    let mut env =
+        rfsr_common::env::Env::new(&rfsr_common::env::EnvConfig::paper(), 0, 0).expect("env");
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let actions: Vec<f32> = (0..4096 * 9).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let mut obs = vec![0.0f32; env.obs_dim()];
+    let t0 = std::time::Instant::now();
+    let mut iters = [0usize; 12];
+    for k in 0..n {
+        let info = env.step(&actions[(k % 4096) * 9..][..9]).expect("valid");
+        if info.terminated || info.truncated {
+            env.reset();
+        }
+        env.observe(&mut obs);
+        iters[env.simulator().last_motor_iterations().min(11)] += 1;
+    }
+    eprintln!(
+        "env step {:.0} ns; motor iterations histogram {:?}",
+        t0.elapsed().as_nanos() as f64 / n as f64,
+        iters
+    );
+    println!("{} {}", s.q[0], obs[0]);
 }

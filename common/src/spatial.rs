@@ -35,6 +35,13 @@ pub fn axis_angle(axis: &Vector3<f64>, angle: f64) -> Matrix3<f64> {
     )
 }
 
+/// The unit quaternion of a rotation matrix (Shepperd's direct method; the
+/// matrix must already be a rotation, as every `Se3::rot` here is).
+#[inline]
+pub fn quaternion_of(rot: &Matrix3<f64>) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(*rot))
+}
+
 /// Rotation matrix from roll-pitch-yaw [rad] as URDF defines it: `Rz(y) Ry(p) Rx(r)`.
 pub fn rpy(roll: f64, pitch: f64, yaw: f64) -> Matrix3<f64> {
     *nalgebra::Rotation3::from_euler_angles(roll, pitch, yaw).matrix()
@@ -227,7 +234,7 @@ impl Se3 {
 
     /// SE(3) logarithm, the inverse of [`Se3::exp`] for rotations below π.
     pub fn log(&self) -> Motion {
-        let rq = UnitQuaternion::from_matrix(&self.rot);
+        let rq = quaternion_of(&self.rot);
         let w = rq.scaled_axis();
         let theta2 = w.norm_squared();
         let theta = theta2.sqrt();

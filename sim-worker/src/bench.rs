@@ -1,5 +1,5 @@
-//! `sim-worker bench`: single-thread timings of the dynamics algorithms and the
-//! physics step on the rfsr robot. Progress goes to stderr, the figures as one
+//! `sim-worker bench`: single-thread timings of the dynamics algorithms, the
+//! physics step and the environment step on the rfsr robot. Progress goes to stderr, the figures as one
 //! JSON object on the last line of stdout. Each figure is the median over
 //! repeated batches of calls on a realistic moving state.
 
@@ -7,6 +7,7 @@ use crate::load_model;
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt;
 use rfsr_common::dynamics::{aba, crba, rnea};
+use rfsr_common::env::{Env, EnvConfig, ACTION_DIM};
 use rfsr_common::{Data, Integrator, Model, PhysicsConfig, Simulator, State};
 use std::hint::black_box;
 use std::path::Path;
@@ -78,6 +79,39 @@ fn step_ns(model: &Model, config: PhysicsConfig, budget: Duration) -> f64 {
     })
 }
 
+/// One environment of the paper's config stepped with uniform random actions
+/// (drawn beforehand, so the figure is the environment's): step + observation +
+/// reward, resets included.
+fn env_step_ns(budget: Duration) -> anyhow::Result<f64> {
+    use rand::{Rng, SeedableRng};
+    let mut env = Env::new(&EnvConfig::paper(), 0, 0)?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let actions: Vec<f32> = (0..4096 * ACTION_DIM)
+        .map(|_| rng.random_range(-1.0..1.0))
+        .collect();
+    let mut obs = vec![0.0f32; env.obs_dim()];
+    let mut k = 0;
+    let mut failure = None;
+    let ns = time_ns(budget, || {
+        let a = &actions[(k % 4096) * ACTION_DIM..][..ACTION_DIM];
+        k += 1;
+        match env.step(black_box(a)) {
+            Ok(info) => {
+                if info.terminated || info.truncated {
+                    env.reset();
+                }
+                env.observe(&mut obs);
+                black_box(&obs);
+            }
+            Err(e) => failure = Some(e),
+        }
+    });
+    match failure {
+        Some(e) => Err(e.into()),
+        None => Ok(ns),
+    }
+}
+
 /// Cholesky factor + solve of an n x n SPD matrix: faer in place (runtime size,
 /// caller scratch) and nalgebra with compile-time size N.
 fn llt_ns<const N: usize>(m: &nalgebra::DMatrix<f64>, budget: Duration) -> (f64, f64) {
@@ -113,6 +147,18 @@ fn llt_ns<const N: usize>(m: &nalgebra::DMatrix<f64>, budget: Duration) -> (f64,
         );
         black_box(&rhs);
     });
+    let mut dynamic = Some(sub.clone());
+    let mut rhs_dyn = nalgebra::DVector::<f64>::zeros(n);
+    let dynamic_ns = time_ns(budget, || {
+        let mut m = dynamic.take().expect("buffer");
+        m.copy_from(&sub);
+        rhs_dyn.fill(1.0);
+        let c = nalgebra::Cholesky::new(m).expect("SPD");
+        c.solve_mut(&mut rhs_dyn);
+        black_box(&rhs_dyn);
+        dynamic = Some(c.unpack());
+    });
+    eprintln!("bench: cholesky+solve {n}x{n} nalgebra dynamic (buffer reused) {dynamic_ns:.0} ns");
     let fixed: nalgebra::SMatrix<f64, N, N> = nalgebra::SMatrix::from_fn(|i, j| sub[(i, j)]);
     let ones = nalgebra::SVector::<f64, N>::repeat(1.0);
     let nalgebra_ns = time_ns(budget, || {
@@ -129,7 +175,7 @@ pub fn run(urdf: Option<&Path>, seconds: f64) -> anyhow::Result<()> {
         "unable to bench since --seconds must be > 0 (got {seconds})"
     );
     let model = load_model(urdf)?;
-    let budget = Duration::from_secs_f64(seconds / 9.0);
+    let budget = Duration::from_secs_f64(seconds / 10.0);
     let mut data = Data::new(&model);
     let s = bench_state(&model);
     let tau: Vec<f64> = (0..model.nv).map(|k| 0.1 * k as f64).collect();
@@ -179,9 +225,15 @@ pub fn run(urdf: Option<&Path>, seconds: f64) -> anyhow::Result<()> {
         budget,
     );
     eprintln!("bench: step {step:.0} ns (without momentum correction {step_plain:.0} ns, rk4 {step_rk4:.0} ns)");
+    let env_ns = env_step_ns(budget)?;
+    eprintln!("bench: env step {env_ns:.0} ns (random actions, with observation and reward)");
     let m = crba(&model, &mut data, q).clone();
     let (llt15_faer, llt15_nalgebra) = llt_ns::<15>(&m, budget);
     let (llt9_faer, llt9_nalgebra) = llt_ns::<9>(&m, budget);
+    let (llt3_faer, llt3_nalgebra) = llt_ns::<3>(&m, budget);
+    eprintln!(
+        "bench: cholesky+solve 3x3 faer {llt3_faer:.0} ns / nalgebra fixed {llt3_nalgebra:.0} ns"
+    );
     eprintln!("bench: cholesky+solve 15x15 faer {llt15_faer:.0} ns / nalgebra fixed {llt15_nalgebra:.0} ns; 9x9 {llt9_faer:.0} / {llt9_nalgebra:.0} ns");
     let out = serde_json::json!({
         "aba_ns": aba_ns,
@@ -190,6 +242,7 @@ pub fn run(urdf: Option<&Path>, seconds: f64) -> anyhow::Result<()> {
         "forward_kinematics_ns": fk_ns,
         "step_ns": step,
         "physics_steps_per_s": 1e9 / step,
+        "env_steps_per_s": 1e9 / env_ns,
         "step_no_momentum_correction_ns": step_plain,
         "step_rk4_ns": step_rk4,
         "llt15_faer_ns": llt15_faer,

@@ -3,6 +3,7 @@
 
 pub mod bench;
 pub mod dynamics;
+pub mod replay;
 
 use anyhow::Context;
 use rfsr_common::model::default_urdf_path;
@@ -15,5 +16,5 @@ pub fn load_model(urdf: Option<&Path>) -> anyhow::Result<Model> {
         .map(Path::to_path_buf)
         .unwrap_or_else(default_urdf_path);
     Model::from_urdf_file(&path)
-        .with_context(|| format!("unable to start since the robot model could not be loaded"))
+        .context("unable to start since the robot model could not be loaded")
 }

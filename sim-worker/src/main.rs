@@ -5,8 +5,8 @@ use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-/// rfsr simulation worker: dynamics oracle, benchmarks (rollout production comes
-/// with the pipeline).
+/// rfsr simulation worker: dynamics oracle, replay, benchmarks (rollout
+/// production comes with the pipeline).
 #[derive(Parser)]
 #[command(version, about)]
 struct Cli {
@@ -26,7 +26,20 @@ enum Command {
         #[arg(long)]
         mass_matrix: bool,
     },
-    /// Time ABA, CRBA, RNEA and the physics step on one thread; last line is JSON.
+    /// Step one environment through a file of actions, one JSON line per step.
+    Replay {
+        /// Run config (TOML), e.g. configs/paper.toml.
+        #[arg(long)]
+        config: PathBuf,
+        /// JSON lines {"action":[9]}, each entry in [-1, 1].
+        #[arg(long)]
+        actions: PathBuf,
+        /// Seed of the episode's randomized start (if the config randomizes).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
+    /// Time ABA, CRBA, RNEA, the physics step and the environment step on one
+    /// thread; last line is JSON.
     Bench {
         /// Wall-clock budget for all measurements [s].
         #[arg(long, default_value_t = 4.0)]
@@ -46,6 +59,11 @@ fn main() -> ExitCode {
             std::io::stdin().lock(),
             std::io::stdout().lock(),
         ),
+        Command::Replay {
+            config,
+            actions,
+            seed,
+        } => sim_worker::replay::run(&config, &actions, seed, std::io::stdout().lock()),
         Command::Bench { seconds, urdf } => sim_worker::bench::run(urdf.as_deref(), seconds),
     };
     match result {

@@ -129,3 +129,107 @@ fn bench_prints_its_figures_as_the_last_json_line() {
         );
     }
 }
+
+fn paper_config() -> String {
+    format!("{}/../configs/paper.toml", env!("CARGO_MANIFEST_DIR"))
+}
+
+fn write_actions(name: &str, lines: &[String]) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("rfsr-replay-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("actions.jsonl");
+    std::fs::write(&path, lines.join("\n")).unwrap();
+    path
+}
+
+#[test]
+fn replay_prints_one_json_line_per_step() {
+    let lines: Vec<String> = (0..25)
+        .map(|k| serde_json::json!({ "action": [0.0, 0.0, 0.1, 0.5, -0.2, 0.1, 0.0, 0.3, (k as f64) / 25.0] }).to_string())
+        .collect();
+    let path = write_actions("ok", &lines);
+    let (code, out, err) = sim_worker(
+        &[
+            "replay",
+            "--config",
+            &paper_config(),
+            "--actions",
+            path.to_str().unwrap(),
+        ],
+        "",
+    );
+    assert_eq!(code, 0, "{err}");
+    let steps: Vec<serde_json::Value> = out
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(steps.len(), 25);
+    let last = &steps[24];
+    assert_eq!(last["obs"].as_array().unwrap().len(), 20);
+    assert_eq!(last["tau"].as_array().unwrap().len(), 9);
+    assert_eq!(last["q"].as_array().unwrap().len(), 16);
+    assert_eq!(last["v"].as_array().unwrap().len(), 15);
+    assert_eq!(last["terminated"], false);
+    assert_eq!(last["truncated"], false);
+    // The shoulder pan joint (q[10]) moved at 0.5 rad/s for 25 steps of 1/240 s.
+    let pan = last["q"][10].as_f64().unwrap();
+    assert!((pan - 0.5 * 25.0 / 240.0).abs() < 1e-9, "pan {pan}");
+    for key in ["reward", "e_p", "e_ee", "e_b"] {
+        assert!(last[key].as_f64().is_some(), "{key}");
+    }
+    // Replays are deterministic.
+    let (_, again, _) = sim_worker(
+        &[
+            "replay",
+            "--config",
+            &paper_config(),
+            "--actions",
+            path.to_str().unwrap(),
+        ],
+        "",
+    );
+    assert_eq!(out, again);
+}
+
+#[test]
+fn replay_rejects_bad_actions_with_the_line() {
+    let good = serde_json::json!({ "action": vec![0.0; 9] }).to_string();
+    for (bad, expected) in [
+        (r#"{"action":[1,2,3]}"#.to_string(), "has 3 entries"),
+        (
+            "{\"action\":[0,0,0,0,0,0,0,0,1e999]}".to_string(),
+            "invalid JSON",
+        ),
+        ("nonsense".to_string(), "invalid JSON"),
+    ] {
+        let path = write_actions("bad", &[good.clone(), bad.clone()]);
+        let (code, out, err) = sim_worker(
+            &[
+                "replay",
+                "--config",
+                &paper_config(),
+                "--actions",
+                path.to_str().unwrap(),
+            ],
+            "",
+        );
+        assert_ne!(code, 0, "{bad}");
+        assert_eq!(out.lines().count(), 1);
+        assert!(
+            err.contains("line 2") && err.contains(expected) && err.trim().lines().count() == 1,
+            "{err}"
+        );
+    }
+    let (code, _, err) = sim_worker(
+        &[
+            "replay",
+            "--config",
+            "/missing.toml",
+            "--actions",
+            "/missing.jsonl",
+        ],
+        "",
+    );
+    assert_ne!(code, 0);
+    assert!(err.contains("/missing.toml"), "{err}");
+}

@@ -10,7 +10,7 @@ use super::config::{EnvConfig, ObservationKind};
 use super::reward::{reward, Errors};
 use crate::dynamics::{forward_kinematics_velocity, frame_placement};
 use crate::physics::{PhysicsError, Simulator, State};
-use crate::spatial::Se3;
+use crate::spatial::{quaternion_of, Se3};
 use crate::{Model, ModelError};
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
@@ -235,8 +235,8 @@ impl Env {
             self.state.v.as_slice(),
         );
         self.tool_pose = frame_placement(model, data, self.tool);
-        let tool_rot = UnitQuaternion::from_matrix(&self.tool_pose.rot);
-        let base_rot = UnitQuaternion::from_matrix(&data.o_m_i[0].rot);
+        let tool_rot = quaternion_of(&self.tool_pose.rot);
+        let base_rot = quaternion_of(&data.o_m_i[0].rot);
         self.errors = Errors {
             position: (self.target_position - self.tool_pose.trans).norm(),
             orientation: (self.target_rotation * tool_rot.inverse()).angle(),
@@ -315,7 +315,7 @@ impl Env {
             put(q[model.bodies[self.action_joint[j] + 1].idx_q]);
         }
         self.tool_pose.trans.iter().for_each(|&x| put(x));
-        canonical(&UnitQuaternion::from_matrix(&self.tool_pose.rot))
+        canonical(&quaternion_of(&self.tool_pose.rot))
             .into_iter()
             .for_each(&mut put);
         (3..6).for_each(|i| put(v[i]));
