@@ -263,34 +263,96 @@ pub struct Motion {
     pub ang: Vector3<f64>,
 }
 
-impl Motion {
-    /// The zero motion.
-    pub fn zero() -> Self {
-        Self::default()
-    }
+/// A spatial force (wrench or momentum): `lin` [N or kg m/s], `ang` [N m or
+/// kg m^2/s] about the frame's origin, both in that frame.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Force {
+    /// Linear part [N] (or [kg m/s]).
+    pub lin: Vector3<f64>,
+    /// Angular part about the origin [N m] (or [kg m^2/s]).
+    pub ang: Vector3<f64>,
+}
 
-    /// From linear and angular parts.
-    pub fn new(lin: Vector3<f64>, ang: Vector3<f64>) -> Self {
-        Self { lin, ang }
-    }
+/// The vector-space side shared by motions and forces: construction, conversion
+/// to and from `[lin; ang]` 6-vectors, sums and scaling.
+macro_rules! spatial_vector {
+    ($t:ident) => {
+        impl $t {
+            /// The zero vector.
+            pub fn zero() -> Self {
+                Self::default()
+            }
 
-    /// From a `[lin; ang]` 6-vector.
-    #[inline]
-    pub fn from_vector(v: &Vector6<f64>) -> Self {
-        Self {
-            lin: v.fixed_rows::<3>(0).into(),
-            ang: v.fixed_rows::<3>(3).into(),
+            /// From linear and angular parts.
+            pub fn new(lin: Vector3<f64>, ang: Vector3<f64>) -> Self {
+                Self { lin, ang }
+            }
+
+            /// From a `[lin; ang]` 6-vector.
+            #[inline]
+            pub fn from_vector(v: &Vector6<f64>) -> Self {
+                Self {
+                    lin: v.fixed_rows::<3>(0).into(),
+                    ang: v.fixed_rows::<3>(3).into(),
+                }
+            }
+
+            /// As a `[lin; ang]` 6-vector.
+            #[inline]
+            pub fn to_vector(&self) -> Vector6<f64> {
+                Vector6::new(
+                    self.lin.x, self.lin.y, self.lin.z, self.ang.x, self.ang.y, self.ang.z,
+                )
+            }
         }
-    }
 
-    /// As a `[lin; ang]` 6-vector.
-    #[inline]
-    pub fn to_vector(&self) -> Vector6<f64> {
-        Vector6::new(
-            self.lin.x, self.lin.y, self.lin.z, self.ang.x, self.ang.y, self.ang.z,
-        )
-    }
+        impl std::ops::Add for $t {
+            type Output = $t;
+            #[inline]
+            fn add(self, o: $t) -> $t {
+                $t {
+                    lin: self.lin + o.lin,
+                    ang: self.ang + o.ang,
+                }
+            }
+        }
 
+        impl std::ops::AddAssign for $t {
+            #[inline]
+            fn add_assign(&mut self, o: $t) {
+                self.lin += o.lin;
+                self.ang += o.ang;
+            }
+        }
+
+        impl std::ops::Sub for $t {
+            type Output = $t;
+            #[inline]
+            fn sub(self, o: $t) -> $t {
+                $t {
+                    lin: self.lin - o.lin,
+                    ang: self.ang - o.ang,
+                }
+            }
+        }
+
+        impl std::ops::Mul<f64> for $t {
+            type Output = $t;
+            #[inline]
+            fn mul(self, s: f64) -> $t {
+                $t {
+                    lin: self.lin * s,
+                    ang: self.ang * s,
+                }
+            }
+        }
+    };
+}
+
+spatial_vector!(Motion);
+spatial_vector!(Force);
+
+impl Motion {
     /// Motion cross product `self × m` (the Lie bracket of se(3)).
     #[inline]
     pub fn cross(&self, m: &Motion) -> Motion {
@@ -313,119 +375,6 @@ impl Motion {
     #[inline]
     pub fn dot(&self, f: &Force) -> f64 {
         self.lin.dot(&f.lin) + self.ang.dot(&f.ang)
-    }
-}
-
-impl std::ops::Add for Motion {
-    type Output = Motion;
-    #[inline]
-    fn add(self, o: Motion) -> Motion {
-        Motion {
-            lin: self.lin + o.lin,
-            ang: self.ang + o.ang,
-        }
-    }
-}
-
-impl std::ops::Sub for Motion {
-    type Output = Motion;
-    #[inline]
-    fn sub(self, o: Motion) -> Motion {
-        Motion {
-            lin: self.lin - o.lin,
-            ang: self.ang - o.ang,
-        }
-    }
-}
-
-impl std::ops::Mul<f64> for Motion {
-    type Output = Motion;
-    #[inline]
-    fn mul(self, s: f64) -> Motion {
-        Motion {
-            lin: self.lin * s,
-            ang: self.ang * s,
-        }
-    }
-}
-
-/// A spatial force (wrench or momentum): `lin` [N or kg m/s], `ang` [N m or
-/// kg m^2/s] about the frame's origin, both in that frame.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct Force {
-    /// Linear part [N] (or [kg m/s]).
-    pub lin: Vector3<f64>,
-    /// Angular part about the origin [N m] (or [kg m^2/s]).
-    pub ang: Vector3<f64>,
-}
-
-impl Force {
-    /// The zero force.
-    pub fn zero() -> Self {
-        Self::default()
-    }
-
-    /// From linear and angular parts.
-    pub fn new(lin: Vector3<f64>, ang: Vector3<f64>) -> Self {
-        Self { lin, ang }
-    }
-
-    /// From a `[lin; ang]` 6-vector.
-    #[inline]
-    pub fn from_vector(v: &Vector6<f64>) -> Self {
-        Self {
-            lin: v.fixed_rows::<3>(0).into(),
-            ang: v.fixed_rows::<3>(3).into(),
-        }
-    }
-
-    /// As a `[lin; ang]` 6-vector.
-    #[inline]
-    pub fn to_vector(&self) -> Vector6<f64> {
-        Vector6::new(
-            self.lin.x, self.lin.y, self.lin.z, self.ang.x, self.ang.y, self.ang.z,
-        )
-    }
-}
-
-impl std::ops::Add for Force {
-    type Output = Force;
-    #[inline]
-    fn add(self, o: Force) -> Force {
-        Force {
-            lin: self.lin + o.lin,
-            ang: self.ang + o.ang,
-        }
-    }
-}
-
-impl std::ops::AddAssign for Force {
-    #[inline]
-    fn add_assign(&mut self, o: Force) {
-        self.lin += o.lin;
-        self.ang += o.ang;
-    }
-}
-
-impl std::ops::Sub for Force {
-    type Output = Force;
-    #[inline]
-    fn sub(self, o: Force) -> Force {
-        Force {
-            lin: self.lin - o.lin,
-            ang: self.ang - o.ang,
-        }
-    }
-}
-
-impl std::ops::Mul<f64> for Force {
-    type Output = Force;
-    #[inline]
-    fn mul(self, s: f64) -> Force {
-        Force {
-            lin: self.lin * s,
-            ang: self.ang * s,
-        }
     }
 }
 
