@@ -261,9 +261,7 @@ impl Env {
         }
         let mut torques = [0.0; ACTION_DIM];
         let applied = self.sim.step(&mut self.state, &self.targets)?;
-        for k in 0..ACTION_DIM {
-            torques[k] = applied[k];
-        }
+        torques.copy_from_slice(&applied[..ACTION_DIM]);
         self.steps += 1;
         self.update_errors();
         let t = &self.config.task;
