@@ -10,6 +10,7 @@ pub mod dynamics;
 pub mod env;
 pub mod model;
 pub mod physics;
+pub mod policy;
 pub mod rl;
 pub mod spatial;
 

@@ -260,6 +260,77 @@ impl Default for ObservationSection {
     }
 }
 
+/// `[ppo]`: the learner (paper §4.3 where it speaks, stable-baselines3's
+/// defaults where it is silent; SPEC §5).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PpoSection {
+    /// Steps per environment per update ("buffer size"). Paper: 512.
+    pub n_steps: usize,
+    /// Environments stepped together by one worker. Default 8. Assumption.
+    pub envs_per_worker: usize,
+    /// Discount. Default 0.99 (SB3).
+    pub gamma: f64,
+    /// GAE λ. Default 0.95 (SB3).
+    pub gae_lambda: f64,
+    /// PPO clip range. Paper: 0.2.
+    pub clip: f64,
+    /// Adam learning rate. Paper: 3e-4.
+    pub learning_rate: f64,
+    /// Adam ε. Default 1e-5 (SB3).
+    pub adam_eps: f64,
+    /// Passes over each rollout. Default 10 (SB3).
+    pub epochs: usize,
+    /// Minibatch size [samples]. Default 64 (SB3).
+    pub minibatch: usize,
+    /// Value-loss coefficient. Default 0.5 (SB3).
+    pub vf_coef: f64,
+    /// Entropy coefficient. Default 0.0 (SB3).
+    pub ent_coef: f64,
+    /// Global gradient-norm clip. Default 0.5 (SB3).
+    pub max_grad_norm: f64,
+    /// Epochs stop once the approximate KL exceeds 1.5 x this. Paper: 0.075.
+    pub target_kl: f64,
+    /// Initial log-std of the Gaussian policy. Default 0 (SB3).
+    pub log_std_init: f64,
+    /// Hidden layer widths of actor and critic. Paper: [128, 64, 64].
+    pub hidden: Vec<usize>,
+    /// Normalized observations are clipped to ±this. Default 10 (SB3).
+    pub obs_clip: f64,
+    /// Environment steps to train for (all environments together). Default 5e6.
+    pub total_steps: u64,
+    /// A checkpoint every this many updates. Default 10.
+    pub checkpoint_every: usize,
+    /// Seed of the run. Default 0.
+    pub seed: u64,
+}
+
+impl Default for PpoSection {
+    fn default() -> Self {
+        Self {
+            n_steps: 512,
+            envs_per_worker: 8,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            clip: 0.2,
+            learning_rate: 3e-4,
+            adam_eps: 1e-5,
+            epochs: 10,
+            minibatch: 64,
+            vf_coef: 0.5,
+            ent_coef: 0.0,
+            max_grad_norm: 0.5,
+            target_kl: 0.075,
+            log_std_init: 0.0,
+            hidden: vec![128, 64, 64],
+            obs_clip: 10.0,
+            total_steps: 5_000_000,
+            checkpoint_every: 10,
+            seed: 0,
+        }
+    }
+}
+
 /// A whole run config. Sections the environment does not own (e.g. `[ppo]`)
 /// are added by the crates that use them.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -277,6 +348,8 @@ pub struct EnvConfig {
     pub reset: ResetSection,
     /// Observation.
     pub observation: ObservationSection,
+    /// Learner.
+    pub ppo: PpoSection,
 }
 
 fn check(
@@ -468,6 +541,65 @@ impl EnvConfig {
             "reset.target_orientation_noise",
             s.target_orientation_noise,
             "in [0, pi] rad",
+        )?;
+        let l = &self.ppo;
+        check(l.n_steps > 0, "ppo.n_steps", l.n_steps, ">= 1")?;
+        check(
+            l.envs_per_worker > 0,
+            "ppo.envs_per_worker",
+            l.envs_per_worker,
+            ">= 1",
+        )?;
+        check(
+            l.gamma > 0.0 && l.gamma <= 1.0,
+            "ppo.gamma",
+            l.gamma,
+            "in (0, 1]",
+        )?;
+        check(
+            (0.0..=1.0).contains(&l.gae_lambda),
+            "ppo.gae_lambda",
+            l.gae_lambda,
+            "in [0, 1]",
+        )?;
+        check(positive(l.clip), "ppo.clip", l.clip, "> 0")?;
+        check(
+            positive(l.learning_rate),
+            "ppo.learning_rate",
+            l.learning_rate,
+            "> 0",
+        )?;
+        check(positive(l.adam_eps), "ppo.adam_eps", l.adam_eps, "> 0")?;
+        check(l.epochs > 0, "ppo.epochs", l.epochs, ">= 1")?;
+        check(l.minibatch > 0, "ppo.minibatch", l.minibatch, ">= 1")?;
+        check(non_negative(l.vf_coef), "ppo.vf_coef", l.vf_coef, ">= 0")?;
+        check(non_negative(l.ent_coef), "ppo.ent_coef", l.ent_coef, ">= 0")?;
+        check(
+            positive(l.max_grad_norm),
+            "ppo.max_grad_norm",
+            l.max_grad_norm,
+            "> 0",
+        )?;
+        check(positive(l.target_kl), "ppo.target_kl", l.target_kl, "> 0")?;
+        check(
+            l.log_std_init.is_finite(),
+            "ppo.log_std_init",
+            l.log_std_init,
+            "finite",
+        )?;
+        check(
+            !l.hidden.is_empty() && l.hidden.iter().all(|&h| h > 0),
+            "ppo.hidden",
+            format!("{:?}", l.hidden),
+            "one or more widths >= 1",
+        )?;
+        check(positive(l.obs_clip), "ppo.obs_clip", l.obs_clip, "> 0")?;
+        check(l.total_steps > 0, "ppo.total_steps", l.total_steps, ">= 1")?;
+        check(
+            l.checkpoint_every > 0,
+            "ppo.checkpoint_every",
+            l.checkpoint_every,
+            ">= 1",
         )?;
         let o = &self.observation;
         let extras = o.joint_rates || o.wheel_speeds;

@@ -11,7 +11,7 @@ mod vec;
 pub use baseline::{BaselineController, BaselineGains};
 pub use config::{
     ActionSection, ConfigError, EnvConfig, ObservationKind, ObservationSection, PhysicsSection,
-    ResetSection, RewardKind, RewardSection, TaskSection, DEFAULT_HOME,
+    PpoSection, ResetSection, RewardKind, RewardSection, TaskSection, DEFAULT_HOME,
 };
 pub use ik::{solve_ik, IkResult};
 pub use reward::{penalty, reward, scheduled, Errors};

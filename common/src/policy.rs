@@ -1,0 +1,283 @@
+//! The policy network, defined once (burn 0.22, CPU backend `flex`) and used both
+//! by the learner for training and by workers for inference.
+//!
+//! Owns [`ActorCritic`]: separate actor and critic MLPs (hidden 128-64-64, tanh),
+//! a Gaussian policy with a state-independent log-std, the log-probability and
+//! entropy, and the flat `f32` form of the actor's parameters that travels from the
+//! learner to the workers (visit order is deterministic).
+
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
+use burn::nn::{Initializer, Linear, LinearConfig};
+use burn::prelude::*;
+
+/// ln(2π).
+const LN_2PI: f32 = 1.837_877_1;
+
+/// A tanh MLP: `sizes[0]` inputs, hidden layers, `sizes.last()` linear outputs.
+#[derive(Module, Debug)]
+pub struct Mlp {
+    layers: Vec<Linear>,
+}
+
+impl Mlp {
+    /// Layers of the given sizes; the output layer starts `output_gain` times
+    /// smaller than the default (small for the actor so early means stay near 0).
+    pub fn new(sizes: &[usize], output_gain: f32, device: &Device) -> Mlp {
+        let n = sizes.len() - 1;
+        let layers = (0..n)
+            .map(|i| {
+                let config = LinearConfig::new(sizes[i], sizes[i + 1]);
+                if i + 1 == n && output_gain != 1.0 {
+                    // Uniform with the default (Kaiming) bound times the gain, weights
+                    // and bias alike; parameters are created as leaves.
+                    let bound = f64::from(output_gain) / (sizes[i] as f64).sqrt();
+                    config
+                        .with_initializer(Initializer::Uniform {
+                            min: -bound,
+                            max: bound,
+                        })
+                        .init(device)
+                } else {
+                    config.init(device)
+                }
+            })
+            .collect();
+        Mlp { layers }
+    }
+
+    /// # Shapes
+    /// `x`: `[batch, in]` -> `[batch, out]`.
+    pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        let n = self.layers.len();
+        let mut h = x;
+        for (i, l) in self.layers.iter().enumerate() {
+            h = l.forward(h);
+            if i + 1 < n {
+                h = h.tanh();
+            }
+        }
+        h
+    }
+}
+
+/// Gaussian policy: mean from an MLP, log-std a free parameter per action.
+#[derive(Module, Debug)]
+pub struct Actor {
+    mlp: Mlp,
+    /// Log standard deviation per action entry, `[act_dim]`.
+    pub log_std: Param<Tensor<1>>,
+}
+
+/// State-value function.
+#[derive(Module, Debug)]
+pub struct Critic {
+    mlp: Mlp,
+}
+
+/// Actor and critic (separate networks).
+#[derive(Module, Debug)]
+pub struct ActorCritic {
+    /// The policy.
+    pub actor: Actor,
+    /// The value function.
+    pub critic: Critic,
+}
+
+/// Network shape and initialization.
+#[derive(Clone, Debug, PartialEq)]
+pub struct NetworkSpec {
+    /// Observation length.
+    pub obs_dim: usize,
+    /// Action length.
+    pub act_dim: usize,
+    /// Hidden layer widths (paper: 128, 64, 64).
+    pub hidden: Vec<usize>,
+    /// Initial log-std (SB3: 0).
+    pub log_std_init: f32,
+}
+
+impl Actor {
+    /// A fresh actor.
+    pub fn new(spec: &NetworkSpec, device: &Device) -> Actor {
+        let sizes: Vec<usize> = std::iter::once(spec.obs_dim)
+            .chain(spec.hidden.iter().copied())
+            .chain([spec.act_dim])
+            .collect();
+        Actor {
+            mlp: Mlp::new(&sizes, 0.01, device),
+            log_std: Param::from_tensor(Tensor::from_data(
+                TensorData::new(vec![spec.log_std_init; spec.act_dim], [spec.act_dim]),
+                device,
+            )),
+        }
+    }
+
+    /// # Shapes
+    /// `obs`: `[batch, obs_dim]` -> mean `[batch, act_dim]`.
+    pub fn mean(&self, obs: Tensor<2>) -> Tensor<2> {
+        self.mlp.forward(obs)
+    }
+
+    /// Log-density of `actions` under N(mean, exp(log_std)²), summed over entries.
+    ///
+    /// # Shapes
+    /// `mean`, `actions`: `[batch, act_dim]` -> `[batch]`.
+    pub fn log_prob(&self, mean: Tensor<2>, actions: Tensor<2>) -> Tensor<1> {
+        let log_std = self.log_std.val().unsqueeze::<2>(); // [1, act_dim]
+        let z = (actions - mean) / log_std.clone().exp();
+        let per = z.square() * -0.5 - log_std - LN_2PI * 0.5;
+        per.sum_dim(1).squeeze_dim::<1>(1)
+    }
+
+    /// Entropy of the (state-independent) Gaussian, `[1]`.
+    pub fn entropy(&self) -> Tensor<1> {
+        (self.log_std.val() + 0.5 + LN_2PI * 0.5).sum()
+    }
+}
+
+impl Critic {
+    /// A fresh critic.
+    pub fn new(spec: &NetworkSpec, device: &Device) -> Critic {
+        let sizes: Vec<usize> = std::iter::once(spec.obs_dim)
+            .chain(spec.hidden.iter().copied())
+            .chain([1])
+            .collect();
+        Critic {
+            mlp: Mlp::new(&sizes, 1.0, device),
+        }
+    }
+
+    /// # Shapes
+    /// `obs`: `[batch, obs_dim]` -> `[batch]`.
+    pub fn value(&self, obs: Tensor<2>) -> Tensor<1> {
+        self.mlp.forward(obs).squeeze_dim::<1>(1)
+    }
+}
+
+impl ActorCritic {
+    /// Fresh networks on `device`.
+    pub fn new(spec: &NetworkSpec, device: &Device) -> ActorCritic {
+        ActorCritic {
+            actor: Actor::new(spec, device),
+            critic: Critic::new(spec, device),
+        }
+    }
+}
+
+struct Flatten<'a> {
+    out: &'a mut Vec<f32>,
+}
+
+impl ModuleVisitor for Flatten<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let data = param.val().into_data();
+        self.out
+            .extend(data.try_to_vec::<f32>().expect("f32 parameters"));
+    }
+}
+
+struct Unflatten<'a> {
+    flat: &'a [f32],
+    at: usize,
+}
+
+impl ModuleMapper for Unflatten<'_> {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let (id, value, mapper) = param.consume();
+        let shape = value.shape();
+        let n = shape.num_elements();
+        let device = value.device();
+        let data = TensorData::new(self.flat[self.at..self.at + n].to_vec(), shape);
+        self.at += n;
+        Param::from_mapped_value(id, Tensor::from_data(data, &device), mapper)
+    }
+}
+
+/// All float parameters of `module` in visit order.
+pub fn flat_parameters<M: Module>(module: &M) -> Vec<f32> {
+    let mut out = Vec::new();
+    module.visit(&mut Flatten { out: &mut out });
+    out
+}
+
+/// `module` with its float parameters replaced, in visit order, from `flat`
+/// (which must have exactly [`Module::num_params`] entries).
+pub fn load_flat_parameters<M: Module>(module: M, flat: &[f32]) -> M {
+    assert_eq!(flat.len(), module.num_params(), "flat parameter count");
+    module.map(&mut Unflatten { flat, at: 0 })
+}
+
+#[cfg(test)]
+mod tests {
+    //! Closed forms and the weight round trip (tolerances 1e-5, f32 arithmetic).
+    use super::*;
+
+    fn spec() -> NetworkSpec {
+        NetworkSpec {
+            obs_dim: 5,
+            act_dim: 3,
+            hidden: vec![16, 8],
+            log_std_init: -0.3,
+        }
+    }
+
+    #[test]
+    fn gaussian_log_prob_and_entropy_match_closed_forms() {
+        let device = Device::flex();
+        let actor = Actor::new(&spec(), &device);
+        let mean = Tensor::<2>::from_data(
+            TensorData::new(vec![0.1f32, -0.2, 0.3, 0.0, 0.5, -0.5], [2, 3]),
+            &device,
+        );
+        let act = Tensor::<2>::from_data(
+            TensorData::new(vec![0.4f32, 0.1, -0.2, 1.0, 0.0, 0.2], [2, 3]),
+            &device,
+        );
+        let lp = actor
+            .log_prob(mean, act)
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        let s = (-0.3f64).exp();
+        let closed = |a: [f64; 3], m: [f64; 3]| -> f64 {
+            (0..3)
+                .map(|j| {
+                    -0.5 * ((a[j] - m[j]) / s).powi(2)
+                        - s.ln()
+                        - 0.5 * (2.0 * std::f64::consts::PI).ln()
+                })
+                .sum()
+        };
+        assert!((f64::from(lp[0]) - closed([0.4, 0.1, -0.2], [0.1, -0.2, 0.3])).abs() < 1e-5);
+        assert!((f64::from(lp[1]) - closed([1.0, 0.0, 0.2], [0.0, 0.5, -0.5])).abs() < 1e-5);
+        let h = actor.entropy().into_scalar::<f32>();
+        let closed_h = 3.0 * (0.5 + 0.5 * (2.0 * std::f64::consts::PI).ln() + s.ln());
+        assert!((f64::from(h) - closed_h).abs() < 1e-5);
+    }
+
+    #[test]
+    fn flat_weights_round_trip_gives_identical_actions() {
+        let device = Device::flex();
+        let learner = ActorCritic::new(&spec(), &device.clone().autodiff());
+        let flat = flat_parameters(&learner.actor);
+        assert_eq!(flat.len(), learner.actor.num_params());
+        // Over bytes, as a message would carry them.
+        let bytes: Vec<u8> = flat.iter().flat_map(|x| x.to_le_bytes()).collect();
+        let back: Vec<f32> = bytes
+            .chunks(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
+        let worker = load_flat_parameters(Actor::new(&spec(), &device), &back);
+        assert_eq!(flat_parameters(&worker), flat);
+        let obs = vec![0.3f32, -1.0, 0.7, 0.2, 0.0, 1.5, 0.1, -0.4, 0.9, -0.8];
+        let a = learner.actor.valid().mean(Tensor::from_data(
+            TensorData::new(obs.clone(), [2, 5]),
+            &device,
+        ));
+        let b = worker.mean(Tensor::from_data(TensorData::new(obs, [2, 5]), &device));
+        assert_eq!(
+            a.into_data().try_to_vec::<f32>().unwrap(),
+            b.into_data().try_to_vec::<f32>().unwrap()
+        );
+    }
+}
