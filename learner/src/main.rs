@@ -33,16 +33,85 @@ enum Command {
         #[arg(long)]
         single_process: bool,
     },
+    /// Evaluate a checkpoint (deterministic mean actions) or the baseline controller.
+    Eval {
+        /// Checkpoint written by `learner train`.
+        #[arg(
+            long,
+            conflicts_with = "controller",
+            required_unless_present = "controller"
+        )]
+        checkpoint: Option<PathBuf>,
+        /// `baseline`: the model-based controller instead of a policy.
+        #[arg(long)]
+        controller: Option<String>,
+        /// Run config (default configs/paper.toml).
+        #[arg(long, default_value = "configs/paper.toml")]
+        config: PathBuf,
+        /// Episodes.
+        #[arg(long, default_value_t = 1)]
+        episodes: usize,
+        /// Seed of the first episode (episode k uses seed + k).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Randomized starts: the config's [reset] ranges, or arm joints ±0.2 rad and
+        /// base attitude up to 0.1 rad if it has none.
+        #[arg(long)]
+        randomize: bool,
+        /// Folder for the per-episode CSV trajectories.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
-    let Command::Train {
-        config,
-        steps,
-        run_dir,
-        seed,
-        single_process: _,
-    } = cli.command;
+    match cli.command {
+        Command::Train {
+            config,
+            steps,
+            run_dir,
+            seed,
+            single_process: _,
+        } => train(config, steps, run_dir, seed),
+        Command::Eval {
+            checkpoint,
+            controller,
+            config,
+            episodes,
+            seed,
+            randomize,
+            out,
+        } => {
+            let mut cfg = EnvConfig::from_file(&config)?;
+            if randomize && !cfg.randomized() {
+                cfg.reset.joint_noise = 0.2;
+                cfg.reset.base_attitude_noise = 0.1;
+            } else if !randomize {
+                cfg.reset.joint_noise = 0.0;
+                cfg.reset.base_attitude_noise = 0.0;
+                cfg.reset.target_position_noise = 0.0;
+                cfg.reset.target_orientation_noise = 0.0;
+            }
+            let who = match (checkpoint, controller.as_deref()) {
+                (Some(path), _) => learner::eval::Controller::from_checkpoint(&path)?,
+                (None, Some("baseline")) => learner::eval::Controller::Baseline,
+                (None, other) => {
+                    anyhow::bail!("unknown --controller {other:?} (expected \"baseline\")")
+                }
+            };
+            let summary = learner::eval::evaluate(&cfg, &who, episodes, seed, out.as_deref())?;
+            println!("{}", serde_json::to_string(&summary)?);
+            Ok(())
+        }
+    }
+}
+
+fn train(
+    config: PathBuf,
+    steps: Option<u64>,
+    run_dir: Option<PathBuf>,
+    seed: Option<u64>,
+) -> anyhow::Result<()> {
     let mut cfg = EnvConfig::from_file(&config)?;
     if let Some(s) = seed {
         cfg.ppo.seed = s;
@@ -70,7 +139,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             "env_steps_per_s": out.env_steps as f64 / out.wall_s,
             "episodes": out.episodes,
             "success_rate": last.map_or(0.0, |r| r.success_rate),
-            "run_dir": run_dir.display().to_string(),
+            "checkpoint": out.checkpoint.as_ref().map(|p| p.display().to_string()),
         })
     );
     Ok(())

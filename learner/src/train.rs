@@ -5,6 +5,7 @@
 //! values (critic over the whole rollout in one batch) → GAE → update →
 //! normalizer update → metrics.
 
+use crate::checkpoint::Checkpoint;
 use crate::ppo::{Batch, Ppo, UpdateStats};
 use anyhow::Context;
 use burn::module::Module;
@@ -91,6 +92,8 @@ pub struct Outcome {
     pub episodes: u64,
     /// Per-update records.
     pub history: Vec<UpdateRecord>,
+    /// The last checkpoint written (with a run folder).
+    pub checkpoint: Option<std::path::PathBuf>,
 }
 
 /// A standard normal sample (Box-Muller).
@@ -128,8 +131,9 @@ fn actor_means(actor: &Actor, obs: &[f32], rows: usize, obs_dim: usize) -> Vec<f
 }
 
 /// Trains PPO on `config` for `total_steps` environment steps (all environments
-/// together). Metrics go to `run_dir/metrics.jsonl` when a run folder is given;
-/// `progress` prints a line per update to stderr.
+/// together). With a run folder: the config used (`config.toml`), metrics
+/// (`metrics.jsonl`) and `checkpoint.json` every `ppo.checkpoint_every` updates and
+/// at the end. `progress` prints a line per update to stderr.
 pub fn train(
     config: &EnvConfig,
     total_steps: u64,
@@ -176,6 +180,8 @@ pub fn train(
     let (mut env_steps, mut episodes) = (0u64, 0u64);
     let mut history = Vec::new();
     let mut update = 0;
+    let mut bad_updates = 0;
+    let mut checkpoint = None;
     while env_steps < total_steps {
         update += 1;
         let actor = ppo.model.actor.valid();
@@ -276,6 +282,24 @@ pub fn train(
             );
         }
         history.push(record);
+        // Minibatches are skipped when non-finite; a run where that persists stops.
+        if stats.skipped > 0 && stats.epochs == 0 {
+            bad_updates += 1;
+            anyhow::ensure!(
+                bad_updates < 3,
+                "three updates in a row had non-finite losses or gradients; stopping"
+            );
+        } else {
+            bad_updates = 0;
+        }
+        if let Some(dir) = run_dir {
+            if env_steps >= total_steps || update % p.checkpoint_every == 0 {
+                let path = dir.join("checkpoint.json");
+                Checkpoint::capture(&ppo.model, ppo.spec(), &norm, update, env_steps)
+                    .save(&path)?;
+                checkpoint = Some(path);
+            }
+        }
     }
     Ok(Outcome {
         env_steps,
@@ -283,5 +307,6 @@ pub fn train(
         wall_s: start.elapsed().as_secs_f64(),
         episodes,
         history,
+        checkpoint,
     })
 }

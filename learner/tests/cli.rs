@@ -1,0 +1,89 @@
+//! `learner` as users run it: `train` writes its run folder (config, metrics,
+//! checkpoint) and prints the summary JSON line; `eval` runs that checkpoint and
+//! the baseline on the same starts and prints its summary; bad input is one
+//! clear error line.
+
+use std::process::Command;
+
+fn learner(args: &[&str]) -> (i32, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_learner"))
+        .args(args)
+        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+        .output()
+        .expect("learner starts");
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8(out.stdout).unwrap(),
+        String::from_utf8(out.stderr).unwrap(),
+    )
+}
+
+fn last_json(out: &str) -> serde_json::Value {
+    serde_json::from_str(out.lines().last().expect("a line")).expect("JSON")
+}
+
+#[test]
+fn train_then_eval_the_checkpoint_and_the_baseline() {
+    let dir = std::env::temp_dir().join(format!("rfsr-learner-cli-{}", std::process::id()));
+    let run = dir.join("run");
+    let (code, out, err) = learner(&[
+        "train",
+        "--config",
+        "configs/paper.toml",
+        "--single-process",
+        "--steps",
+        "4096",
+        "--run-dir",
+        run.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let s = last_json(&out);
+    assert_eq!(s["env_steps"], 4096);
+    assert_eq!(s["updates"], 1);
+    for f in ["config.toml", "metrics.jsonl", "checkpoint.json"] {
+        assert!(run.join(f).exists(), "{f}");
+    }
+    assert!(!run.join("checkpoint.json.tmp").exists());
+    let metrics = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap();
+    let line: serde_json::Value = serde_json::from_str(metrics.lines().next().unwrap()).unwrap();
+    assert!(line["losses/approx_kl"].as_f64().is_some());
+
+    let ckpt = run.join("checkpoint.json");
+    let traj = dir.join("eval");
+    let (code, out, err) = learner(&[
+        "eval",
+        "--checkpoint",
+        ckpt.to_str().unwrap(),
+        "--episodes",
+        "1",
+        "--out",
+        traj.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let e = last_json(&out);
+    assert_eq!(e["episodes"], 1);
+    assert!(traj.join("episode_0.csv").exists());
+
+    let (code, out, err) = learner(&["eval", "--controller", "baseline", "--episodes", "1"]);
+    assert_eq!(code, 0, "{err}");
+    let b = last_json(&out);
+    assert_eq!(b["success_rate"], 1.0);
+    assert!(b["max_base_angle"].as_f64().unwrap() < 0.15);
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn bad_input_is_one_clear_error() {
+    let (code, _, err) = learner(&["train", "--config", "/no/such.toml"]);
+    assert_ne!(code, 0);
+    assert!(
+        err.contains("/no/such.toml") && err.trim().lines().count() == 1,
+        "{err}"
+    );
+    let (code, _, err) = learner(&["eval", "--checkpoint", "/no/ckpt.json"]);
+    assert_ne!(code, 0);
+    assert!(err.contains("/no/ckpt.json"), "{err}");
+    let (code, _, err) = learner(&["eval", "--controller", "magic"]);
+    assert_ne!(code, 0);
+    assert!(err.contains("magic"), "{err}");
+}
