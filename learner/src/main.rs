@@ -33,6 +33,12 @@ enum Command {
         #[arg(long)]
         single_process: bool,
     },
+    /// Time the learner (PPO samples per second) and batched actor inference.
+    Bench {
+        /// Wall-clock budget [s].
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+    },
     /// Evaluate a checkpoint (deterministic mean actions) or the baseline controller.
     Eval {
         /// Checkpoint written by `learner train`.
@@ -66,6 +72,16 @@ enum Command {
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
+        Command::Bench { seconds } => {
+            anyhow::ensure!(seconds > 0.0, "unable to bench since --seconds must be > 0");
+            let (samples, inference) = learner::bench::run(seconds);
+            eprintln!(
+                "bench: {samples:.0} PPO samples/s (forward + backward + Adam, minibatch 64, both networks); \
+                 actor inference {inference:.1} µs per batch of 8"
+            );
+            println!("{}", serde_json::json!({ "learner_samples_per_s": samples, "inference_us_per_batch": inference }));
+            Ok(())
+        }
         Command::Train {
             config,
             steps,

@@ -1,0 +1,55 @@
+//! `learner bench`: the learner's speed with the paper's networks
+//! (128-64-64, both actor and critic): PPO training samples per second (forward,
+//! backward and Adam over minibatches of 64) and the latency of one batched actor
+//! inference for a worker's environments.
+
+use crate::ppo::{Batch, Ppo};
+use burn::module::Module;
+use burn::prelude::*;
+use rand::SeedableRng;
+use rfsr_common::env::{PpoSection, ACTION_DIM, PAPER_OBS_DIM};
+use rfsr_common::policy::NetworkSpec;
+use std::time::Instant;
+
+/// Runs both measurements for about `seconds` and returns
+/// `(learner_samples_per_s, inference_us_per_batch)`.
+pub fn run(seconds: f64) -> (f64, f64) {
+    let mut config = PpoSection { epochs: 1, target_kl: 1e9, ..PpoSection::default() };
+    config.minibatch = 64;
+    let spec = NetworkSpec { obs_dim: PAPER_OBS_DIM, act_dim: ACTION_DIM, hidden: config.hidden.clone(), log_std_init: 0.0 };
+    let mut ppo = Ppo::new(spec, config.clone());
+    let n = 4096;
+    let mut x = 0.1f32;
+    let mut next = || {
+        x = (x * 7.31 + 0.17).fract();
+        x * 2.0 - 1.0
+    };
+    let batch = Batch {
+        obs: (0..n * PAPER_OBS_DIM).map(|_| next()).collect(),
+        actions: (0..n * ACTION_DIM).map(|_| next()).collect(),
+        log_probs: (0..n).map(|_| next() - 9.0).collect(),
+        advantages: (0..n).map(|_| next()).collect(),
+        returns: (0..n).map(|_| next()).collect(),
+    };
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    ppo.update(&batch, &mut rng); // warm-up
+    let start = Instant::now();
+    let mut samples = 0usize;
+    while start.elapsed().as_secs_f64() < seconds * 0.7 {
+        ppo.update(&batch, &mut rng);
+        samples += n;
+    }
+    let samples_per_s = samples as f64 / start.elapsed().as_secs_f64();
+    let actor = ppo.model.actor.valid();
+    let envs = config.envs_per_worker;
+    let obs: Vec<f32> = batch.obs[..envs * PAPER_OBS_DIM].to_vec();
+    let start = Instant::now();
+    let mut calls = 0usize;
+    while start.elapsed().as_secs_f64() < seconds * 0.3 {
+        let t = Tensor::<2>::from_data(TensorData::new(obs.clone(), [envs, PAPER_OBS_DIM]), &Device::flex());
+        std::hint::black_box(actor.mean(t).into_data());
+        calls += 1;
+    }
+    let inference_us = start.elapsed().as_secs_f64() * 1e6 / calls as f64;
+    (samples_per_s, inference_us)
+}
