@@ -13,6 +13,15 @@ use burn::prelude::*;
 /// ln(2π).
 const LN_2PI: f32 = 1.837_877_1;
 
+/// tanh through the exponential: `1 - 2 / (exp(2x) + 1)` (exact in f32 up to
+/// rounding, saturates cleanly to ±1). Measured: the backend's own tanh calls
+/// the C library's scalar `tanhf` (via `expm1f`), which took 57 % of the PPO
+/// update's time; this form runs on the backend's exp.
+fn tanh<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    let e = (x * 2.0).exp();
+    (e + 1.0).recip() * -2.0 + 1.0
+}
+
 /// A tanh MLP: `sizes[0]` inputs, hidden layers, `sizes.last()` linear outputs.
 #[derive(Module, Debug)]
 pub struct Mlp {
@@ -53,7 +62,7 @@ impl Mlp {
         for (i, l) in self.layers.iter().enumerate() {
             h = l.forward(h);
             if i + 1 < n {
-                h = h.tanh();
+                h = tanh(h);
             }
         }
         h
@@ -218,6 +227,26 @@ mod tests {
             act_dim: 3,
             hidden: vec![16, 8],
             log_std_init: -0.3,
+        }
+    }
+
+    /// The exp-based tanh equals tanh to 1e-6 on [-20, 20] and saturates to ±1.
+    #[test]
+    fn exp_tanh_equals_tanh() {
+        let xs: Vec<f32> = (-400..=400)
+            .map(|i| i as f32 * 0.05)
+            .chain([-1e4, 1e4])
+            .collect();
+        let n = xs.len();
+        let t = tanh(Tensor::<1>::from_data(
+            TensorData::new(xs.clone(), [n]),
+            &Device::flex(),
+        ));
+        for (x, y) in xs.iter().zip(t.into_data().try_to_vec::<f32>().unwrap()) {
+            assert!(
+                (f64::from(y) - f64::from(*x).tanh()).abs() < 1e-6,
+                "tanh({x}) = {y}"
+            );
         }
     }
 

@@ -14,9 +14,18 @@ use std::time::Instant;
 /// Runs both measurements for about `seconds` and returns
 /// `(learner_samples_per_s, inference_us_per_batch)`.
 pub fn run(seconds: f64) -> (f64, f64) {
-    let mut config = PpoSection { epochs: 1, target_kl: 1e9, ..PpoSection::default() };
+    let mut config = PpoSection {
+        epochs: 1,
+        target_kl: 1e9,
+        ..PpoSection::default()
+    };
     config.minibatch = 64;
-    let spec = NetworkSpec { obs_dim: PAPER_OBS_DIM, act_dim: ACTION_DIM, hidden: config.hidden.clone(), log_std_init: 0.0 };
+    let spec = NetworkSpec {
+        obs_dim: PAPER_OBS_DIM,
+        act_dim: ACTION_DIM,
+        hidden: config.hidden.clone(),
+        log_std_init: 0.0,
+    };
     let mut ppo = Ppo::new(spec, config.clone());
     let n = 4096;
     let mut x = 0.1f32;
@@ -46,7 +55,10 @@ pub fn run(seconds: f64) -> (f64, f64) {
     let start = Instant::now();
     let mut calls = 0usize;
     while start.elapsed().as_secs_f64() < seconds * 0.3 {
-        let t = Tensor::<2>::from_data(TensorData::new(obs.clone(), [envs, PAPER_OBS_DIM]), &Device::flex());
+        let t = Tensor::<2>::from_data(
+            TensorData::new(obs.clone(), [envs, PAPER_OBS_DIM]),
+            &Device::flex(),
+        );
         std::hint::black_box(actor.mean(t).into_data());
         calls += 1;
     }

@@ -79,7 +79,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 "bench: {samples:.0} PPO samples/s (forward + backward + Adam, minibatch 64, both networks); \
                  actor inference {inference:.1} µs per batch of 8"
             );
-            println!("{}", serde_json::json!({ "learner_samples_per_s": samples, "inference_us_per_batch": inference }));
+            println!(
+                "{}",
+                serde_json::json!({ "learner_samples_per_s": samples, "inference_us_per_batch": inference })
+            );
             Ok(())
         }
         Command::Train {
