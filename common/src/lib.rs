@@ -12,6 +12,7 @@ pub mod model;
 pub mod physics;
 pub mod policy;
 pub mod rl;
+pub mod rollout;
 pub mod spatial;
 
 pub use dynamics::Data;

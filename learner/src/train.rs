@@ -1,4 +1,5 @@
-//! Single-process PPO training: one batch of environments, rollouts of
+//! Single-process PPO training: a rollout producer (the same one a worker runs)
+//! fills a rollout buffer in place; the learner reads it: rollouts of
 //! `n_steps` per environment, GAE, the PPO update, metrics as JSON lines.
 //!
 //! Stages per update: collect (normalize → actor → sample → env step) →
@@ -9,12 +10,12 @@ use crate::checkpoint::Checkpoint;
 use crate::ppo::{Batch, Ppo, UpdateStats};
 use anyhow::Context;
 use burn::module::Module;
-use burn::prelude::*;
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rfsr_common::env::{EnvConfig, VecEnv, ACTION_DIM};
-use rfsr_common::policy::{Actor, NetworkSpec};
+use rfsr_common::env::{EnvConfig, ACTION_DIM};
+use rfsr_common::policy::NetworkSpec;
 use rfsr_common::rl::{gae, GaeInput, RunningNormalizer};
+use rfsr_common::rollout::RolloutProducer;
 use std::io::Write;
 use std::path::Path;
 use std::time::Instant;
@@ -96,40 +97,6 @@ pub struct Outcome {
     pub checkpoint: Option<std::path::PathBuf>,
 }
 
-/// A standard normal sample (Box-Muller).
-fn normal(rng: &mut impl Rng) -> f32 {
-    let u1: f64 = rng.random_range(f64::EPSILON..1.0);
-    let u2: f64 = rng.random();
-    ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32
-}
-
-/// Gaussian log-density, summed (the same formula as `Actor::log_prob`).
-fn log_prob(action: &[f32], mean: &[f32], log_std: &[f32]) -> f32 {
-    let ln_2pi = (std::f64::consts::TAU).ln() as f32;
-    action
-        .iter()
-        .zip(mean)
-        .zip(log_std)
-        .map(|((a, m), s)| {
-            let z = (a - m) / s.exp();
-            -0.5 * z * z - s - 0.5 * ln_2pi
-        })
-        .sum()
-}
-
-/// Actor means for `rows` normalized observations (inference, no autodiff).
-fn actor_means(actor: &Actor, obs: &[f32], rows: usize, obs_dim: usize) -> Vec<f32> {
-    let t = Tensor::<2>::from_data(
-        TensorData::new(obs.to_vec(), [rows, obs_dim]),
-        &Device::flex(),
-    );
-    actor
-        .mean(t)
-        .into_data()
-        .try_to_vec::<f32>()
-        .expect("f32 means")
-}
-
 /// Trains PPO on `config` for `total_steps` environment steps (all environments
 /// together). With a run folder: the config used (`config.toml`), metrics
 /// (`metrics.jsonl`) and `checkpoint.json` every `ppo.checkpoint_every` updates and
@@ -142,9 +109,10 @@ pub fn train(
 ) -> anyhow::Result<Outcome> {
     let p = config.ppo.clone();
     let k = p.envs_per_worker;
-    let t_len = p.n_steps;
-    let mut envs = VecEnv::new(config, k, p.seed).context("unable to build the environments")?;
-    let od = envs.obs_dim();
+    let mut producer = RolloutProducer::new(config, 0, k, p.n_steps, p.seed)
+        .context("unable to build the environments")?;
+    let layout = producer.layout();
+    let od = layout.obs_dim;
     let spec = NetworkSpec {
         obs_dim: od,
         act_dim: ACTION_DIM,
@@ -153,7 +121,7 @@ pub fn train(
     };
     let mut ppo = Ppo::new(spec, p.clone());
     let mut norm = RunningNormalizer::new(od, p.obs_clip);
-    let mut rng = ChaCha8Rng::seed_from_u64(p.seed ^ 0x9e37_79b9_7f4a_7c15);
+    let mut rng = ChaCha8Rng::seed_from_u64(p.seed ^ 0x5851_f42d_4c95_7f2d);
     let mut metrics = match run_dir {
         Some(dir) => {
             std::fs::create_dir_all(dir)
@@ -166,80 +134,49 @@ pub fn train(
         }
         None => None,
     };
-    let n = t_len * k;
-    let mut raw_obs = vec![0.0f32; n * od];
-    let mut obs_n = vec![0.0f32; n * od];
-    let mut actions = vec![0.0f32; n * ACTION_DIM];
-    let mut clipped = vec![0.0f32; k * ACTION_DIM];
-    let mut logp = vec![0.0f32; n];
-    let mut rewards = vec![0.0f32; n];
-    let mut terminated = vec![false; n];
-    let mut truncated = vec![false; n];
-    let mut final_obs = vec![0.0f32; n * od];
+    let n = layout.steps * k;
+    // The rollout buffer (single-process: owned here; across processes: a loaned
+    // shared-memory slice with the same layout).
+    let mut buffer = vec![0.0f32; layout.len()];
     let start = Instant::now();
     let (mut env_steps, mut episodes) = (0u64, 0u64);
     let mut history = Vec::new();
     let mut update = 0;
     let mut bad_updates = 0;
     let mut checkpoint = None;
+    producer.set_policy(ppo.model.actor.valid(), norm.clone(), 0);
     while env_steps < total_steps {
         update += 1;
-        let actor = ppo.model.actor.valid();
-        let log_std = actor
-            .log_std
-            .val()
-            .into_data()
-            .try_to_vec::<f32>()
-            .expect("f32");
-        let (mut ret_sum, mut len_sum, mut succ, mut fin) = (0.0, 0.0, 0.0, 0u64);
-        for t in 0..t_len {
-            let rows = t * k * od..(t + 1) * k * od;
-            raw_obs[rows.clone()].copy_from_slice(&envs.obs);
-            obs_n[rows.clone()].copy_from_slice(&envs.obs);
-            norm.normalize(&mut obs_n[rows.clone()]);
-            let means = actor_means(&actor, &obs_n[rows], k, od);
-            for e in 0..k {
-                let i = t * k + e;
-                let a = &mut actions[i * ACTION_DIM..(i + 1) * ACTION_DIM];
-                for j in 0..ACTION_DIM {
-                    a[j] = means[e * ACTION_DIM + j] + log_std[j].exp() * normal(&mut rng);
-                    clipped[e * ACTION_DIM + j] = a[j].clamp(-1.0, 1.0);
-                }
-                logp[i] = log_prob(a, &means[e * ACTION_DIM..(e + 1) * ACTION_DIM], &log_std);
-            }
-            envs.step(&clipped)
-                .context("unable to step the environments")?;
-            for e in 0..k {
-                let i = t * k + e;
-                rewards[i] = envs.rewards[e];
-                terminated[i] = envs.terminated[e];
-                truncated[i] = envs.truncated[e];
-                if truncated[i] {
-                    final_obs[i * od..(i + 1) * od]
-                        .copy_from_slice(&envs.final_obs[e * od..(e + 1) * od]);
-                }
-            }
-            for ep in &envs.finished {
-                ret_sum += ep.ret;
-                len_sum += f64::from(ep.length);
-                succ += if ep.success { 1.0 } else { 0.0 };
-                fin += 1;
-            }
+        let header = producer
+            .collect(&mut buffer)
+            .context("unable to step the environments")?;
+        let r = layout.split(&buffer);
+        let fin = u64::from(header.episodes);
+        let (mut ret_sum, mut len_sum, mut succ) = (0.0, 0.0, 0.0);
+        for e in r.episodes[..3 * header.episodes as usize].chunks(3) {
+            ret_sum += f64::from(e[0]);
+            len_sum += f64::from(e[1]);
+            succ += f64::from(e[2]);
         }
         env_steps += n as u64;
         episodes += fin;
-        // Values: the whole rollout, the truncated episodes' final observations,
-        // and the bootstrap observation, each in one batch.
+        // Values: the whole rollout, the truncated steps' final observations and
+        // the bootstrap observation, each normalized and evaluated in one batch.
+        let normalized = |x: &[f32]| {
+            let mut v = x.to_vec();
+            norm.normalize(&mut v);
+            v
+        };
+        let obs_n = normalized(r.obs);
         let values = ppo.values(&obs_n);
-        norm.normalize(&mut final_obs);
-        let final_values = ppo.values(&final_obs);
-        let mut last = envs.obs.clone();
-        norm.normalize(&mut last);
-        let bootstrap = ppo.values(&last);
+        let final_values = ppo.values(&normalized(r.final_obs));
+        let bootstrap = ppo.values(&normalized(r.bootstrap_obs));
+        let terminated: Vec<bool> = r.terminated.iter().map(|&x| x > 0.5).collect();
+        let truncated: Vec<bool> = r.truncated.iter().map(|&x| x > 0.5).collect();
         let (mut adv, mut ret) = (vec![0.0f32; n], vec![0.0f32; n]);
         gae(
             &GaeInput {
-                rewards: &rewards,
+                rewards: r.rewards,
                 values: &values,
                 terminated: &terminated,
                 truncated: &truncated,
@@ -253,14 +190,15 @@ pub fn train(
             &mut ret,
         );
         let batch = Batch {
-            obs: obs_n.clone(),
-            actions: actions.clone(),
-            log_probs: logp.clone(),
+            obs: obs_n,
+            actions: r.actions.to_vec(),
+            log_probs: r.log_probs.to_vec(),
             advantages: adv,
             returns: ret,
         };
         let stats = ppo.update(&batch, &mut rng);
-        norm.update(&raw_obs);
+        norm.update(r.obs);
+        producer.set_policy(ppo.model.actor.valid(), norm.clone(), update as u64);
         let f = fin.max(1) as f64;
         let record = UpdateRecord {
             update,

@@ -1,0 +1,326 @@
+//! The rollout as it travels from a producer (worker) to the learner: a small
+//! `#[repr(C)]` header and one flat `f32` buffer with a fixed layout, written in
+//! place by the producer while it steps its environments (the buffer can be a
+//! loaned shared-memory slice: no intermediate copy), read in place by the learner.
+//!
+//! [`RolloutProducer`] owns a worker's environments, its copy of the policy and the
+//! normalizer it was shipped with; [`RolloutProducer::collect`] fills one buffer.
+
+use crate::env::{EnvConfig, EnvError, VecEnv, ACTION_DIM};
+use crate::policy::Actor;
+use crate::rl::RunningNormalizer;
+use burn::prelude::*;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Fixed-size description of a rollout (travels in front of the buffer).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[repr(C)]
+pub struct RolloutHeader {
+    /// Producing worker.
+    pub worker: u32,
+    /// Environments in the rollout (K).
+    pub envs: u32,
+    /// Steps per environment (T).
+    pub steps: u32,
+    /// Observation length.
+    pub obs_dim: u32,
+    /// Action length.
+    pub act_dim: u32,
+    /// Episodes that finished during the rollout.
+    pub episodes: u32,
+    /// Policy version the actions were sampled with.
+    pub policy_version: u64,
+    /// Per-worker sequence number.
+    pub sequence: u64,
+}
+
+/// Where each field lives in the flat buffer; rows are time-major (`t * K + k`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct RolloutLayout {
+    /// K.
+    pub envs: usize,
+    /// T.
+    pub steps: usize,
+    /// Observation length.
+    pub obs_dim: usize,
+    /// Action length.
+    pub act_dim: usize,
+}
+
+/// Mutable views of the fields of one rollout buffer.
+#[derive(Debug)]
+pub struct RolloutMut<'a> {
+    /// Raw observations the actions were taken in, `[T*K, obs_dim]`.
+    pub obs: &'a mut [f32],
+    /// Sampled (unclipped) actions, `[T*K, act_dim]`.
+    pub actions: &'a mut [f32],
+    /// Their log-probabilities, `[T*K]`.
+    pub log_probs: &'a mut [f32],
+    /// Rewards, `[T*K]`.
+    pub rewards: &'a mut [f32],
+    /// 1.0 where the step terminated (success), `[T*K]`.
+    pub terminated: &'a mut [f32],
+    /// 1.0 where the step truncated (cap), `[T*K]`.
+    pub truncated: &'a mut [f32],
+    /// Raw final observation of truncated steps, `[T*K, obs_dim]`.
+    pub final_obs: &'a mut [f32],
+    /// Raw observation after the last step, `[K, obs_dim]`.
+    pub bootstrap_obs: &'a mut [f32],
+    /// Finished episodes: (return, length, success) triples, at most T*K.
+    pub episodes: &'a mut [f32],
+}
+
+/// Read-only views (same fields as [`RolloutMut`]).
+#[derive(Debug)]
+pub struct RolloutRef<'a> {
+    /// See [`RolloutMut::obs`].
+    pub obs: &'a [f32],
+    /// See [`RolloutMut::actions`].
+    pub actions: &'a [f32],
+    /// See [`RolloutMut::log_probs`].
+    pub log_probs: &'a [f32],
+    /// See [`RolloutMut::rewards`].
+    pub rewards: &'a [f32],
+    /// See [`RolloutMut::terminated`].
+    pub terminated: &'a [f32],
+    /// See [`RolloutMut::truncated`].
+    pub truncated: &'a [f32],
+    /// See [`RolloutMut::final_obs`].
+    pub final_obs: &'a [f32],
+    /// See [`RolloutMut::bootstrap_obs`].
+    pub bootstrap_obs: &'a [f32],
+    /// See [`RolloutMut::episodes`].
+    pub episodes: &'a [f32],
+}
+
+impl RolloutLayout {
+    /// Field lengths in buffer order.
+    fn sizes(&self) -> [usize; 9] {
+        let n = self.envs * self.steps;
+        [
+            n * self.obs_dim,
+            n * self.act_dim,
+            n,
+            n,
+            n,
+            n,
+            n * self.obs_dim,
+            self.envs * self.obs_dim,
+            3 * n,
+        ]
+    }
+
+    /// Length of the flat buffer [f32 entries].
+    pub fn len(&self) -> usize {
+        self.sizes().iter().sum()
+    }
+
+    /// Whether the layout is empty.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Splits `buf` (length [`RolloutLayout::len`]) into its fields.
+    pub fn split_mut<'a>(&self, buf: &'a mut [f32]) -> RolloutMut<'a> {
+        assert_eq!(buf.len(), self.len(), "rollout buffer length");
+        let s = self.sizes();
+        let (obs, rest) = buf.split_at_mut(s[0]);
+        let (actions, rest) = rest.split_at_mut(s[1]);
+        let (log_probs, rest) = rest.split_at_mut(s[2]);
+        let (rewards, rest) = rest.split_at_mut(s[3]);
+        let (terminated, rest) = rest.split_at_mut(s[4]);
+        let (truncated, rest) = rest.split_at_mut(s[5]);
+        let (final_obs, rest) = rest.split_at_mut(s[6]);
+        let (bootstrap_obs, episodes) = rest.split_at_mut(s[7]);
+        RolloutMut {
+            obs,
+            actions,
+            log_probs,
+            rewards,
+            terminated,
+            truncated,
+            final_obs,
+            bootstrap_obs,
+            episodes,
+        }
+    }
+
+    /// Splits `buf` read-only.
+    pub fn split<'a>(&self, buf: &'a [f32]) -> RolloutRef<'a> {
+        assert_eq!(buf.len(), self.len(), "rollout buffer length");
+        let s = self.sizes();
+        let (obs, rest) = buf.split_at(s[0]);
+        let (actions, rest) = rest.split_at(s[1]);
+        let (log_probs, rest) = rest.split_at(s[2]);
+        let (rewards, rest) = rest.split_at(s[3]);
+        let (terminated, rest) = rest.split_at(s[4]);
+        let (truncated, rest) = rest.split_at(s[5]);
+        let (final_obs, rest) = rest.split_at(s[6]);
+        let (bootstrap_obs, episodes) = rest.split_at(s[7]);
+        RolloutRef {
+            obs,
+            actions,
+            log_probs,
+            rewards,
+            terminated,
+            truncated,
+            final_obs,
+            bootstrap_obs,
+            episodes,
+        }
+    }
+}
+
+/// A standard normal sample (Box-Muller).
+fn normal(rng: &mut impl Rng) -> f32 {
+    let u1: f64 = rng.random_range(f64::EPSILON..1.0);
+    let u2: f64 = rng.random();
+    ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32
+}
+
+/// Gaussian log-density summed over entries (the formula of `Actor::log_prob`).
+pub fn gaussian_log_prob(action: &[f32], mean: &[f32], log_std: &[f32]) -> f32 {
+    let ln_2pi = std::f64::consts::TAU.ln() as f32;
+    action
+        .iter()
+        .zip(mean)
+        .zip(log_std)
+        .map(|((a, m), s)| {
+            let z = (a - m) / s.exp();
+            -0.5 * z * z - s - 0.5 * ln_2pi
+        })
+        .sum()
+}
+
+/// A worker's environments and its copy of the policy.
+#[derive(Debug)]
+pub struct RolloutProducer {
+    envs: VecEnv,
+    actor: Option<(Actor, Vec<f32>)>,
+    normalizer: RunningNormalizer,
+    version: u64,
+    sequence: u64,
+    worker: u32,
+    steps: usize,
+    rng: ChaCha8Rng,
+    scratch: Vec<f32>,
+    clipped: Vec<f32>,
+}
+
+impl RolloutProducer {
+    /// `envs` environments of `config` (seed stream of worker `worker`), rollouts
+    /// of `steps` steps.
+    pub fn new(
+        config: &EnvConfig,
+        worker: u32,
+        envs: usize,
+        steps: usize,
+        seed: u64,
+    ) -> Result<Self, EnvError> {
+        let envs = VecEnv::new(config, envs, seed.wrapping_add(u64::from(worker) << 32))?;
+        let d = envs.obs_dim();
+        let k = envs.len();
+        Ok(RolloutProducer {
+            normalizer: RunningNormalizer::new(d, config.ppo.obs_clip),
+            envs,
+            actor: None,
+            version: 0,
+            sequence: 0,
+            worker,
+            steps,
+            rng: ChaCha8Rng::seed_from_u64(seed ^ 0x9e37_79b9_7f4a_7c15 ^ u64::from(worker)),
+            scratch: vec![0.0; k * d],
+            clipped: vec![0.0; k * ACTION_DIM],
+        })
+    }
+
+    /// The layout of this producer's rollouts.
+    pub fn layout(&self) -> RolloutLayout {
+        RolloutLayout {
+            envs: self.envs.len(),
+            steps: self.steps,
+            obs_dim: self.envs.obs_dim(),
+            act_dim: ACTION_DIM,
+        }
+    }
+
+    /// Installs a new policy (actor and the normalizer it was trained with).
+    pub fn set_policy(&mut self, actor: Actor, normalizer: RunningNormalizer, version: u64) {
+        let log_std = actor
+            .log_std
+            .val()
+            .into_data()
+            .try_to_vec::<f32>()
+            .expect("f32 log-std");
+        self.actor = Some((actor, log_std));
+        self.normalizer = normalizer;
+        self.version = version;
+    }
+
+    /// Steps the environments `steps` times with the current policy, writing the
+    /// rollout in place into `buf` (length `layout().len()`). Returns its header.
+    pub fn collect(&mut self, buf: &mut [f32]) -> Result<RolloutHeader, EnvError> {
+        let layout = self.layout();
+        let (k, d, ad) = (layout.envs, layout.obs_dim, layout.act_dim);
+        let (actor, log_std) = self.actor.as_ref().expect("set_policy before collect");
+        let out = layout.split_mut(buf);
+        out.final_obs.fill(0.0);
+        let mut episodes = 0usize;
+        for t in 0..layout.steps {
+            let rows = t * k * d..(t + 1) * k * d;
+            out.obs[rows].copy_from_slice(&self.envs.obs);
+            self.scratch.copy_from_slice(&self.envs.obs);
+            self.normalizer.normalize(&mut self.scratch);
+            let input = Tensor::<2>::from_data(
+                TensorData::new(self.scratch.clone(), [k, d]),
+                &Device::flex(),
+            );
+            let means = actor
+                .mean(input)
+                .into_data()
+                .try_to_vec::<f32>()
+                .expect("f32 means");
+            for e in 0..k {
+                let i = t * k + e;
+                let a = &mut out.actions[i * ad..(i + 1) * ad];
+                for j in 0..ad {
+                    a[j] = means[e * ad + j] + log_std[j].exp() * normal(&mut self.rng);
+                    self.clipped[e * ad + j] = a[j].clamp(-1.0, 1.0);
+                }
+                out.log_probs[i] = gaussian_log_prob(a, &means[e * ad..(e + 1) * ad], log_std);
+            }
+            self.envs.step(&self.clipped)?;
+            for e in 0..k {
+                let i = t * k + e;
+                out.rewards[i] = self.envs.rewards[e];
+                out.terminated[i] = f32::from(u8::from(self.envs.terminated[e]));
+                out.truncated[i] = f32::from(u8::from(self.envs.truncated[e]));
+                if self.envs.truncated[e] {
+                    out.final_obs[i * d..(i + 1) * d]
+                        .copy_from_slice(&self.envs.final_obs[e * d..(e + 1) * d]);
+                }
+            }
+            for ep in &self.envs.finished {
+                out.episodes[3 * episodes..3 * episodes + 3].copy_from_slice(&[
+                    ep.ret as f32,
+                    ep.length as f32,
+                    f32::from(u8::from(ep.success)),
+                ]);
+                episodes += 1;
+            }
+        }
+        out.bootstrap_obs.copy_from_slice(&self.envs.obs);
+        self.sequence += 1;
+        Ok(RolloutHeader {
+            worker: self.worker,
+            envs: k as u32,
+            steps: layout.steps as u32,
+            obs_dim: d as u32,
+            act_dim: ad as u32,
+            episodes: episodes as u32,
+            policy_version: self.version,
+            sequence: self.sequence,
+        })
+    }
+}
