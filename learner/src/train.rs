@@ -29,7 +29,7 @@ pub struct UpdateRecord {
     pub env_steps: u64,
     /// Episodes finished so far.
     pub episodes: u64,
-    /// Mean return of the episodes finished in this rollout (NaN if none).
+    /// Mean return of the last (up to) 100 finished episodes (NaN before the first).
     pub mean_return: f64,
     /// Mean length of those episodes [steps].
     pub mean_length: f64,
@@ -97,6 +97,9 @@ pub struct Outcome {
     pub checkpoint: Option<std::path::PathBuf>,
 }
 
+/// Episodes the reported means run over (stable-baselines3 also uses 100).
+const WINDOW: usize = 100;
+
 /// Trains PPO on `config` for `total_steps` environment steps (all environments
 /// together). With a run folder: the config used (`config.toml`), metrics
 /// (`metrics.jsonl`) and `checkpoint.json` every `ppo.checkpoint_every` updates and
@@ -144,6 +147,7 @@ pub fn train(
     let mut update = 0;
     let mut bad_updates = 0;
     let mut checkpoint = None;
+    let mut window = std::collections::VecDeque::with_capacity(WINDOW);
     producer.set_policy(ppo.model.actor.valid(), norm.clone(), 0);
     while env_steps < total_steps {
         update += 1;
@@ -152,11 +156,11 @@ pub fn train(
             .context("unable to step the environments")?;
         let r = layout.split(&buffer);
         let fin = u64::from(header.episodes);
-        let (mut ret_sum, mut len_sum, mut succ) = (0.0, 0.0, 0.0);
         for e in r.episodes[..3 * header.episodes as usize].chunks(3) {
-            ret_sum += f64::from(e[0]);
-            len_sum += f64::from(e[1]);
-            succ += f64::from(e[2]);
+            if window.len() == WINDOW {
+                window.pop_front();
+            }
+            window.push_back((f64::from(e[0]), f64::from(e[1]), f64::from(e[2])));
         }
         env_steps += n as u64;
         episodes += fin;
@@ -199,14 +203,21 @@ pub fn train(
         let stats = ppo.update(&batch, &mut rng);
         norm.update(r.obs);
         producer.set_policy(ppo.model.actor.valid(), norm.clone(), update as u64);
-        let f = fin.max(1) as f64;
+        let w = window.len() as f64;
+        let mean = |f: fn(&(f64, f64, f64)) -> f64| {
+            if w > 0.0 {
+                window.iter().map(f).sum::<f64>() / w
+            } else {
+                f64::NAN
+            }
+        };
         let record = UpdateRecord {
             update,
             env_steps,
             episodes,
-            mean_return: if fin > 0 { ret_sum / f } else { f64::NAN },
-            mean_length: if fin > 0 { len_sum / f } else { f64::NAN },
-            success_rate: if fin > 0 { succ / f } else { f64::NAN },
+            mean_return: mean(|e| e.0),
+            mean_length: mean(|e| e.1),
+            success_rate: mean(|e| e.2),
             losses: stats.into(),
             steps_per_s: env_steps as f64 / start.elapsed().as_secs_f64(),
         };
