@@ -142,6 +142,7 @@ fn train(
         PathBuf::from(format!("runs/{stamp}"))
     });
     let total = steps.unwrap_or(cfg.ppo.total_steps);
+    learner::train::stop_on_signal()?;
     let out =
         learner::train::train(&cfg, total, Some(&run_dir), true).context("training failed")?;
     let last = out

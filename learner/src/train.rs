@@ -100,8 +100,19 @@ pub struct Outcome {
 /// Episodes the reported means run over (stable-baselines3 also uses 100).
 const WINDOW: usize = 100;
 
+/// Set by Ctrl-C / SIGTERM (see [`stop_on_signal`]): training ends after the
+/// current update with a checkpoint.
+static STOP: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Installs the Ctrl-C / SIGTERM handler that asks [`train`] to stop cleanly.
+pub fn stop_on_signal() -> anyhow::Result<()> {
+    ctrlc::set_handler(|| STOP.store(true, std::sync::atomic::Ordering::SeqCst))
+        .context("unable to install the Ctrl-C handler")
+}
+
 /// Trains PPO on `config` for `total_steps` environment steps (all environments
-/// together). With a run folder: the config used (`config.toml`), metrics
+/// together); stops early (with a checkpoint) on Ctrl-C once [`stop_on_signal`]
+/// was called. With a run folder: the config used (`config.toml`), metrics
 /// (`metrics.jsonl`) and `checkpoint.json` every `ppo.checkpoint_every` updates and
 /// at the end. `progress` prints a line per update to stderr.
 pub fn train(
@@ -148,8 +159,20 @@ pub fn train(
     let mut bad_updates = 0;
     let mut checkpoint = None;
     let mut window = std::collections::VecDeque::with_capacity(WINDOW);
+    let bar = if progress {
+        let bar = indicatif::ProgressBar::new(total_steps);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{bar:30} {pos}/{len} env steps, {per_sec}, ETA {eta} | {msg}",
+            )
+            .expect("valid template"),
+        );
+        bar
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
     producer.set_policy(ppo.model.actor.valid(), norm.clone(), 0);
-    while env_steps < total_steps {
+    while env_steps < total_steps && !STOP.load(std::sync::atomic::Ordering::SeqCst) {
         update += 1;
         let header = producer
             .collect(&mut buffer)
@@ -224,12 +247,11 @@ pub fn train(
         if let Some(file) = metrics.as_mut() {
             writeln!(file, "{}", serde_json::to_string(&record)?)?;
         }
-        if progress {
-            eprintln!(
-                "update {update}: {env_steps} steps, {:.0} steps/s, return {:.2}, length {:.0}, success {:.2}, kl {:.4}",
-                record.steps_per_s, record.mean_return, record.mean_length, record.success_rate, stats.approx_kl
-            );
-        }
+        bar.set_position(env_steps.min(total_steps));
+        bar.set_message(format!(
+            "update {update}, return {:.2}, success {:.2}, kl {:.4}",
+            record.mean_return, record.success_rate, stats.approx_kl
+        ));
         history.push(record);
         // Minibatches are skipped when non-finite; a run where that persists stops.
         if stats.skipped > 0 && stats.epochs == 0 {
@@ -242,7 +264,8 @@ pub fn train(
             bad_updates = 0;
         }
         if let Some(dir) = run_dir {
-            if env_steps >= total_steps || update % p.checkpoint_every == 0 {
+            let stopping = STOP.load(std::sync::atomic::Ordering::SeqCst);
+            if env_steps >= total_steps || stopping || update % p.checkpoint_every == 0 {
                 let path = dir.join("checkpoint.json");
                 Checkpoint::capture(&ppo.model, ppo.spec(), &norm, update, env_steps)
                     .save(&path)?;
@@ -250,6 +273,7 @@ pub fn train(
             }
         }
     }
+    bar.finish();
     Ok(Outcome {
         env_steps,
         updates: update,
