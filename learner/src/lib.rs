@@ -4,5 +4,6 @@
 pub mod bench;
 pub mod checkpoint;
 pub mod eval;
+pub mod plot;
 pub mod ppo;
 pub mod train;

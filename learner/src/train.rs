@@ -270,6 +270,10 @@ pub fn train(
                 Checkpoint::capture(&ppo.model, ppo.spec(), &norm, update, env_steps)
                     .save(&path)?;
                 checkpoint = Some(path);
+                // Plots are a convenience: a failure is reported, training goes on.
+                if let Err(e) = crate::plot::training_curves(dir, &history) {
+                    eprintln!("warning: no training-curve plots: {e:#}");
+                }
             }
         }
     }

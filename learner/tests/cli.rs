@@ -40,7 +40,14 @@ fn train_then_eval_the_checkpoint_and_the_baseline() {
     let s = last_json(&out);
     assert_eq!(s["env_steps"], 4096);
     assert_eq!(s["updates"], 1);
-    for f in ["config.toml", "metrics.jsonl", "checkpoint.json"] {
+    for f in [
+        "config.toml",
+        "metrics.jsonl",
+        "checkpoint.json",
+        "mean_return.png",
+        "mean_length.png",
+        "success_rate.png",
+    ] {
         assert!(run.join(f).exists(), "{f}");
     }
     assert!(!run.join("checkpoint.json.tmp").exists());
