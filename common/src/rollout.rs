@@ -94,6 +94,33 @@ pub struct RolloutRef<'a> {
     pub episodes: &'a [f32],
 }
 
+/// Cuts a buffer into the nine fields, in buffer order, with `split_at` or
+/// `split_at_mut`.
+macro_rules! split_fields {
+    ($buf:expr, $s:expr, $split:ident, $view:ident) => {{
+        let s = $s;
+        let (obs, rest) = $buf.$split(s[0]);
+        let (actions, rest) = rest.$split(s[1]);
+        let (log_probs, rest) = rest.$split(s[2]);
+        let (rewards, rest) = rest.$split(s[3]);
+        let (terminated, rest) = rest.$split(s[4]);
+        let (truncated, rest) = rest.$split(s[5]);
+        let (final_obs, rest) = rest.$split(s[6]);
+        let (bootstrap_obs, episodes) = rest.$split(s[7]);
+        $view {
+            obs,
+            actions,
+            log_probs,
+            rewards,
+            terminated,
+            truncated,
+            final_obs,
+            bootstrap_obs,
+            episodes,
+        }
+    }};
+}
+
 impl RolloutLayout {
     /// Field lengths in buffer order.
     fn sizes(&self) -> [usize; 9] {
@@ -124,51 +151,13 @@ impl RolloutLayout {
     /// Splits `buf` (length [`RolloutLayout::len`]) into its fields.
     pub fn split_mut<'a>(&self, buf: &'a mut [f32]) -> RolloutMut<'a> {
         assert_eq!(buf.len(), self.len(), "rollout buffer length");
-        let s = self.sizes();
-        let (obs, rest) = buf.split_at_mut(s[0]);
-        let (actions, rest) = rest.split_at_mut(s[1]);
-        let (log_probs, rest) = rest.split_at_mut(s[2]);
-        let (rewards, rest) = rest.split_at_mut(s[3]);
-        let (terminated, rest) = rest.split_at_mut(s[4]);
-        let (truncated, rest) = rest.split_at_mut(s[5]);
-        let (final_obs, rest) = rest.split_at_mut(s[6]);
-        let (bootstrap_obs, episodes) = rest.split_at_mut(s[7]);
-        RolloutMut {
-            obs,
-            actions,
-            log_probs,
-            rewards,
-            terminated,
-            truncated,
-            final_obs,
-            bootstrap_obs,
-            episodes,
-        }
+        split_fields!(buf, self.sizes(), split_at_mut, RolloutMut)
     }
 
     /// Splits `buf` read-only.
     pub fn split<'a>(&self, buf: &'a [f32]) -> RolloutRef<'a> {
         assert_eq!(buf.len(), self.len(), "rollout buffer length");
-        let s = self.sizes();
-        let (obs, rest) = buf.split_at(s[0]);
-        let (actions, rest) = rest.split_at(s[1]);
-        let (log_probs, rest) = rest.split_at(s[2]);
-        let (rewards, rest) = rest.split_at(s[3]);
-        let (terminated, rest) = rest.split_at(s[4]);
-        let (truncated, rest) = rest.split_at(s[5]);
-        let (final_obs, rest) = rest.split_at(s[6]);
-        let (bootstrap_obs, episodes) = rest.split_at(s[7]);
-        RolloutRef {
-            obs,
-            actions,
-            log_probs,
-            rewards,
-            terminated,
-            truncated,
-            final_obs,
-            bootstrap_obs,
-            episodes,
-        }
+        split_fields!(buf, self.sizes(), split_at, RolloutRef)
     }
 }
 
