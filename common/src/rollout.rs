@@ -313,3 +313,68 @@ impl RolloutProducer {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::policy::NetworkSpec;
+
+    /// A producer fills every field: 2 envs x 16 steps with a 10-step cap gives
+    /// exactly one truncation per env, its final observation, and two episodes.
+    #[test]
+    fn producer_fills_the_layout_in_place() {
+        let mut c = EnvConfig::paper();
+        c.task.max_steps = 10;
+        let mut p = RolloutProducer::new(&c, 1, 2, 16, 5).unwrap();
+        let layout = p.layout();
+        assert_eq!(
+            layout.len(),
+            32 * 20 + 32 * 9 + 4 * 32 + 32 * 20 + 2 * 20 + 96
+        );
+        let spec = NetworkSpec {
+            obs_dim: 20,
+            act_dim: 9,
+            hidden: vec![8],
+            log_std_init: 0.0,
+        };
+        p.set_policy(
+            Actor::new(&spec, &Device::flex()),
+            RunningNormalizer::new(20, 10.0),
+            7,
+        );
+        let mut buf = vec![f32::NAN; layout.len()];
+        let h = p.collect(&mut buf).unwrap();
+        assert_eq!(
+            (
+                h.worker,
+                h.envs,
+                h.steps,
+                h.episodes,
+                h.policy_version,
+                h.sequence
+            ),
+            (1, 2, 16, 2, 7, 1)
+        );
+        let r = layout.split(&buf);
+        assert_eq!(r.truncated.iter().filter(|&&x| x == 1.0).count(), 2);
+        assert!(r.terminated.iter().all(|&x| x == 0.0));
+        for (i, &t) in r.truncated.iter().enumerate() {
+            let row = &r.final_obs[i * 20..(i + 1) * 20];
+            assert_eq!(
+                t == 1.0,
+                row.iter().any(|&x| x != 0.0),
+                "final obs only where truncated"
+            );
+        }
+        assert!(r
+            .obs
+            .iter()
+            .chain(r.actions)
+            .chain(r.log_probs)
+            .chain(r.rewards)
+            .all(|x| x.is_finite()));
+        assert!(r.episodes[..6]
+            .chunks(3)
+            .all(|e| e[1] == 10.0 && e[2] == 0.0));
+    }
+}
