@@ -319,6 +319,38 @@ mod tests {
     use super::*;
     use crate::policy::NetworkSpec;
 
+    /// The sampling-time log-probability equals the network's (the PPO ratio starts
+    /// at exactly 1 only if they agree), to 1e-5.
+    #[test]
+    fn sampling_log_prob_equals_the_networks() {
+        let spec = NetworkSpec {
+            obs_dim: 4,
+            act_dim: 9,
+            hidden: vec![8],
+            log_std_init: -0.7,
+        };
+        let actor = Actor::new(&spec, &Device::flex());
+        let mean: Vec<f32> = (0..18).map(|i| (i as f32 * 0.37).sin()).collect();
+        let act: Vec<f32> = (0..18).map(|i| (i as f32 * 0.11).cos()).collect();
+        let log_std = actor.log_std.val().into_data().try_to_vec::<f32>().unwrap();
+        let t = |v: &Vec<f32>| {
+            Tensor::<2>::from_data(TensorData::new(v.clone(), [2, 9]), &Device::flex())
+        };
+        let net = actor
+            .log_prob(t(&mean), t(&act))
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        for r in 0..2 {
+            let here = gaussian_log_prob(
+                &act[r * 9..(r + 1) * 9],
+                &mean[r * 9..(r + 1) * 9],
+                &log_std,
+            );
+            assert!((here - net[r]).abs() < 1e-5, "{here} vs {}", net[r]);
+        }
+    }
+
     /// A producer fills every field: 2 envs x 16 steps with a 10-step cap gives
     /// exactly one truncation per env, its final observation, and two episodes.
     #[test]
