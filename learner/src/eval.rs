@@ -45,8 +45,126 @@ pub struct Summary {
 const HEADER: &str = "step,e_p,e_ee,e_b,ee_x,ee_y,ee_z,target_x,target_y,target_z,base_x,base_y,base_z,\
 base_qx,base_qy,base_qz,base_qw,a0,a1,a2,a3,a4,a5,a6,a7,a8,tau0,tau1,tau2,tau3,tau4,tau5,tau6,tau7,tau8";
 
+/// Time series of one episode for the paper's figures 4-9.
+#[derive(Default)]
+struct Figures {
+    /// Per step: time [s], then the plotted quantities.
+    rows: Vec<[f64; 34]>,
+}
+
+fn euler_deg(q: &nalgebra::UnitQuaternion<f64>) -> [f64; 3] {
+    let (r, p, y) = q.euler_angles();
+    [r.to_degrees(), p.to_degrees(), y.to_degrees()]
+}
+
+impl Figures {
+    fn record(&mut self, env: &Env, action: &[f32; ACTION_DIM]) {
+        let t = f64::from(env.steps()) * env.config().physics.dt;
+        let tool = env.tool_pose();
+        let (target, target_rot) = env.target();
+        let q = &env.state().q;
+        let base = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+            q[6], q[3], q[4], q[5],
+        ));
+        let tool_rot = rfsr_common::spatial::quaternion_of(&tool.rot);
+        let mut row = [0.0; 34];
+        row[0] = t;
+        row[1..4].copy_from_slice(tool.trans.as_slice());
+        row[4..7].copy_from_slice(target.as_slice());
+        row[7..10].copy_from_slice(&euler_deg(&tool_rot));
+        row[10..13].copy_from_slice(&euler_deg(&target_rot));
+        row[13..16].copy_from_slice(&q.as_slice()[..3]);
+        row[16..19].copy_from_slice(&euler_deg(&base));
+        for k in 0..ACTION_DIM {
+            row[19 + k] = f64::from(action[k]) * env.action_scales()[k];
+        }
+        self.rows.push(row);
+    }
+
+    fn series(&self, name: &str, col: usize) -> (String, Vec<(f64, f64)>) {
+        (
+            name.to_string(),
+            self.rows.iter().map(|r| (r[0], r[col])).collect(),
+        )
+    }
+
+    /// Writes fig4 ... fig9 PNGs into `dir`.
+    fn write(&self, dir: &Path) -> anyhow::Result<()> {
+        use crate::plot::multi_line_plot as plot;
+        let xyz = ["x", "y", "z"];
+        let rpy = ["roll", "pitch", "yaw"];
+        let pair = |a: &str,
+                    b: &str,
+                    names: [&str; 3],
+                    c0: usize,
+                    c1: usize|
+         -> Vec<(String, Vec<(f64, f64)>)> {
+            (0..3)
+                .flat_map(|k| {
+                    [
+                        self.series(&format!("{a} {}", names[k]), c0 + k),
+                        self.series(&format!("{b} {}", names[k]), c1 + k),
+                    ]
+                })
+                .collect()
+        };
+        let three = |a: &str, names: [&str; 3], c0: usize| -> Vec<(String, Vec<(f64, f64)>)> {
+            (0..3)
+                .map(|k| self.series(&format!("{a} {}", names[k]), c0 + k))
+                .collect()
+        };
+        plot(
+            &dir.join("fig4_ee_position.png"),
+            "End-effector vs target: position",
+            "t [s]",
+            "m",
+            &pair("ee", "target", xyz, 1, 4),
+        )?;
+        plot(
+            &dir.join("fig5_ee_euler.png"),
+            "End-effector vs target: Euler angles",
+            "t [s]",
+            "deg",
+            &pair("ee", "target", rpy, 7, 10),
+        )?;
+        plot(
+            &dir.join("fig6_base_position.png"),
+            "Satellite base: position",
+            "t [s]",
+            "m",
+            &three("base", xyz, 13),
+        )?;
+        plot(
+            &dir.join("fig7_base_orientation.png"),
+            "Satellite base: orientation",
+            "t [s]",
+            "deg",
+            &three("base", rpy, 16),
+        )?;
+        plot(
+            &dir.join("fig8_wheel_commands.png"),
+            "Reaction wheels: commanded rates",
+            "t [s]",
+            "rad/s",
+            &three("wheel", xyz, 19),
+        )?;
+        let joints: Vec<(String, Vec<(f64, f64)>)> = (0..6)
+            .map(|k| self.series(&format!("joint {}", k + 1), 22 + k))
+            .collect();
+        plot(
+            &dir.join("fig9_joint_commands.png"),
+            "Arm joints: commanded rates",
+            "t [s]",
+            "rad/s",
+            &joints,
+        )?;
+        Ok(())
+    }
+}
+
 /// Runs `episodes` episodes with seeds `seed, seed+1, ...` (same starts for any
-/// controller); with `out`, writes `episode_<k>.csv` there.
+/// controller); with `out`, writes `episode_<k>.csv` there and the paper's figures
+/// 4-9 (`fig4_ee_position.png` ... `fig9_joint_commands.png`) for the first episode.
 pub fn evaluate(
     config: &EnvConfig,
     controller: &Controller,
@@ -59,6 +177,7 @@ pub fn evaluate(
             .with_context(|| format!("unable to create {}", dir.display()))?;
     }
     let (mut successes, mut steps_sum, mut max_base, mut final_pos) = (0usize, 0f64, 0f64, 0f64);
+    let mut figures = Figures::default();
     for ep in 0..episodes {
         let mut env =
             Env::new(config, seed + ep as u64, 0).context("unable to build the environment")?;
@@ -88,6 +207,9 @@ pub fn evaluate(
                 }
             };
             let info = env.step(&action)?;
+            if ep == 0 && out.is_some() {
+                figures.record(&env, &action);
+            }
             max_base = max_base.max(info.errors.base);
             if let Some(w) = csv.as_mut() {
                 let tool = env.tool_pose().trans;
@@ -120,6 +242,11 @@ pub fn evaluate(
                 final_pos += info.errors.position;
                 break;
             }
+        }
+    }
+    if let Some(dir) = out {
+        if let Err(e) = figures.write(dir) {
+            eprintln!("warning: no figure plots: {e:#}");
         }
     }
     let n = episodes.max(1) as f64;

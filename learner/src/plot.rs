@@ -23,43 +23,51 @@ fn register_font() -> anyhow::Result<()> {
     .map_err(|e| anyhow!(e))
 }
 
-/// One line plot of `points` (x, y) to `path`; NaN points are skipped.
-pub fn line_plot(
+/// A plot of several named series sharing the axes, with a legend; NaN points are
+/// skipped.
+pub fn multi_line_plot(
     path: &Path,
     title: &str,
     x_label: &str,
     y_label: &str,
-    points: &[(f64, f64)],
+    series: &[(String, Vec<(f64, f64)>)],
 ) -> anyhow::Result<()> {
     register_font()?;
-    let pts: Vec<(f64, f64)> = points
+    let clean: Vec<(String, Vec<(f64, f64)>)> = series
         .iter()
-        .copied()
-        .filter(|(x, y)| x.is_finite() && y.is_finite())
+        .map(|(name, pts)| {
+            (
+                name.clone(),
+                pts.iter()
+                    .copied()
+                    .filter(|(x, y)| x.is_finite() && y.is_finite())
+                    .collect(),
+            )
+        })
         .collect();
-    let root = BitMapBackend::new(path, (800, 500)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
-    let (x0, x1) = pts
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
-            (a.min(p.0), b.max(p.0))
-        });
-    let (y0, y1) = pts
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
-            (a.min(p.1), b.max(p.1))
-        });
-    let (x0, x1) = if pts.is_empty() {
-        (0.0, 1.0)
+    let all = clean.iter().flat_map(|(_, p)| p.iter());
+    let (x0, x1, y0, y1) = all.fold(
+        (
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        ),
+        |b, p| (b.0.min(p.0), b.1.max(p.0), b.2.min(p.1), b.3.max(p.1)),
+    );
+    let (x0, x1) = if x0.is_finite() {
+        (x0, x1.max(x0 + 1e-9))
     } else {
-        (x0, x1.max(x0 + 1.0))
+        (0.0, 1.0)
     };
-    let (y0, y1) = if pts.is_empty() {
-        (0.0, 1.0)
-    } else {
+    let (y0, y1) = if y0.is_finite() {
         (y0, y1.max(y0 + 1e-6))
+    } else {
+        (0.0, 1.0)
     };
     let pad = (y1 - y0) * 0.05;
+    let root = BitMapBackend::new(path, (900, 520)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
     let mut chart = ChartBuilder::on(&root)
         .caption(title, ("sans-serif", 24))
         .margin(12)
@@ -73,12 +81,42 @@ pub fn line_plot(
         .y_desc(y_label)
         .draw()
         .map_err(|e| anyhow!("{e}"))?;
+    for (k, (name, pts)) in clean.into_iter().enumerate() {
+        let color = Palette99::pick(k).to_rgba();
+        chart
+            .draw_series(LineSeries::new(pts, color.stroke_width(2)))
+            .map_err(|e| anyhow!("{e}"))?
+            .label(name)
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
+            });
+    }
     chart
-        .draw_series(LineSeries::new(pts, &BLUE))
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
         .map_err(|e| anyhow!("{e}"))?;
     root.present()
         .with_context(|| format!("unable to write {}", path.display()))?;
     Ok(())
+}
+
+/// One line plot of `points` (x, y) to `path`.
+pub fn line_plot(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    points: &[(f64, f64)],
+) -> anyhow::Result<()> {
+    multi_line_plot(
+        path,
+        title,
+        x_label,
+        y_label,
+        &[(y_label.to_string(), points.to_vec())],
+    )
 }
 
 /// The three training curves from the metrics of a run into `dir`.

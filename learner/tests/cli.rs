@@ -70,6 +70,16 @@ fn train_then_eval_the_checkpoint_and_the_baseline() {
     let e = last_json(&out);
     assert_eq!(e["episodes"], 1);
     assert!(traj.join("episode_0.csv").exists());
+    for f in [
+        "fig4_ee_position",
+        "fig5_ee_euler",
+        "fig6_base_position",
+        "fig7_base_orientation",
+        "fig8_wheel_commands",
+        "fig9_joint_commands",
+    ] {
+        assert!(traj.join(format!("{f}.png")).exists(), "{f}");
+    }
 
     let (code, out, err) = learner(&["eval", "--controller", "baseline", "--episodes", "1"]);
     assert_eq!(code, 0, "{err}");
