@@ -253,7 +253,14 @@ pub fn train(
             record.mean_return, record.success_rate, stats.approx_kl
         ));
         history.push(record);
-        // Minibatches are skipped when non-finite; a run where that persists stops.
+        // Minibatches are skipped when non-finite (logged); a run where that
+        // persists stops.
+        if stats.skipped > 0 {
+            bar.println(format!(
+                "warning: update {update}: {} minibatches skipped (non-finite loss or gradients)",
+                stats.skipped
+            ));
+        }
         if stats.skipped > 0 && stats.epochs == 0 {
             bad_updates += 1;
             anyhow::ensure!(
