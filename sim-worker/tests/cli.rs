@@ -142,13 +142,9 @@ fn write_actions(name: &str, lines: &[String]) -> std::path::PathBuf {
     path
 }
 
-#[test]
-fn replay_prints_one_json_line_per_step() {
-    let lines: Vec<String> = (0..25)
-        .map(|k| serde_json::json!({ "action": [0.0, 0.0, 0.1, 0.5, -0.2, 0.1, 0.0, 0.3, (k as f64) / 25.0] }).to_string())
-        .collect();
-    let path = write_actions("ok", &lines);
-    let (code, out, err) = sim_worker(
+/// `sim-worker replay` of the paper config over the actions file `path`.
+fn replay(path: &std::path::Path) -> (i32, String, String) {
+    sim_worker(
         &[
             "replay",
             "--config",
@@ -157,7 +153,16 @@ fn replay_prints_one_json_line_per_step() {
             path.to_str().unwrap(),
         ],
         "",
-    );
+    )
+}
+
+#[test]
+fn replay_prints_one_json_line_per_step() {
+    let lines: Vec<String> = (0..25)
+        .map(|k| serde_json::json!({ "action": [0.0, 0.0, 0.1, 0.5, -0.2, 0.1, 0.0, 0.3, (k as f64) / 25.0] }).to_string())
+        .collect();
+    let path = write_actions("ok", &lines);
+    let (code, out, err) = replay(&path);
     assert_eq!(code, 0, "{err}");
     let steps: Vec<serde_json::Value> = out
         .lines()
@@ -178,16 +183,7 @@ fn replay_prints_one_json_line_per_step() {
         assert!(last[key].as_f64().is_some(), "{key}");
     }
     // Replays are deterministic.
-    let (_, again, _) = sim_worker(
-        &[
-            "replay",
-            "--config",
-            &paper_config(),
-            "--actions",
-            path.to_str().unwrap(),
-        ],
-        "",
-    );
+    let (_, again, _) = replay(&path);
     assert_eq!(out, again);
 }
 
@@ -203,16 +199,7 @@ fn replay_rejects_bad_actions_with_the_line() {
         ("nonsense".to_string(), "invalid JSON"),
     ] {
         let path = write_actions("bad", &[good.clone(), bad.clone()]);
-        let (code, out, err) = sim_worker(
-            &[
-                "replay",
-                "--config",
-                &paper_config(),
-                "--actions",
-                path.to_str().unwrap(),
-            ],
-            "",
-        );
+        let (code, out, err) = replay(&path);
         assert_ne!(code, 0, "{bad}");
         assert_eq!(out.lines().count(), 1);
         assert!(
