@@ -14,6 +14,8 @@ pub mod policy;
 pub mod rl;
 pub mod rollout;
 pub mod spatial;
+pub mod transport;
+pub mod worker;
 
 pub use dynamics::Data;
 pub use model::{Model, ModelError};

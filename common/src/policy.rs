@@ -6,7 +6,7 @@
 //! entropy, and the flat `f32` form of the actor's parameters that travels from the
 //! learner to the workers (visit order is deterministic).
 
-use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
 use burn::nn::{Initializer, Linear, LinearConfig};
 use burn::prelude::*;
 
@@ -105,9 +105,23 @@ pub struct NetworkSpec {
     pub log_std_init: f32,
 }
 
+/// burn's flex backend draws initial weights from one process-wide generator;
+/// seeding and initializing under this lock keeps an initialization from
+/// interleaving with another thread's (worker threads, parallel tests).
+static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn init_locked<T>(f: impl FnOnce() -> T) -> T {
+    let _guard = INIT.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    f()
+}
+
 impl Actor {
-    /// A fresh actor.
+    /// A fresh actor (initial weights from burn's generator, unseeded).
     pub fn new(spec: &NetworkSpec, device: &Device) -> Actor {
+        init_locked(|| Actor::build(spec, device))
+    }
+
+    fn build(spec: &NetworkSpec, device: &Device) -> Actor {
         let sizes: Vec<usize> = std::iter::once(spec.obs_dim)
             .chain(spec.hidden.iter().copied())
             .chain([spec.act_dim])
@@ -145,8 +159,12 @@ impl Actor {
 }
 
 impl Critic {
-    /// A fresh critic.
+    /// A fresh critic (initial weights from burn's generator, unseeded).
     pub fn new(spec: &NetworkSpec, device: &Device) -> Critic {
+        init_locked(|| Critic::build(spec, device))
+    }
+
+    fn build(spec: &NetworkSpec, device: &Device) -> Critic {
         let sizes: Vec<usize> = std::iter::once(spec.obs_dim)
             .chain(spec.hidden.iter().copied())
             .chain([1])
@@ -164,12 +182,23 @@ impl Critic {
 }
 
 impl ActorCritic {
-    /// Fresh networks on `device`.
+    /// Fresh networks on `device` (unseeded).
     pub fn new(spec: &NetworkSpec, device: &Device) -> ActorCritic {
-        ActorCritic {
-            actor: Actor::new(spec, device),
-            critic: Critic::new(spec, device),
-        }
+        init_locked(|| ActorCritic {
+            actor: Actor::build(spec, device),
+            critic: Critic::build(spec, device),
+        })
+    }
+
+    /// Fresh networks on `device`, the same for the same `seed`.
+    pub fn seeded(spec: &NetworkSpec, device: &Device, seed: u64) -> ActorCritic {
+        init_locked(|| {
+            device.seed(seed);
+            ActorCritic {
+                actor: Actor::build(spec, device),
+                critic: Critic::build(spec, device),
+            }
+        })
     }
 }
 
@@ -198,8 +227,31 @@ impl ModuleMapper for Unflatten<'_> {
         let device = value.device();
         let data = TensorData::new(self.flat[self.at..self.at + n].to_vec(), shape);
         self.at += n;
-        Param::from_mapped_value(id, Tensor::from_data(data, &device), mapper)
+        let fresh = Tensor::from_data(data, &device).set_require_grad(value.is_require_grad());
+        Param::from_mapped_value(id, fresh, mapper)
     }
+}
+
+/// Gives parameters the ids `next, next + 1, ...` in visit order.
+struct Renumber {
+    next: u64,
+}
+
+impl ModuleMapper for Renumber {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let (_, value, mapper) = param.consume();
+        self.next += 1;
+        Param::from_mapped_value(ParamId::from(self.next - 1), value, mapper)
+    }
+}
+
+/// `module` with parameter ids `first, first + 1, ...` in visit order, so that an
+/// optimizer state saved by one process (keyed by id) fits the same network
+/// rebuilt by another (`learner train --resume`). Returns the next free id.
+pub fn renumber_parameters<M: Module>(module: M, first: u64) -> (M, u64) {
+    let mut r = Renumber { next: first };
+    let m = module.map(&mut r);
+    (m, r.next)
 }
 
 /// All float parameters of `module` in visit order.

@@ -6,15 +6,16 @@
 //! [`RolloutProducer`] owns a worker's environments, its copy of the policy and the
 //! normalizer it was shipped with; [`RolloutProducer::collect`] fills one buffer.
 
-use crate::env::{EnvConfig, EnvError, VecEnv, ACTION_DIM};
-use crate::policy::Actor;
+use crate::env::{EnvConfig, EnvError, VecEnv, VecEnvSnapshot, ACTION_DIM};
+use crate::policy::{load_flat_parameters, Actor};
 use crate::rl::RunningNormalizer;
 use burn::prelude::*;
+use iceoryx2::prelude::ZeroCopySend;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 /// Fixed-size description of a rollout (travels in front of the buffer).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
 pub struct RolloutHeader {
     /// Producing worker.
@@ -182,6 +183,22 @@ pub fn gaussian_log_prob(action: &[f32], mean: &[f32], log_std: &[f32]) -> f32 {
         .sum()
 }
 
+/// What a [`RolloutProducer`] continues from after a restart: its environments,
+/// its sampling stream and its sequence counter.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ProducerSnapshot {
+    /// Worker id.
+    pub worker: u32,
+    /// Policy version of the last rollout.
+    pub policy_version: u64,
+    /// Sequence number of the last rollout.
+    pub sequence: u64,
+    /// The action-sampling stream.
+    pub rng: ChaCha8Rng,
+    /// The environments.
+    pub envs: VecEnvSnapshot,
+}
+
 /// A worker's environments and its copy of the policy.
 #[derive(Debug)]
 pub struct RolloutProducer {
@@ -247,6 +264,38 @@ impl RolloutProducer {
         self.version = version;
     }
 
+    /// Installs flat actor parameters (a [`crate::transport::Weights`] message)
+    /// into `template`'s shape.
+    pub fn set_flat_policy(
+        &mut self,
+        template: Actor,
+        actor: &[f32],
+        normalizer: RunningNormalizer,
+        version: u64,
+    ) {
+        self.set_policy(load_flat_parameters(template, actor), normalizer, version);
+    }
+
+    /// The state the next rollout starts from.
+    pub fn snapshot(&self) -> ProducerSnapshot {
+        ProducerSnapshot {
+            worker: self.worker,
+            policy_version: self.version,
+            sequence: self.sequence,
+            rng: self.rng.clone(),
+            envs: self.envs.snapshot(),
+        }
+    }
+
+    /// Continues from `snap` (same config, worker and number of environments).
+    pub fn restore(&mut self, snap: &ProducerSnapshot) -> Result<(), EnvError> {
+        self.envs.restore(&snap.envs)?;
+        self.rng = snap.rng.clone();
+        self.sequence = snap.sequence;
+        self.version = snap.policy_version;
+        Ok(())
+    }
+
     /// Steps the environments `steps` times with the current policy, writing the
     /// rollout in place into `buf` (length `layout().len()`). Returns its header.
     pub fn collect(&mut self, buf: &mut [f32]) -> Result<RolloutHeader, EnvError> {
@@ -300,6 +349,7 @@ impl RolloutProducer {
             }
         }
         out.bootstrap_obs.copy_from_slice(&self.envs.obs);
+        out.episodes[3 * episodes..].fill(0.0);
         self.sequence += 1;
         Ok(RolloutHeader {
             worker: self.worker,

@@ -35,6 +35,27 @@ pub struct Checkpoint {
     pub updates: usize,
     /// Environment steps done when written.
     pub env_steps: u64,
+    /// What `learner train --resume` needs besides the networks (absent in
+    /// shipped policies).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub train: Option<TrainState>,
+}
+
+/// The learner's side of an exact continuation.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct TrainState {
+    /// Adam's state file (burnpack, same folder).
+    pub optimizer: String,
+    /// The minibatch-shuffling stream.
+    pub rng: rand_chacha::ChaCha8Rng,
+    /// The last (up to) 100 finished episodes: (return, length, success).
+    pub window: Vec<(f64, f64, f64)>,
+    /// Episodes finished so far.
+    pub episodes: u64,
+    /// Last accepted rollout sequence number per worker.
+    pub last_sequence: Vec<u64>,
+    /// Pipeline counters so far.
+    pub counters: crate::train::Counters,
 }
 
 impl Checkpoint {
@@ -58,6 +79,7 @@ impl Checkpoint {
             obs_clip: norm.clip,
             updates,
             env_steps,
+            train: None,
         }
     }
 

@@ -15,7 +15,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Train a policy (PPO) on a run config, in this process.
+    /// Train a policy (PPO) on a run config with sim workers (processes, or
+    /// threads with --single-process).
     Train {
         /// Run config (TOML), e.g. configs/paper.toml.
         #[arg(long)]
@@ -29,9 +30,22 @@ enum Command {
         /// Seed (default: the config's ppo.seed).
         #[arg(long)]
         seed: Option<u64>,
-        /// Single-process mode (the only mode until the multi-process pipeline lands).
+        /// Sim worker processes (default: the config's ppo.workers).
+        #[arg(long, conflicts_with = "single_process")]
+        workers: Option<usize>,
+        /// Single-process mode: the sim workers run as threads of this process
+        /// (one, or --threads N) over iceoryx2's local service.
         #[arg(long)]
         single_process: bool,
+        /// Worker threads in single-process mode.
+        #[arg(long, default_value_t = 1, requires = "single_process")]
+        threads: usize,
+        /// Continue the run in --run-dir from its checkpoint, exactly.
+        #[arg(long, requires = "run_dir")]
+        resume: bool,
+        /// The sim-worker executable (default: next to this one).
+        #[arg(long)]
+        worker_bin: Option<PathBuf>,
     },
     /// Time the learner (PPO samples per second) and batched actor inference.
     Bench {
@@ -90,8 +104,22 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             steps,
             run_dir,
             seed,
-            single_process: _,
-        } => train(config, steps, run_dir, seed),
+            workers,
+            single_process,
+            threads,
+            resume,
+            worker_bin,
+        } => train(TrainArgs {
+            config,
+            steps,
+            run_dir,
+            seed,
+            workers,
+            single_process,
+            threads,
+            resume,
+            worker_bin,
+        }),
         Command::Eval {
             checkpoint,
             controller,
@@ -125,41 +153,99 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     }
 }
 
-fn train(
+/// `learner train`'s arguments.
+struct TrainArgs {
     config: PathBuf,
     steps: Option<u64>,
     run_dir: Option<PathBuf>,
     seed: Option<u64>,
-) -> anyhow::Result<()> {
-    let mut cfg = EnvConfig::from_file(&config)?;
-    if let Some(s) = seed {
+    workers: Option<usize>,
+    single_process: bool,
+    threads: usize,
+    resume: bool,
+    worker_bin: Option<PathBuf>,
+}
+
+/// The `sim-worker` next to this executable.
+fn default_worker_bin() -> anyhow::Result<PathBuf> {
+    let me = std::env::current_exe().context("unable to locate the learner executable")?;
+    Ok(me.with_file_name(format!("sim-worker{}", std::env::consts::EXE_SUFFIX)))
+}
+
+fn train(a: TrainArgs) -> anyhow::Result<()> {
+    let mut cfg = EnvConfig::from_file(&a.config)?;
+    if let Some(s) = a.seed {
         cfg.ppo.seed = s;
     }
-    let run_dir = run_dir.unwrap_or_else(|| {
+    let run_dir = a.run_dir.unwrap_or_else(|| {
         let stamp = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0, |d| d.as_secs());
         PathBuf::from(format!("runs/{stamp}"))
     });
-    let total = steps.unwrap_or(cfg.ppo.total_steps);
+    let launch = if a.single_process {
+        anyhow::ensure!(a.threads >= 1, "--threads must be >= 1");
+        learner::train::Launch::Threads(a.threads)
+    } else {
+        let workers = a.workers.unwrap_or(cfg.ppo.workers);
+        anyhow::ensure!(workers >= 1, "--workers must be >= 1");
+        let bin = match a.worker_bin {
+            Some(b) => b,
+            None => default_worker_bin()?,
+        };
+        anyhow::ensure!(
+            bin.is_file(),
+            "no sim-worker executable at {} (build it with `cargo build --release -p sim-worker`, pass --worker-bin, or use --single-process)",
+            bin.display()
+        );
+        learner::train::Launch::Processes { workers, bin }
+    };
+    let total = a.steps.unwrap_or(cfg.ppo.total_steps);
     learner::train::stop_on_signal()?;
-    let out =
-        learner::train::train(&cfg, total, Some(&run_dir), true).context("training failed")?;
+    let opts = learner::train::TrainOptions {
+        total_steps: total,
+        run_dir: Some(run_dir),
+        progress: true,
+        launch,
+        resume: a.resume,
+    };
+    let out = learner::train::train(&cfg, &opts).context("training failed")?;
     let last = out
         .history
         .iter()
         .rev()
         .find(|r| r.success_rate.is_finite());
+    eprintln!(
+        "pipeline: {} rollouts accepted, {} trained, dropped {} invalid / {} stale / {} duplicate, {} worker restarts, max policy lag {}; time: wait {:.1} s, receive {:.2} s, prepare {:.1} s, learn {:.1} s, other {:.1} s",
+        out.counters.accepted,
+        out.counters.trained,
+        out.counters.invalid,
+        out.counters.stale,
+        out.counters.duplicate,
+        out.counters.restarts,
+        out.counters.max_lag,
+        out.timing.wait_s,
+        out.timing.receive_s,
+        out.timing.prepare_s,
+        out.timing.learn_s,
+        out.timing.other_s,
+    );
     println!(
         "{}",
         serde_json::json!({
             "env_steps": out.env_steps,
             "updates": out.updates,
             "wall_s": out.wall_s,
-            "env_steps_per_s": out.env_steps as f64 / out.wall_s,
+            "env_steps_per_s": out.session_steps as f64 / out.wall_s,
             "episodes": out.episodes,
             "success_rate": last.map_or(0.0, |r| r.success_rate),
             "checkpoint": out.checkpoint.as_ref().map(|p| p.display().to_string()),
+            "rollouts_accepted": out.counters.accepted,
+            "rollouts_trained": out.counters.trained,
+            "rollouts_dropped": out.counters.invalid + out.counters.stale + out.counters.duplicate,
+            "worker_restarts": out.counters.restarts,
+            "max_policy_lag": out.counters.max_lag,
+            "timing": out.timing,
         })
     );
     Ok(())

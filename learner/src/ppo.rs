@@ -9,7 +9,8 @@ use burn::prelude::*;
 use rand::seq::SliceRandom;
 use rand::Rng;
 use rfsr_common::env::PpoSection;
-use rfsr_common::policy::{ActorCritic, NetworkSpec};
+use rfsr_common::policy::{load_flat_parameters, renumber_parameters, ActorCritic, NetworkSpec};
+use std::path::Path;
 
 /// One rollout flattened into training samples (`N` rows).
 #[derive(Clone, Debug, Default)]
@@ -123,7 +124,8 @@ impl Ppo {
     /// Fresh networks for `spec`, trained with `config`.
     pub fn new(spec: NetworkSpec, config: PpoSection) -> Ppo {
         let device = Device::flex().autodiff();
-        let model = ActorCritic::new(&spec, &device);
+        // Fixed parameter ids: the saved optimizer state fits a rebuilt model.
+        let (model, _) = renumber_parameters(ActorCritic::seeded(&spec, &device, config.seed), 1);
         let optim = AdamConfig::new()
             .with_epsilon(config.adam_eps as f32)
             .init();
@@ -139,6 +141,29 @@ impl Ppo {
     /// The network shape.
     pub fn spec(&self) -> &NetworkSpec {
         &self.spec
+    }
+
+    /// Writes Adam's state (burnpack) to `path`.
+    pub fn save_optimizer(&self, path: &Path) -> anyhow::Result<()> {
+        self.optim
+            .save(path)
+            .map_err(|e| anyhow::anyhow!("unable to write the optimizer state {}: {e:?}", path.display()))
+    }
+
+    /// Continues from saved parameters (visit order) and Adam state.
+    pub fn restore(&mut self, actor: &[f32], critic: &[f32], optimizer: &Path) -> anyhow::Result<()> {
+        let model = self.model.clone();
+        self.model = ActorCritic {
+            actor: load_flat_parameters(model.actor, actor),
+            critic: load_flat_parameters(model.critic, critic),
+        };
+        let fresh = AdamConfig::new()
+            .with_epsilon(self.config.adam_eps as f32)
+            .init();
+        self.optim = fresh.load(optimizer).map_err(|e| {
+            anyhow::anyhow!("unable to read the optimizer state {}: {e:?}", optimizer.display())
+        })?;
+        Ok(())
     }
 
     /// Critic values of normalized observations `[rows, obs_dim]` (no gradients).

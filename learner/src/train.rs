@@ -1,27 +1,41 @@
-//! Single-process PPO training: a rollout producer (the same one a worker runs)
-//! fills a rollout buffer in place; the learner reads it: rollouts of
-//! `n_steps` per environment, GAE, the PPO update, metrics as JSON lines.
+//! PPO training over the pipeline (SPEC §5, §6): the learner creates the run's
+//! services, starts the sim workers (threads over `local::Service` in
+//! single-process mode, `sim-worker` processes over `ipc::Service`), publishes
+//! weights, gathers one rollout per worker (synchronous) or any N within the
+//! allowed policy lag (asynchronous), validates each, trains and publishes the
+//! next weights. Both modes run this one loop.
 //!
-//! Stages per update: collect (normalize → actor → sample → env step) →
-//! values (critic over the whole rollout in one batch) → GAE → update →
-//! normalizer update → metrics.
+//! Stages per update: gather (validate → one copy of the sample into the
+//! learner's rollout store) → values (critic, one batch per rollout) → GAE →
+//! PPO update → normalizer update → weights → metrics → checkpoint.
+//!
+//! Run folder: `config.toml`, `metrics.jsonl` and `metrics.csv`, `checkpoint.json`
+//! (atomic) with `optimizer-<update>.bpk`, `workers/` (worker snapshots),
+//! training-curve PNGs. `--resume` continues bit for bit where the checkpoint was.
 
-use crate::checkpoint::Checkpoint;
+use crate::checkpoint::{Checkpoint, TrainState};
 use crate::ppo::{Batch, Ppo, UpdateStats};
 use anyhow::Context;
 use burn::module::Module;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rfsr_common::env::{EnvConfig, ACTION_DIM};
-use rfsr_common::policy::NetworkSpec;
+use rfsr_common::env::{obs_dim, EnvConfig, ACTION_DIM};
+use rfsr_common::policy::{flat_parameters, NetworkSpec};
 use rfsr_common::rl::{gae, GaeInput, RunningNormalizer};
-use rfsr_common::rollout::RolloutProducer;
+use rfsr_common::rollout::{RolloutHeader, RolloutLayout};
+use rfsr_common::transport::{
+    clean_stale_resources, ipc, local, weights_len, LearnerPort, Service, Sizing,
+};
+use rfsr_common::worker::{run_worker, Start, WorkerError, WorkerOptions, WorkerSummary};
 use std::io::Write;
-use std::path::Path;
-use std::time::Instant;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
 
 /// One line of the metrics file.
-#[derive(Clone, Debug, serde::Serialize)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct UpdateRecord {
     /// Update index (1-based).
     pub update: usize,
@@ -38,12 +52,18 @@ pub struct UpdateRecord {
     /// Losses and diagnostics of the update.
     #[serde(flatten)]
     pub losses: LossRecord,
-    /// Environment steps per second so far.
+    /// 1 - Var(returns - values) / Var(returns) over the batch.
+    pub explained_variance: f64,
+    /// Largest policy lag [versions] among the update's rollouts.
+    pub policy_lag: u64,
+    /// Rollouts dropped so far (invalid, stale or duplicate).
+    pub rollouts_dropped: u64,
+    /// Environment steps per second so far (this session).
     pub steps_per_s: f64,
 }
 
 /// The update's diagnostics under cleanrl's names.
-#[derive(Clone, Copy, Debug, serde::Serialize)]
+#[derive(Clone, Copy, Debug, serde::Serialize, serde::Deserialize)]
 pub struct LossRecord {
     /// Clipped surrogate loss.
     #[serde(rename = "losses/policy_loss")]
@@ -80,52 +100,460 @@ impl From<UpdateStats> for LossRecord {
     }
 }
 
+/// What the pipeline did with the rollouts it saw.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct Counters {
+    /// Rollouts that passed validation.
+    pub accepted: u64,
+    /// Rollouts trained on.
+    pub trained: u64,
+    /// Dropped: wrong dimensions, non-finite values, bad flags, future version.
+    pub invalid: u64,
+    /// Dropped: collected with a policy older than the allowed lag.
+    pub stale: u64,
+    /// Dropped: a sequence number already seen (a re-collected rollout).
+    pub duplicate: u64,
+    /// Workers restarted after dying.
+    pub restarts: u64,
+    /// Largest policy lag seen in a trained rollout.
+    pub max_lag: u64,
+}
+
 /// The result of a training run.
 #[derive(Clone, Debug)]
 pub struct Outcome {
-    /// Environment steps taken.
+    /// Environment steps taken (including those before a resume).
     pub env_steps: u64,
     /// Updates done.
     pub updates: usize,
-    /// Wall-clock seconds.
+    /// Wall-clock seconds of this session.
     pub wall_s: f64,
+    /// Environment steps of this session.
+    pub session_steps: u64,
     /// Episodes finished.
     pub episodes: u64,
     /// Per-update records.
     pub history: Vec<UpdateRecord>,
+    /// Pipeline counters.
+    pub counters: Counters,
     /// The last checkpoint written (with a run folder).
-    pub checkpoint: Option<std::path::PathBuf>,
+    pub checkpoint: Option<PathBuf>,
+    /// Time split of this session [s].
+    pub timing: Timing,
+}
+
+/// Where the learner's time went [s].
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct Timing {
+    /// Waiting for rollouts (the workers simulate and infer meanwhile).
+    pub wait_s: f64,
+    /// Validating and copying received samples.
+    pub receive_s: f64,
+    /// Values, GAE and batch assembly.
+    pub prepare_s: f64,
+    /// The PPO update.
+    pub learn_s: f64,
+    /// Publishing weights, metrics, checkpoints.
+    pub other_s: f64,
+}
+
+/// How the workers run.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Launch {
+    /// Threads of this process over `local::Service` (single-process mode).
+    Threads(usize),
+    /// `sim-worker` processes over `ipc::Service`.
+    Processes {
+        /// How many.
+        workers: usize,
+        /// The `sim-worker` executable.
+        bin: PathBuf,
+    },
+}
+
+impl Launch {
+    fn workers(&self) -> usize {
+        match self {
+            Launch::Threads(n) => *n,
+            Launch::Processes { workers, .. } => *workers,
+        }
+    }
+}
+
+/// What to train.
+#[derive(Clone, Debug)]
+pub struct TrainOptions {
+    /// Environment steps to reach (all environments; counted from the run's start).
+    pub total_steps: u64,
+    /// Run folder (required for processes and for `resume`).
+    pub run_dir: Option<PathBuf>,
+    /// Progress bar on stderr.
+    pub progress: bool,
+    /// Worker threads or processes.
+    pub launch: Launch,
+    /// Continue the run in `run_dir` from its checkpoint.
+    pub resume: bool,
+}
+
+impl TrainOptions {
+    /// Single-process mode with one worker thread, no run folder.
+    pub fn single(total_steps: u64) -> TrainOptions {
+        TrainOptions {
+            total_steps,
+            run_dir: None,
+            progress: false,
+            launch: Launch::Threads(1),
+            resume: false,
+        }
+    }
 }
 
 /// Episodes the reported means run over (stable-baselines3 also uses 100).
 const WINDOW: usize = 100;
+/// How long the learner sleeps on the rollout event before checking its workers.
+const WAKE: Duration = Duration::from_millis(200);
+/// Restarts of one worker before the run gives up on it.
+const MAX_RESTARTS: u32 = 5;
 
 /// Set by Ctrl-C / SIGTERM (see [`stop_on_signal`]): training ends after the
 /// current update with a checkpoint.
-static STOP: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+static STOP: AtomicBool = AtomicBool::new(false);
 
 /// Installs the Ctrl-C / SIGTERM handler that asks [`train`] to stop cleanly.
 pub fn stop_on_signal() -> anyhow::Result<()> {
-    ctrlc::set_handler(|| STOP.store(true, std::sync::atomic::Ordering::SeqCst))
+    ctrlc::set_handler(|| STOP.store(true, Ordering::SeqCst))
         .context("unable to install the Ctrl-C handler")
 }
 
-/// Trains PPO on `config` for `total_steps` environment steps (all environments
-/// together); stops early (with a checkpoint) on Ctrl-C once [`stop_on_signal`]
-/// was called. With a run folder: the config used (`config.toml`), metrics
-/// (`metrics.jsonl`) and `checkpoint.json` every `ppo.checkpoint_every` updates and
-/// at the end. `progress` prints a line per update to stderr.
-pub fn train(
-    config: &EnvConfig,
-    total_steps: u64,
-    run_dir: Option<&Path>,
-    progress: bool,
-) -> anyhow::Result<Outcome> {
+fn stopping() -> bool {
+    STOP.load(Ordering::SeqCst)
+}
+
+/// A run id unique on this machine: process id and start time.
+fn new_run_id() -> String {
+    let t = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_micros());
+    format!("{:x}-{:x}", std::process::id(), t & 0xffff_ffff_ffff)
+}
+
+/// The running workers.
+enum Pool {
+    Threads {
+        handles: Vec<Option<std::thread::JoinHandle<Result<WorkerSummary, WorkerError>>>>,
+        stop: Arc<AtomicBool>,
+    },
+    Processes {
+        children: Vec<Child>,
+        bin: PathBuf,
+        run: String,
+        config: PathBuf,
+        state_dir: PathBuf,
+        restarts: Vec<u32>,
+    },
+}
+
+fn spawn_worker(
+    bin: &Path,
+    run: &str,
+    worker: usize,
+    config: &Path,
+    state_dir: &Path,
+    start: Start,
+) -> anyhow::Result<Child> {
+    let start = match start {
+        Start::Fresh => "fresh".to_string(),
+        Start::Latest => "latest".to_string(),
+        Start::AfterVersion(v) => format!("after:{v}"),
+    };
+    Command::new(bin)
+        .arg("--run")
+        .arg(run)
+        .arg("--worker")
+        .arg(worker.to_string())
+        .arg("--config")
+        .arg(config)
+        .arg("--state-dir")
+        .arg(state_dir)
+        .arg("--start")
+        .arg(start)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .with_context(|| {
+            format!(
+                "unable to start the sim worker {} (build it with `cargo build -p sim-worker`, or pass --worker-bin)",
+                bin.display()
+            )
+        })
+}
+
+impl Pool {
+    /// Finds workers that died: threads fail the run; processes are restarted
+    /// from their latest snapshot after iceoryx2 cleaned what they left.
+    /// Returns how many were restarted.
+    fn check<S: Service>(&mut self, port: &LearnerPort<S>) -> anyhow::Result<u64> {
+        match self {
+            Pool::Threads { handles, .. } => {
+                for (k, h) in handles.iter_mut().enumerate() {
+                    if h.as_ref().is_some_and(|h| h.is_finished()) {
+                        let result = h.take().expect("present").join();
+                        match result {
+                            Ok(Ok(_)) => anyhow::bail!("worker thread {k} stopped unasked"),
+                            Ok(Err(e)) => anyhow::bail!("worker thread {k} failed: {e}"),
+                            Err(_) => anyhow::bail!("worker thread {k} panicked"),
+                        }
+                    }
+                }
+                Ok(0)
+            }
+            Pool::Processes {
+                children,
+                bin,
+                run,
+                config,
+                state_dir,
+                restarts,
+            } => {
+                let mut restarted = 0;
+                for (k, child) in children.iter_mut().enumerate() {
+                    if let Some(status) = child.try_wait().context("unable to poll a worker")? {
+                        restarts[k] += 1;
+                        anyhow::ensure!(
+                            restarts[k] <= MAX_RESTARTS,
+                            "sim worker {k} died {} times (last: {status}); giving up",
+                            restarts[k]
+                        );
+                        eprintln!("warning: sim worker {k} exited ({status}); restarting it");
+                        port.clean_dead_nodes();
+                        *child = spawn_worker(bin, run, k, config, state_dir, Start::Latest)?;
+                        restarted += 1;
+                    }
+                }
+                Ok(restarted)
+            }
+        }
+    }
+
+    /// Waits for the workers to exit (they were told to stop), killing any that
+    /// do not within a few seconds.
+    fn shutdown(&mut self) {
+        let deadline = Instant::now() + Duration::from_secs(5);
+        match self {
+            Pool::Threads { handles, stop } => {
+                stop.store(true, Ordering::SeqCst);
+                for h in handles.iter_mut().filter_map(Option::take) {
+                    let _ = h.join();
+                }
+            }
+            Pool::Processes { children, .. } => {
+                for child in children.iter_mut() {
+                    while Instant::now() < deadline {
+                        match child.try_wait() {
+                            Ok(Some(_)) | Err(_) => break,
+                            Ok(None) => std::thread::sleep(Duration::from_millis(20)),
+                        }
+                    }
+                    if !matches!(child.try_wait(), Ok(Some(_))) {
+                        let _ = child.kill();
+                        let _ = child.wait();
+                    }
+                }
+                children.clear();
+            }
+        }
+    }
+}
+
+impl Drop for Pool {
+    fn drop(&mut self) {
+        if let Pool::Processes { children, .. } = self {
+            for c in children.iter_mut() {
+                let _ = c.kill();
+                let _ = c.wait();
+            }
+        }
+        if let Pool::Threads { stop, .. } = self {
+            stop.store(true, Ordering::SeqCst);
+        }
+    }
+}
+
+/// Why a received rollout is not trained on.
+enum Rejection {
+    Invalid,
+    Stale,
+    Duplicate,
+}
+
+/// Checks a received rollout against the run's layout, the current version and
+/// the worker's last sequence number.
+fn check_rollout(
+    h: &RolloutHeader,
+    data: &[f32],
+    layout: &RolloutLayout,
+    workers: usize,
+    version: u64,
+    max_lag: u64,
+    last_sequence: &[u64],
+) -> Result<(), Rejection> {
+    let fits = h.envs as usize == layout.envs
+        && h.steps as usize == layout.steps
+        && h.obs_dim as usize == layout.obs_dim
+        && h.act_dim as usize == layout.act_dim
+        && data.len() == layout.len()
+        && (h.worker as usize) < workers
+        && h.episodes as usize <= layout.envs * layout.steps
+        && h.policy_version <= version;
+    if !fits {
+        return Err(Rejection::Invalid);
+    }
+    if version - h.policy_version > max_lag {
+        return Err(Rejection::Stale);
+    }
+    if h.sequence <= last_sequence[h.worker as usize] {
+        return Err(Rejection::Duplicate);
+    }
+    let r = layout.split(data);
+    let flag = |x: &f32| *x == 0.0 || *x == 1.0;
+    if !data.iter().all(|x| x.is_finite())
+        || !r.terminated.iter().all(flag)
+        || !r.truncated.iter().all(flag)
+    {
+        return Err(Rejection::Invalid);
+    }
+    Ok(())
+}
+
+/// Trains PPO on `config` until `opts.total_steps` environment steps; stops early
+/// (with a checkpoint) on Ctrl-C once [`stop_on_signal`] was called.
+pub fn train(config: &EnvConfig, opts: &TrainOptions) -> anyhow::Result<Outcome> {
+    match opts.launch {
+        Launch::Threads(_) => train_over::<local::Service>(config, opts),
+        Launch::Processes { .. } => {
+            let cleaned = clean_stale_resources::<ipc::Service>();
+            if cleaned > 0 {
+                eprintln!("cleaned the iceoryx2 resources of {cleaned} dead nodes of earlier runs");
+            }
+            train_over::<ipc::Service>(config, opts)
+        }
+    }
+}
+
+/// Writes `text` to `path` through a temporary file and a rename.
+fn write_atomic(path: &Path, text: &str) -> anyhow::Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, text).with_context(|| format!("unable to write {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("unable to write {}", path.display()))
+}
+
+const CSV_HEADER: &str = "update,env_steps,episodes,mean_return,mean_length,success_rate,\
+policy_loss,value_loss,entropy,approx_kl,clipfrac,epochs,skipped,explained_variance,\
+policy_lag,rollouts_dropped,steps_per_s";
+
+fn csv_line(r: &UpdateRecord) -> String {
+    let l = &r.losses;
+    format!(
+        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+        r.update,
+        r.env_steps,
+        r.episodes,
+        r.mean_return,
+        r.mean_length,
+        r.success_rate,
+        l.policy_loss,
+        l.value_loss,
+        l.entropy,
+        l.approx_kl,
+        l.clip_fraction,
+        l.epochs,
+        l.skipped,
+        r.explained_variance,
+        r.policy_lag,
+        r.rollouts_dropped,
+        r.steps_per_s
+    )
+}
+
+/// Metrics files of a run folder.
+struct Metrics {
+    jsonl: std::fs::File,
+    csv: std::fs::File,
+}
+
+impl Metrics {
+    /// Creates them, holding `history` (what a resumed run keeps).
+    fn create(dir: &Path, history: &[UpdateRecord]) -> anyhow::Result<Metrics> {
+        let mut jsonl = std::fs::File::create(dir.join("metrics.jsonl"))?;
+        let mut csv = std::fs::File::create(dir.join("metrics.csv"))?;
+        writeln!(csv, "{CSV_HEADER}")?;
+        let mut m = Metrics { jsonl, csv };
+        for r in history {
+            m.write(r)?;
+        }
+        jsonl = m.jsonl;
+        csv = m.csv;
+        Ok(Metrics { jsonl, csv })
+    }
+
+    fn write(&mut self, r: &UpdateRecord) -> anyhow::Result<()> {
+        writeln!(self.jsonl, "{}", serde_json::to_string(r)?)?;
+        writeln!(self.csv, "{}", csv_line(r))?;
+        Ok(())
+    }
+}
+
+/// The run's history up to update `updates` from its metrics.jsonl.
+fn read_history(dir: &Path, updates: usize) -> anyhow::Result<Vec<UpdateRecord>> {
+    let path = dir.join("metrics.jsonl");
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("unable to read {}", path.display()))?;
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let r: UpdateRecord = serde_json::from_str(line)
+            .with_context(|| format!("{} line {}: not a metrics record", path.display(), i + 1))?;
+        if r.update <= updates {
+            out.push(r);
+        }
+    }
+    Ok(out)
+}
+
+fn mean_window(window: &std::collections::VecDeque<(f64, f64, f64)>, f: fn(&(f64, f64, f64)) -> f64) -> f64 {
+    if window.is_empty() {
+        f64::NAN
+    } else {
+        window.iter().map(f).sum::<f64>() / window.len() as f64
+    }
+}
+
+fn explained_variance(values: &[f32], returns: &[f32]) -> f64 {
+    let n = returns.len() as f64;
+    let var = |xs: &mut dyn Iterator<Item = f64>| {
+        let v: Vec<f64> = xs.collect();
+        let m = v.iter().sum::<f64>() / n;
+        v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / n
+    };
+    let vr = var(&mut returns.iter().map(|&r| f64::from(r)));
+    let vd = var(&mut returns.iter().zip(values).map(|(&r, &v)| f64::from(r - v)));
+    if vr == 0.0 {
+        f64::NAN
+    } else {
+        1.0 - vd / vr
+    }
+}
+
+fn train_over<S: Service>(config: &EnvConfig, opts: &TrainOptions) -> anyhow::Result<Outcome> {
     let p = config.ppo.clone();
-    let k = p.envs_per_worker;
-    let mut producer = RolloutProducer::new(config, 0, k, p.n_steps, p.seed)
-        .context("unable to build the environments")?;
-    let layout = producer.layout();
+    let workers = opts.launch.workers();
+    anyhow::ensure!(workers >= 1, "at least one worker is needed");
+    let layout = RolloutLayout {
+        envs: p.envs_per_worker,
+        steps: p.n_steps,
+        obs_dim: obs_dim(config),
+        act_dim: ACTION_DIM,
+    };
     let od = layout.obs_dim;
     let spec = NetworkSpec {
         obs_dim: od,
@@ -136,123 +564,344 @@ pub fn train(
     let mut ppo = Ppo::new(spec, p.clone());
     let mut norm = RunningNormalizer::new(od, p.obs_clip);
     let mut rng = ChaCha8Rng::seed_from_u64(p.seed ^ 0x5851_f42d_4c95_7f2d);
+    let mut window = std::collections::VecDeque::with_capacity(WINDOW);
+    let (mut env_steps, mut episodes, mut update) = (0u64, 0u64, 0usize);
+    let mut last_sequence = vec![0u64; workers];
+    let mut counters = Counters::default();
+    let mut history = Vec::new();
+    let mut start_from = Start::Fresh;
+
+    let run_dir = opts.run_dir.as_deref();
+    if let Some(dir) = run_dir {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("unable to create the run folder {}", dir.display()))?;
+    }
+    let config_text = toml::to_string(config).context("unable to serialize the config")?;
+    if opts.resume {
+        let dir = run_dir.context("--resume needs --run-dir (the run to continue)")?;
+        let used = dir.join("config.toml");
+        let old = EnvConfig::from_file(&used)?;
+        let mut same = config.clone();
+        same.ppo.total_steps = old.ppo.total_steps;
+        anyhow::ensure!(
+            same == old,
+            "unable to resume: the config differs from the run's {} (only ppo.total_steps may change)",
+            used.display()
+        );
+        let ckpt = Checkpoint::load(&dir.join("checkpoint.json"))?;
+        let t = ckpt
+            .train
+            .clone()
+            .context("unable to resume: the checkpoint holds no training state")?;
+        anyhow::ensure!(
+            t.last_sequence.len() == workers,
+            "unable to resume: the run had {} workers, this one {workers}",
+            t.last_sequence.len()
+        );
+        ppo.restore(&ckpt.actor, &ckpt.critic, &dir.join(&t.optimizer))?;
+        norm = ckpt.normalizer();
+        rng = t.rng;
+        window.extend(t.window);
+        episodes = t.episodes;
+        last_sequence = t.last_sequence;
+        counters = t.counters;
+        update = ckpt.updates;
+        env_steps = ckpt.env_steps;
+        history = read_history(dir, update)?;
+        if update > 0 {
+            start_from = Start::AfterVersion(update as u64 - 1);
+        }
+    }
     let mut metrics = match run_dir {
         Some(dir) => {
-            std::fs::create_dir_all(dir)
-                .with_context(|| format!("unable to create the run folder {}", dir.display()))?;
-            std::fs::write(
-                dir.join("config.toml"),
-                toml::to_string(config).context("unable to serialize the config")?,
-            )?;
-            Some(std::fs::File::create(dir.join("metrics.jsonl"))?)
+            write_atomic(&dir.join("config.toml"), &config_text)?;
+            Some(Metrics::create(dir, &history)?)
         }
         None => None,
     };
-    let n = layout.steps * k;
-    // The rollout buffer (single-process: owned here; across processes: a loaned
-    // shared-memory slice with the same layout).
-    let mut buffer = vec![0.0f32; layout.len()];
+
+    // The pipeline.
+    let run = new_run_id();
+    let actor_len = ppo.model.actor.num_params();
+    let sizing = Sizing {
+        workers,
+        rollouts_per_version: p.max_policy_lag + 1,
+        rollout_len: layout.len(),
+        weights_len: weights_len(actor_len, od),
+    };
+    let port = LearnerPort::<S>::create(&run, sizing)?;
+    let state_dir = run_dir.map(|d| d.join("workers"));
+    let mut pool = match &opts.launch {
+        Launch::Threads(n) => {
+            let stop = Arc::new(AtomicBool::new(false));
+            let handles = (0..*n)
+                .map(|k| {
+                    let o = WorkerOptions {
+                        run: run.clone(),
+                        worker: k as u32,
+                        config: config.clone(),
+                        state_dir: state_dir.clone(),
+                        start: start_from,
+                    };
+                    let stop = stop.clone();
+                    Some(std::thread::spawn(move || {
+                        run_worker::<local::Service>(&o, &stop)
+                    }))
+                })
+                .collect();
+            Pool::Threads { handles, stop }
+        }
+        Launch::Processes { workers, bin } => {
+            let dir = run_dir.context("multi-process training needs a run folder")?;
+            let state_dir = state_dir.clone().expect("run folder");
+            let config_path = dir.join("config.toml");
+            let children = (0..*workers)
+                .map(|k| spawn_worker(bin, &run, k, &config_path, &state_dir, start_from))
+                .collect::<anyhow::Result<Vec<_>>>()?;
+            Pool::Processes {
+                children,
+                bin: bin.clone(),
+                run: run.clone(),
+                config: config_path,
+                state_dir,
+                restarts: vec![0; *workers],
+            }
+        }
+    };
+    let result = learn_loop(
+        config,
+        opts,
+        &port,
+        &mut pool,
+        LoopState {
+            ppo: &mut ppo,
+            norm: &mut norm,
+            rng: &mut rng,
+            window: &mut window,
+            env_steps: &mut env_steps,
+            episodes: &mut episodes,
+            update: &mut update,
+            last_sequence: &mut last_sequence,
+            counters: &mut counters,
+            history: &mut history,
+            metrics: metrics.as_mut(),
+        },
+        layout,
+    );
+    // Tell the workers to stop whatever happened, then wait for them.
+    let _ = port.publish_weights(
+        update as u64,
+        &flat_parameters(&ppo.model.actor.valid()),
+        &norm,
+        true,
+    );
+    pool.shutdown();
+    drop(port);
+    result
+}
+
+/// The learner's mutable state, lent to the loop.
+struct LoopState<'a> {
+    ppo: &'a mut Ppo,
+    norm: &'a mut RunningNormalizer,
+    rng: &'a mut ChaCha8Rng,
+    window: &'a mut std::collections::VecDeque<(f64, f64, f64)>,
+    env_steps: &'a mut u64,
+    episodes: &'a mut u64,
+    update: &'a mut usize,
+    last_sequence: &'a mut Vec<u64>,
+    counters: &'a mut Counters,
+    history: &'a mut Vec<UpdateRecord>,
+    metrics: Option<&'a mut Metrics>,
+}
+
+#[allow(clippy::too_many_lines)]
+fn learn_loop<S: Service>(
+    config: &EnvConfig,
+    opts: &TrainOptions,
+    port: &LearnerPort<S>,
+    pool: &mut Pool,
+    mut st: LoopState<'_>,
+    layout: RolloutLayout,
+) -> anyhow::Result<Outcome> {
+    let p = &config.ppo;
+    let workers = opts.launch.workers();
+    let rows = layout.envs * layout.steps;
+    let len = layout.len();
+    let max_lag = p.max_policy_lag as u64;
     let start = Instant::now();
-    let (mut env_steps, mut episodes) = (0u64, 0u64);
-    let mut history = Vec::new();
-    let mut update = 0;
-    let mut bad_updates = 0;
+    let start_steps = *st.env_steps;
+    let mut timing = Timing::default();
     let mut checkpoint = None;
-    let mut window = std::collections::VecDeque::with_capacity(WINDOW);
-    let bar = if progress {
-        let bar = indicatif::ProgressBar::new(total_steps);
+    let mut saved_at = None;
+    let mut bad_updates = 0;
+    let bar = if opts.progress {
+        let bar = indicatif::ProgressBar::new(opts.total_steps);
         bar.set_style(
             indicatif::ProgressStyle::with_template(
                 "{bar:30} {pos}/{len} env steps, {per_sec}, ETA {eta} | {msg}",
             )
             .expect("valid template"),
         );
+        bar.set_position(*st.env_steps);
+        bar.reset_eta();
         bar
     } else {
         indicatif::ProgressBar::hidden()
     };
-    producer.set_policy(ppo.model.actor.valid(), norm.clone(), 0);
-    while env_steps < total_steps && !STOP.load(std::sync::atomic::Ordering::SeqCst) {
-        update += 1;
-        let header = producer
-            .collect(&mut buffer)
-            .context("unable to step the environments")?;
-        let r = layout.split(&buffer);
-        let fin = u64::from(header.episodes);
-        for e in r.episodes[..3 * header.episodes as usize].chunks(3) {
-            if window.len() == WINDOW {
-                window.pop_front();
+    // The learner's rollout store: one slot per rollout of an update.
+    let mut store = vec![0.0f32; workers * len];
+    let mut headers: Vec<RolloutHeader> = Vec::with_capacity(workers);
+    let (mut obs_n, mut adv, mut ret, mut values_all) = (
+        vec![0.0f32; workers * rows * layout.obs_dim],
+        vec![0.0f32; workers * rows],
+        vec![0.0f32; workers * rows],
+        vec![0.0f32; workers * rows],
+    );
+    let mut terminated = vec![false; rows];
+    let mut truncated = vec![false; rows];
+    let actor_now = |ppo: &Ppo| flat_parameters(&ppo.model.actor.valid());
+    port.publish_weights(*st.update as u64, &actor_now(st.ppo), st.norm, false)?;
+    while *st.env_steps < opts.total_steps && !stopping() {
+        // Gather: synchronous = one rollout of the current version per worker;
+        // asynchronous = any `workers` rollouts within the lag.
+        let version = *st.update as u64;
+        headers.clear();
+        let t0 = Instant::now();
+        let mut receive_s = 0.0;
+        while headers.len() < workers && !stopping() {
+            let wake = port.receive(WAKE, |h, data| {
+                let t = Instant::now();
+                let sync_seen = max_lag == 0 && headers.iter().any(|x| x.worker == h.worker);
+                match check_rollout(h, data, &layout, workers, version, max_lag, st.last_sequence) {
+                    Err(Rejection::Invalid) => st.counters.invalid += 1,
+                    Err(Rejection::Stale) => st.counters.stale += 1,
+                    Err(Rejection::Duplicate) => st.counters.duplicate += 1,
+                    Ok(()) if sync_seen || headers.len() == workers => st.counters.duplicate += 1,
+                    Ok(()) => {
+                        let slot = headers.len();
+                        store[slot * len..(slot + 1) * len].copy_from_slice(data);
+                        st.last_sequence[h.worker as usize] = h.sequence;
+                        st.counters.accepted += 1;
+                        headers.push(*h);
+                    }
+                }
+                receive_s += t.elapsed().as_secs_f64();
+            })?;
+            if wake.rollouts == 0 || wake.dead_worker {
+                st.counters.restarts += pool.check(port)?;
             }
-            window.push_back((f64::from(e[0]), f64::from(e[1]), f64::from(e[2])));
         }
-        env_steps += n as u64;
-        episodes += fin;
-        // Values: the whole rollout, the truncated steps' final observations and
-        // the bootstrap observation, each normalized and evaluated in one batch.
-        let normalized = |x: &[f32]| {
-            let mut v = x.to_vec();
-            norm.normalize(&mut v);
-            v
+        timing.wait_s += t0.elapsed().as_secs_f64() - receive_s;
+        timing.receive_s += receive_s;
+        if headers.len() < workers {
+            break; // stopping
+        }
+        *st.update += 1;
+        let update = *st.update;
+        let t1 = Instant::now();
+        // Deterministic order whatever the arrival order.
+        let mut order: Vec<usize> = (0..workers).collect();
+        order.sort_by_key(|&s| (headers[s].worker, headers[s].sequence));
+        let mut batch = Batch {
+            obs: Vec::new(),
+            actions: Vec::with_capacity(workers * rows * ACTION_DIM),
+            log_probs: Vec::with_capacity(workers * rows),
+            advantages: Vec::new(),
+            returns: Vec::new(),
         };
-        let obs_n = normalized(r.obs);
-        let values = ppo.values(&obs_n);
-        let final_values = ppo.values(&normalized(r.final_obs));
-        let bootstrap = ppo.values(&normalized(r.bootstrap_obs));
-        let terminated: Vec<bool> = r.terminated.iter().map(|&x| x > 0.5).collect();
-        let truncated: Vec<bool> = r.truncated.iter().map(|&x| x > 0.5).collect();
-        let (mut adv, mut ret) = (vec![0.0f32; n], vec![0.0f32; n]);
-        gae(
-            &GaeInput {
-                rewards: r.rewards,
-                values: &values,
-                terminated: &terminated,
-                truncated: &truncated,
-                final_values: &final_values,
-                bootstrap: &bootstrap,
-                envs: k,
-            },
-            p.gamma as f32,
-            p.gae_lambda as f32,
-            &mut adv,
-            &mut ret,
-        );
-        let batch = Batch {
-            obs: obs_n,
-            actions: r.actions.to_vec(),
-            log_probs: r.log_probs.to_vec(),
-            advantages: adv,
-            returns: ret,
-        };
-        let stats = ppo.update(&batch, &mut rng);
-        norm.update(r.obs);
-        producer.set_policy(ppo.model.actor.valid(), norm.clone(), update as u64);
-        let w = window.len() as f64;
-        let mean = |f: fn(&(f64, f64, f64)) -> f64| {
-            if w > 0.0 {
-                window.iter().map(f).sum::<f64>() / w
-            } else {
-                f64::NAN
+        let mut lag = 0;
+        for (b, &slot) in order.iter().enumerate() {
+            let h = headers[slot];
+            lag = lag.max(version - h.policy_version);
+            let r = layout.split(&store[slot * len..(slot + 1) * len]);
+            for e in r.episodes[..3 * h.episodes as usize].chunks(3) {
+                if st.window.len() == WINDOW {
+                    st.window.pop_front();
+                }
+                st.window
+                    .push_back((f64::from(e[0]), f64::from(e[1]), f64::from(e[2])));
             }
-        };
+            *st.episodes += u64::from(h.episodes);
+            // Values of the rollout, of the truncated steps' final observations
+            // and of the bootstrap observation, each normalized, one batch each.
+            let normalized = |x: &[f32]| {
+                let mut v = x.to_vec();
+                st.norm.normalize(&mut v);
+                v
+            };
+            let on = &mut obs_n[b * rows * layout.obs_dim..(b + 1) * rows * layout.obs_dim];
+            on.copy_from_slice(r.obs);
+            st.norm.normalize(on);
+            let values = st.ppo.values(on);
+            let final_values = st.ppo.values(&normalized(r.final_obs));
+            let bootstrap = st.ppo.values(&normalized(r.bootstrap_obs));
+            terminated
+                .iter_mut()
+                .zip(r.terminated)
+                .for_each(|(t, &x)| *t = x > 0.5);
+            truncated
+                .iter_mut()
+                .zip(r.truncated)
+                .for_each(|(t, &x)| *t = x > 0.5);
+            gae(
+                &GaeInput {
+                    rewards: r.rewards,
+                    values: &values,
+                    terminated: &terminated,
+                    truncated: &truncated,
+                    final_values: &final_values,
+                    bootstrap: &bootstrap,
+                    envs: layout.envs,
+                },
+                p.gamma as f32,
+                p.gae_lambda as f32,
+                &mut adv[b * rows..(b + 1) * rows],
+                &mut ret[b * rows..(b + 1) * rows],
+            );
+            values_all[b * rows..(b + 1) * rows].copy_from_slice(&values);
+            batch.actions.extend_from_slice(r.actions);
+            batch.log_probs.extend_from_slice(r.log_probs);
+        }
+        batch.obs.clone_from(&obs_n);
+        batch.advantages.clone_from(&adv);
+        batch.returns.clone_from(&ret);
+        let ev = explained_variance(&values_all, &ret);
+        timing.prepare_s += t1.elapsed().as_secs_f64();
+        let t2 = Instant::now();
+        let stats = st.ppo.update(&batch, st.rng);
+        timing.learn_s += t2.elapsed().as_secs_f64();
+        let t3 = Instant::now();
+        for &slot in &order {
+            st.norm
+                .update(layout.split(&store[slot * len..(slot + 1) * len]).obs);
+        }
+        st.counters.trained += workers as u64;
+        st.counters.max_lag = st.counters.max_lag.max(lag);
+        *st.env_steps += (workers * rows) as u64;
+        let session = *st.env_steps - start_steps;
         let record = UpdateRecord {
             update,
-            env_steps,
-            episodes,
-            mean_return: mean(|e| e.0),
-            mean_length: mean(|e| e.1),
-            success_rate: mean(|e| e.2),
+            env_steps: *st.env_steps,
+            episodes: *st.episodes,
+            mean_return: mean_window(st.window, |e| e.0),
+            mean_length: mean_window(st.window, |e| e.1),
+            success_rate: mean_window(st.window, |e| e.2),
             losses: stats.into(),
-            steps_per_s: env_steps as f64 / start.elapsed().as_secs_f64(),
+            explained_variance: ev,
+            policy_lag: lag,
+            rollouts_dropped: st.counters.invalid + st.counters.stale + st.counters.duplicate,
+            steps_per_s: session as f64 / start.elapsed().as_secs_f64(),
         };
-        if let Some(file) = metrics.as_mut() {
-            writeln!(file, "{}", serde_json::to_string(&record)?)?;
+        if let Some(m) = st.metrics.as_mut() {
+            m.write(&record)?;
         }
-        bar.set_position(env_steps.min(total_steps));
+        bar.set_position((*st.env_steps).min(opts.total_steps));
         bar.set_message(format!(
             "update {update}, return {:.2}, success {:.2}, kl {:.4}",
             record.mean_return, record.success_rate, stats.approx_kl
         ));
-        history.push(record);
+        st.history.push(record);
         // Minibatches are skipped when non-finite (logged); a run where that
         // persists stops.
         if stats.skipped > 0 {
@@ -270,27 +919,64 @@ pub fn train(
         } else {
             bad_updates = 0;
         }
-        if let Some(dir) = run_dir {
-            let stopping = STOP.load(std::sync::atomic::Ordering::SeqCst);
-            if env_steps >= total_steps || stopping || update % p.checkpoint_every == 0 {
-                let path = dir.join("checkpoint.json");
-                Checkpoint::capture(&ppo.model, ppo.spec(), &norm, update, env_steps)
-                    .save(&path)?;
-                checkpoint = Some(path);
+        let last = *st.env_steps >= opts.total_steps || stopping();
+        if let Some(dir) = opts.run_dir.as_deref() {
+            if last || update % p.checkpoint_every == 0 {
+                checkpoint = Some(save_checkpoint(dir, &st)?);
+                saved_at = Some(update);
                 // Plots are a convenience: a failure is reported, training goes on.
-                if let Err(e) = crate::plot::training_curves(dir, &history) {
+                if let Err(e) = crate::plot::training_curves(dir, st.history) {
                     eprintln!("warning: no training-curve plots: {e:#}");
                 }
             }
         }
+        if !last {
+            port.publish_weights(update as u64, &actor_now(st.ppo), st.norm, false)?;
+        }
+        timing.other_s += t3.elapsed().as_secs_f64();
+    }
+    // Stopped while gathering: the checkpoint holds the last finished update.
+    if let (Some(dir), true) = (opts.run_dir.as_deref(), stopping()) {
+        if saved_at != Some(*st.update) {
+            checkpoint = Some(save_checkpoint(dir, &st)?);
+        }
     }
     bar.finish();
     Ok(Outcome {
-        env_steps,
-        updates: update,
+        env_steps: *st.env_steps,
+        updates: *st.update,
         wall_s: start.elapsed().as_secs_f64(),
-        episodes,
-        history,
+        session_steps: *st.env_steps - start_steps,
+        episodes: *st.episodes,
+        history: st.history.clone(),
+        counters: *st.counters,
         checkpoint,
+        timing,
     })
+}
+
+/// Writes the optimizer state, then the checkpoint that names it (atomically),
+/// then removes older optimizer files.
+fn save_checkpoint(dir: &Path, st: &LoopState<'_>) -> anyhow::Result<PathBuf> {
+    let update = *st.update;
+    let optimizer = format!("optimizer-{update}.bpk");
+    st.ppo.save_optimizer(&dir.join(&optimizer))?;
+    let mut c = Checkpoint::capture(&st.ppo.model, st.ppo.spec(), st.norm, update, *st.env_steps);
+    c.train = Some(TrainState {
+        optimizer: optimizer.clone(),
+        rng: st.rng.clone(),
+        window: st.window.iter().copied().collect(),
+        episodes: *st.episodes,
+        last_sequence: st.last_sequence.clone(),
+        counters: *st.counters,
+    });
+    let path = dir.join("checkpoint.json");
+    c.save(&path)?;
+    for entry in std::fs::read_dir(dir)?.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if name.starts_with("optimizer-") && name.ends_with(".bpk") && name != optimizer {
+            let _ = std::fs::remove_file(entry.path());
+        }
+    }
+    Ok(path)
 }

@@ -31,7 +31,7 @@ fn small_task() -> EnvConfig {
 #[test]
 fn ppo_learns_a_small_reaching_task() {
     let c = small_task();
-    let out = learner::train::train(&c, 160 * 512, None, false).unwrap();
+    let out = learner::train::train(&c, &learner::train::TrainOptions::single(160 * 512)).unwrap();
     let first = &out.history[0];
     let tail = &out.history[out.history.len() - 5..];
     let late: f64 = tail.iter().map(|r| r.success_rate).sum::<f64>() / tail.len() as f64;

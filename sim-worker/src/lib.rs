@@ -2,8 +2,10 @@
 //! `run` function, so tests and other tools can call them directly.
 
 pub mod bench;
+pub mod bench_ipc;
 pub mod dynamics;
 pub mod replay;
+pub mod work;
 
 use anyhow::Context;
 use rfsr_common::model::default_urdf_path;

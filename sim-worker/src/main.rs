@@ -5,13 +5,29 @@ use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-/// rfsr simulation worker: dynamics oracle, replay, benchmarks (rollout
-/// production comes with the pipeline).
+/// rfsr simulation worker: rollout production for the learner (worker mode,
+/// normally started by `learner train`), dynamics oracle, replay, benchmarks.
 #[derive(Parser)]
-#[command(version, about)]
+#[command(version, about, args_conflicts_with_subcommands = true)]
 struct Cli {
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
+    /// Worker mode: the run id the learner created the services under.
+    #[arg(long, requires = "worker")]
+    run: Option<String>,
+    /// Worker mode: this worker's id (its seed stream).
+    #[arg(long, requires = "run")]
+    worker: Option<u32>,
+    /// Worker mode: the run config (default configs/paper.toml).
+    #[arg(long, default_value = "configs/paper.toml")]
+    config: PathBuf,
+    /// Worker mode: folder for this worker's snapshots.
+    #[arg(long)]
+    state_dir: Option<PathBuf>,
+    /// Worker mode: `fresh`, `latest` (the latest snapshot) or `after:V` (the
+    /// snapshot after the rollout of policy version V).
+    #[arg(long, default_value = "fresh")]
+    start: String,
 }
 
 #[derive(Subcommand)]
@@ -48,23 +64,50 @@ enum Command {
         #[arg(long)]
         urdf: Option<PathBuf>,
     },
+    /// Publish -> receive time of one rollout (512 steps x 1, 8, 64 envs) between
+    /// two processes over iceoryx2; last line is JSON.
+    BenchIpc {
+        /// Wall-clock budget per size [s].
+        #[arg(long, default_value_t = 2.0)]
+        seconds: f64,
+    },
+    /// The publishing half of bench-ipc (started by it).
+    #[command(hide = true)]
+    BenchIpcPublisher {
+        /// Run id of the bench.
+        run: String,
+        /// Environments per rollout.
+        envs: usize,
+    },
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Dynamics { urdf, mass_matrix } => sim_worker::dynamics::run(
+        None => match (cli.run, cli.worker) {
+            (Some(run), Some(worker)) => {
+                sim_worker::work::run(&run, worker, &cli.config, cli.state_dir, &cli.start)
+            }
+            _ => Err(anyhow::anyhow!(
+                "nothing to do: give a subcommand (see --help) or --run ID --worker K"
+            )),
+        },
+        Some(Command::BenchIpc { seconds }) => sim_worker::bench_ipc::run(seconds),
+        Some(Command::BenchIpcPublisher { run, envs }) => {
+            sim_worker::bench_ipc::publisher(&run, envs)
+        }
+        Some(Command::Dynamics { urdf, mass_matrix }) => sim_worker::dynamics::run(
             urdf.as_deref(),
             mass_matrix,
             std::io::stdin().lock(),
             std::io::stdout().lock(),
         ),
-        Command::Replay {
+        Some(Command::Replay {
             config,
             actions,
             seed,
-        } => sim_worker::replay::run(&config, &actions, seed, std::io::stdout().lock()),
-        Command::Bench { seconds, urdf } => sim_worker::bench::run(urdf.as_deref(), seconds),
+        }) => sim_worker::replay::run(&config, &actions, seed, std::io::stdout().lock()),
+        Some(Command::Bench { seconds, urdf }) => sim_worker::bench::run(urdf.as_deref(), seconds),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

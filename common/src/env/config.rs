@@ -303,6 +303,13 @@ pub struct PpoSection {
     pub checkpoint_every: usize,
     /// Seed of the run. Default 0.
     pub seed: u64,
+    /// Sim worker processes `learner train` starts unless `--workers` or
+    /// `--single-process` says otherwise. Default 2 (one per core here).
+    pub workers: usize,
+    /// Policy versions a rollout may lag behind the learner. 0 (default):
+    /// synchronous PPO, as the paper; k > 0: each worker may publish up to k + 1
+    /// rollouts on one version while the learner trains (asynchronous).
+    pub max_policy_lag: usize,
 }
 
 impl Default for PpoSection {
@@ -327,6 +334,8 @@ impl Default for PpoSection {
             total_steps: 5_000_000,
             checkpoint_every: 10,
             seed: 0,
+            workers: 2,
+            max_policy_lag: 0,
         }
     }
 }
@@ -600,6 +609,18 @@ impl EnvConfig {
             "ppo.checkpoint_every",
             l.checkpoint_every,
             ">= 1",
+        )?;
+        check(
+            (1..=64).contains(&l.workers),
+            "ppo.workers",
+            l.workers,
+            "1 to 64",
+        )?;
+        check(
+            l.max_policy_lag <= 16,
+            "ppo.max_policy_lag",
+            l.max_policy_lag,
+            "0 to 16",
         )?;
         let o = &self.observation;
         let extras = o.joint_rates || o.wheel_speeds;

@@ -16,6 +16,27 @@ use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+/// Everything of an [`Env`] that carries from one step to the next, so that a
+/// restored environment continues bit for bit (worker restarts, `--resume`).
+/// Derived data (tool pose, errors) is recomputed from it.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EnvSnapshot {
+    /// Configuration (see [`State::q`]).
+    pub q: Vec<f64>,
+    /// Velocity (see [`State::v`]).
+    pub v: Vec<f64>,
+    /// Target position [m, world].
+    pub target_position: [f64; 3],
+    /// Target orientation, quaternion (x, y, z, w), world.
+    pub target_rotation: [f64; 4],
+    /// Previous clipped action.
+    pub prev_action: [f64; ACTION_DIM],
+    /// Steps taken in the episode.
+    pub steps: u32,
+    /// The environment's random stream, at its position.
+    pub rng: ChaCha8Rng,
+}
+
 /// Number of actions: 3 wheels + 6 arm joints.
 pub const ACTION_DIM: usize = 9;
 /// Length of the paper's observation.
@@ -52,6 +73,22 @@ pub enum EnvError {
     /// The physics step failed.
     #[error(transparent)]
     Physics(#[from] PhysicsError),
+    /// A snapshot does not fit this robot.
+    #[error("snapshot has nq = {nq}, nv = {nv}, which does not fit this robot")]
+    Snapshot {
+        /// Its configuration length.
+        nq: usize,
+        /// Its velocity length.
+        nv: usize,
+    },
+    /// A batch snapshot has the wrong number of environments.
+    #[error("snapshot holds {got} environments, expected {expected}")]
+    SnapshotEnvs {
+        /// In the snapshot.
+        got: usize,
+        /// Here.
+        expected: usize,
+    },
 }
 
 /// What a step reports besides the observation.
@@ -330,6 +367,44 @@ impl Env {
                 (0..3).for_each(|j| put(v[model.bodies[self.action_joint[j] + 1].idx_v]));
             }
         }
+    }
+
+    /// What the next steps depend on (see [`EnvSnapshot`]).
+    pub fn snapshot(&self) -> EnvSnapshot {
+        let r = self.target_rotation.quaternion();
+        EnvSnapshot {
+            q: self.state.q.as_slice().to_vec(),
+            v: self.state.v.as_slice().to_vec(),
+            target_position: self.target_position.into(),
+            target_rotation: [r.i, r.j, r.k, r.w],
+            prev_action: self.prev_action,
+            steps: self.steps,
+            rng: self.rng.clone(),
+        }
+    }
+
+    /// Continues from `snap` (taken from an environment of the same config).
+    pub fn restore(&mut self, snap: &EnvSnapshot) -> Result<(), EnvError> {
+        let model = self.sim.model();
+        if snap.q.len() != model.nq || snap.v.len() != model.nv {
+            return Err(EnvError::Snapshot {
+                nq: snap.q.len(),
+                nv: snap.v.len(),
+            });
+        }
+        let [x, y, z, w] = snap.target_rotation;
+        self.target_position = Vector3::from(snap.target_position);
+        self.target_rotation =
+            UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(w, x, y, z));
+        self.prev_action = snap.prev_action;
+        self.steps = snap.steps;
+        self.rng = snap.rng.clone();
+        self.sim.data_mut().invalidate_kinematics();
+        self.set_state(State {
+            q: nalgebra::DVector::from_column_slice(&snap.q),
+            v: nalgebra::DVector::from_column_slice(&snap.v),
+        });
+        Ok(())
     }
 
     /// The robot's state.

@@ -6,7 +6,7 @@
 //! bit for bit. Stepping allocates nothing.
 
 use super::config::EnvConfig;
-use super::task::{obs_dim, Env, EnvError, ACTION_DIM};
+use super::task::{obs_dim, Env, EnvError, EnvSnapshot, ACTION_DIM};
 use crate::Model;
 
 /// A finished episode's statistics.
@@ -20,6 +20,16 @@ pub struct EpisodeStats {
     pub length: u32,
     /// Ended by success (terminated) rather than the step cap.
     pub success: bool,
+}
+
+/// What a [`VecEnv`] continues from: each environment's snapshot and the return
+/// of its running episode.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct VecEnvSnapshot {
+    /// One per environment.
+    pub envs: Vec<EnvSnapshot>,
+    /// Running episode returns.
+    pub returns: Vec<f64>,
 }
 
 /// The batch of environments.
@@ -89,6 +99,31 @@ impl VecEnv {
     /// The environments (read-only).
     pub fn envs(&self) -> &[Env] {
         &self.envs
+    }
+
+    /// What the next steps depend on.
+    pub fn snapshot(&self) -> VecEnvSnapshot {
+        VecEnvSnapshot {
+            envs: self.envs.iter().map(Env::snapshot).collect(),
+            returns: self.returns.clone(),
+        }
+    }
+
+    /// Continues from `snap` (same config and number of environments).
+    pub fn restore(&mut self, snap: &VecEnvSnapshot) -> Result<(), EnvError> {
+        if snap.envs.len() != self.envs.len() || snap.returns.len() != self.envs.len() {
+            return Err(EnvError::SnapshotEnvs {
+                got: snap.envs.len(),
+                expected: self.envs.len(),
+            });
+        }
+        let d = self.obs_dim;
+        for (i, (env, s)) in self.envs.iter_mut().zip(&snap.envs).enumerate() {
+            env.restore(s)?;
+            env.observe(&mut self.obs[i * d..(i + 1) * d]);
+        }
+        self.returns.copy_from_slice(&snap.returns);
+        Ok(())
     }
 
     /// Steps every environment with its row of `actions` (`[K, 9]`, row-major).

@@ -1,0 +1,528 @@
+//! The pipeline's transport (SPEC §6) on iceoryx2: rollouts from the workers to
+//! the learner, weights from the learner to every worker, each a
+//! publish/subscribe service paired with an event service so that both sides
+//! sleep until something arrives (listener with a timeout, no spinning).
+//!
+//! Every service name carries the run id (`rfsr/<run>/...`), so two runs on one
+//! machine never meet. The code is generic over iceoryx2's service variant:
+//! [`ipc::Service`] between processes, [`local::Service`] between the threads of
+//! single-process mode, so tests exercise the code production runs.
+//!
+//! Messages: a rollout is a `[f32]` slice of one run-wide length (the
+//! [`RolloutLayout`](crate::rollout::RolloutLayout)) behind a `#[repr(C)]`
+//! [`RolloutHeader`] user header, written in place into the loaned sample by the
+//! environment stepping itself. Weights are a `[f64]` slice (actor parameters,
+//! exact in f64, then the observation normalizer) behind a [`WeightsHeader`].
+
+use crate::rl::RunningNormalizer;
+use crate::rollout::RolloutHeader;
+use iceoryx2::node::NodeView;
+use iceoryx2::port::backpressure_strategy::BackpressureStrategy;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use std::time::Duration;
+
+pub use iceoryx2::service::{ipc, local, Service};
+
+/// Event id a listener sees when a notifier's process died.
+const DEAD_NOTIFIER: usize = 7;
+
+/// What travels in front of the weights slice.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+pub struct WeightsHeader {
+    /// Policy version (0 = the initial networks).
+    pub version: u64,
+    /// Number of actor parameters at the front of the slice.
+    pub actor_len: u32,
+    /// Observation length (normalizer entries).
+    pub obs_dim: u32,
+    /// 1: the run is over, workers exit.
+    pub stop: u32,
+    /// Padding to a multiple of 8 bytes.
+    pub reserved: u32,
+}
+
+/// Weights as a worker installs them.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Weights {
+    /// Policy version.
+    pub version: u64,
+    /// The learner asks the workers to exit.
+    pub stop: bool,
+    /// Actor parameters in visit order.
+    pub actor: Vec<f32>,
+    /// The normalizer the actor was trained with.
+    pub normalizer: RunningNormalizer,
+}
+
+/// Length of the weights slice for `actor_len` parameters and `obs_dim` inputs.
+pub fn weights_len(actor_len: usize, obs_dim: usize) -> usize {
+    actor_len + 2 * obs_dim + 2
+}
+
+/// A transport failure (iceoryx2's error, with what we were doing).
+#[derive(Debug, thiserror::Error)]
+pub enum TransportError {
+    /// An iceoryx2 call failed.
+    #[error("iceoryx2: unable to {what}: {detail}")]
+    Iceoryx {
+        /// What was attempted.
+        what: String,
+        /// iceoryx2's error.
+        detail: String,
+    },
+    /// The run id is not usable in service names.
+    #[error("run id '{0}' must be 1-40 characters of [A-Za-z0-9_-]")]
+    RunId(String),
+}
+
+fn iox<E: std::fmt::Debug>(what: impl Into<String>) -> impl FnOnce(E) -> TransportError {
+    let what = what.into();
+    move |e| TransportError::Iceoryx {
+        what,
+        detail: format!("{e:?}"),
+    }
+}
+
+/// Checks that `run` can name services.
+pub fn check_run_id(run: &str) -> Result<(), TransportError> {
+    let ok = !run.is_empty()
+        && run.len() <= 40
+        && run
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-');
+    ok.then_some(()).ok_or_else(|| TransportError::RunId(run.into()))
+}
+
+fn service_name(run: &str, what: &str) -> Result<ServiceName, TransportError> {
+    ServiceName::new(&format!("rfsr/{run}/{what}")).map_err(iox(format!("name service {what}")))
+}
+
+/// Node name of the learner of `run`.
+pub fn learner_node_name(run: &str) -> String {
+    format!("rfsr-{run}-learner")
+}
+
+/// Node name of worker `worker` of `run`.
+pub fn worker_node_name(run: &str, worker: u32) -> String {
+    format!("rfsr-{run}-worker-{worker}")
+}
+
+fn node<S: Service>(name: &str) -> Result<Node<S>, TransportError> {
+    let name = NodeName::new(name).map_err(iox(format!("name node {name}")))?;
+    NodeBuilder::new()
+        .name(&name)
+        // Ctrl-C and SIGTERM belong to the learner's own handler.
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<S>()
+        .map_err(iox(format!("create node {}", name.as_str())))
+}
+
+/// Sizes the learner creates the services with.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Sizing {
+    /// Worker count.
+    pub workers: usize,
+    /// Rollouts a worker may publish on one policy version (1 = synchronous).
+    pub rollouts_per_version: usize,
+    /// Rollout slice length [f32 entries].
+    pub rollout_len: usize,
+    /// Weights slice length [f64 entries].
+    pub weights_len: usize,
+}
+
+/// The learner's end: receives rollouts, publishes weights.
+pub struct LearnerPort<S: Service> {
+    node: Node<S>,
+    rollouts: Subscriber<S, [f32], RolloutHeader>,
+    rollout_ready: Listener<S>,
+    weights: Publisher<S, [f64], WeightsHeader>,
+    weights_ready: Notifier<S>,
+    run: String,
+}
+
+impl<S: Service> std::fmt::Debug for LearnerPort<S> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LearnerPort")
+            .field("run", &self.run)
+            .finish_non_exhaustive()
+    }
+}
+
+/// How a wait for rollouts ended.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Wakeup {
+    /// Rollouts handed to the callback.
+    pub rollouts: usize,
+    /// A worker's notifier was reported dead.
+    pub dead_worker: bool,
+}
+
+impl<S: Service> LearnerPort<S> {
+    /// Creates the run's services (the learner owns them) and its ports.
+    pub fn create(run: &str, sizing: Sizing) -> Result<Self, TransportError> {
+        check_run_id(run)?;
+        let node = node::<S>(&learner_node_name(run))?;
+        let ports = sizing.workers + 2; // room for restarted workers before cleanup
+        let buffer = sizing.workers * sizing.rollouts_per_version + 2;
+        let rollouts = node
+            .service_builder(&service_name(run, "rollouts")?)
+            .publish_subscribe::<[f32]>()
+            .user_header::<RolloutHeader>()
+            .max_publishers(ports)
+            .max_subscribers(1)
+            .max_nodes(ports + 1)
+            .history_size(0)
+            .subscriber_max_buffer_size(buffer)
+            .subscriber_max_borrowed_samples(2)
+            .enable_safe_overflow(false)
+            .create()
+            .map_err(iox("create the rollout service"))?;
+        let rollout_events = node
+            .service_builder(&service_name(run, "rollout-ready")?)
+            .event()
+            .max_notifiers(ports)
+            .max_listeners(1)
+            .max_nodes(ports + 1)
+            .notifier_dead_event(EventId::new(DEAD_NOTIFIER))
+            .create()
+            .map_err(iox("create the rollout event service"))?;
+        let weights = node
+            .service_builder(&service_name(run, "weights")?)
+            .publish_subscribe::<[f64]>()
+            .user_header::<WeightsHeader>()
+            .max_publishers(1)
+            .max_subscribers(ports)
+            .max_nodes(ports + 1)
+            // A (re)started worker gets the current weights at once.
+            .history_size(1)
+            .subscriber_max_buffer_size(1)
+            .enable_safe_overflow(true)
+            .create()
+            .map_err(iox("create the weights service"))?;
+        let weight_events = node
+            .service_builder(&service_name(run, "weights-ready")?)
+            .event()
+            .max_notifiers(1)
+            .max_listeners(ports)
+            .max_nodes(ports + 1)
+            .create()
+            .map_err(iox("create the weights event service"))?;
+        Ok(LearnerPort {
+            rollouts: rollouts
+                .subscriber_builder()
+                .create()
+                .map_err(iox("create the rollout subscriber"))?,
+            rollout_ready: rollout_events
+                .listener_builder()
+                .create()
+                .map_err(iox("create the rollout listener"))?,
+            weights: weights
+                .publisher_builder()
+                .initial_max_slice_len(sizing.weights_len)
+                .allocation_strategy(AllocationStrategy::Static)
+                .max_loaned_samples(1)
+                .create()
+                .map_err(iox("create the weights publisher"))?,
+            weights_ready: weight_events
+                .notifier_builder()
+                .create()
+                .map_err(iox("create the weights notifier"))?,
+            node,
+            run: run.into(),
+        })
+    }
+
+    /// Publishes `actor` and `normalizer` as policy `version` (`stop`: workers exit).
+    pub fn publish_weights(
+        &self,
+        version: u64,
+        actor: &[f32],
+        normalizer: &RunningNormalizer,
+        stop: bool,
+    ) -> Result<(), TransportError> {
+        let d = normalizer.mean.len();
+        let len = weights_len(actor.len(), d);
+        let mut sample = self
+            .weights
+            .loan_slice(len)
+            .map_err(iox("loan a weights sample"))?;
+        *sample.user_header_mut() = WeightsHeader {
+            version,
+            actor_len: actor.len() as u32,
+            obs_dim: d as u32,
+            stop: u32::from(stop),
+            reserved: 0,
+        };
+        let out = sample.payload_mut();
+        let (a, rest) = out.split_at_mut(actor.len());
+        a.iter_mut().zip(actor).for_each(|(o, &x)| *o = f64::from(x));
+        let (mean, rest) = rest.split_at_mut(d);
+        let (var, rest) = rest.split_at_mut(d);
+        mean.copy_from_slice(&normalizer.mean);
+        var.copy_from_slice(&normalizer.var);
+        rest[0] = normalizer.count;
+        rest[1] = normalizer.clip;
+        sample.send().map_err(iox("send weights"))?;
+        self.weights_ready
+            .notify()
+            .map_err(iox("notify the workers"))?;
+        Ok(())
+    }
+
+    /// Hands every waiting rollout to `f` (header, slice), in arrival order;
+    /// sleeps up to `timeout` for the first one. Each sample is released after `f`.
+    pub fn receive(
+        &self,
+        timeout: Duration,
+        mut f: impl FnMut(&RolloutHeader, &[f32]),
+    ) -> Result<Wakeup, TransportError> {
+        let mut wake = Wakeup::default();
+        let mut drain = |wake: &mut Wakeup| -> Result<(), TransportError> {
+            while let Some(sample) = self
+                .rollouts
+                .receive()
+                .map_err(iox("receive a rollout"))?
+            {
+                f(sample.user_header(), sample.payload());
+                wake.rollouts += 1;
+            }
+            Ok(())
+        };
+        drain(&mut wake)?;
+        if wake.rollouts == 0 {
+            let mut dead = false;
+            self.rollout_ready
+                .timed_wait(
+                    |e| dead |= e.id == EventId::new(DEAD_NOTIFIER),
+                    timeout,
+                )
+                .map_err(iox("wait for rollouts"))?;
+            wake.dead_worker = dead;
+            drain(&mut wake)?;
+            if wake.rollouts == 0 {
+                self.connect_new_workers()?;
+            }
+        }
+        Ok(wake)
+    }
+
+    /// Hands the current weights (history) to workers that subscribed since the
+    /// last publish and wakes them.
+    pub fn connect_new_workers(&self) -> Result<(), TransportError> {
+        self.weights
+            .update_connections()
+            .map_err(iox("connect new workers"))?;
+        self.weights_ready
+            .notify()
+            .map_err(iox("notify the workers"))?;
+        Ok(())
+    }
+
+    /// Removes what dead nodes of this service variant left behind; returns how
+    /// many nodes were cleaned.
+    pub fn clean_dead_nodes(&self) -> u64 {
+        self.node.try_cleanup_dead_nodes().cleanups
+    }
+}
+
+/// A worker's end: publishes rollouts, receives weights.
+pub struct WorkerPort<S: Service> {
+    node: Node<S>,
+    rollouts: Publisher<S, [f32], RolloutHeader>,
+    rollout_ready: Notifier<S>,
+    weights: Subscriber<S, [f64], WeightsHeader>,
+    weights_ready: Listener<S>,
+    learner: String,
+    rollout_len: usize,
+}
+
+impl<S: Service> std::fmt::Debug for WorkerPort<S> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("WorkerPort")
+            .field("learner", &self.learner)
+            .finish_non_exhaustive()
+    }
+}
+
+impl<S: Service> WorkerPort<S> {
+    /// Opens the services of `run` (the learner must have created them) as
+    /// worker `worker`, publishing rollouts of `rollout_len` entries.
+    pub fn open(run: &str, worker: u32, rollout_len: usize) -> Result<Self, TransportError> {
+        check_run_id(run)?;
+        let node = node::<S>(&worker_node_name(run, worker))?;
+        let rollouts = node
+            .service_builder(&service_name(run, "rollouts")?)
+            .publish_subscribe::<[f32]>()
+            .user_header::<RolloutHeader>()
+            .open()
+            .map_err(iox("open the rollout service (is the learner running?)"))?;
+        let rollout_events = node
+            .service_builder(&service_name(run, "rollout-ready")?)
+            .event()
+            .open()
+            .map_err(iox("open the rollout event service"))?;
+        let weights = node
+            .service_builder(&service_name(run, "weights")?)
+            .publish_subscribe::<[f64]>()
+            .user_header::<WeightsHeader>()
+            .open()
+            .map_err(iox("open the weights service"))?;
+        let weight_events = node
+            .service_builder(&service_name(run, "weights-ready")?)
+            .event()
+            .open()
+            .map_err(iox("open the weights event service"))?;
+        Ok(WorkerPort {
+            rollouts: rollouts
+                .publisher_builder()
+                .initial_max_slice_len(rollout_len)
+                .allocation_strategy(AllocationStrategy::Static)
+                .max_loaned_samples(1)
+                // The learner's buffer holds every rollout a worker may have in
+                // flight; if it were full anyway, the sample is dropped (and the
+                // sequence gap shows it), never a worker blocked forever.
+                .backpressure_strategy(BackpressureStrategy::DiscardData)
+                .create()
+                .map_err(iox("create the rollout publisher"))?,
+            rollout_ready: rollout_events
+                .notifier_builder()
+                .create()
+                .map_err(iox("create the rollout notifier"))?,
+            weights: weights
+                .subscriber_builder()
+                .create()
+                .map_err(iox("create the weights subscriber"))?,
+            weights_ready: weight_events
+                .listener_builder()
+                .create()
+                .map_err(iox("create the weights listener"))?,
+            node,
+            learner: learner_node_name(run),
+            rollout_len,
+        })
+    }
+
+    /// The newest weights that arrived, waiting up to `timeout` if none did.
+    pub fn receive_weights(&self, timeout: Duration) -> Result<Option<Weights>, TransportError> {
+        let mut newest = self.newest_weights()?;
+        if newest.is_none() && !timeout.is_zero() {
+            self.weights_ready
+                .timed_wait(|_| (), timeout)
+                .map_err(iox("wait for weights"))?;
+            newest = self.newest_weights()?;
+        }
+        Ok(newest)
+    }
+
+    fn newest_weights(&self) -> Result<Option<Weights>, TransportError> {
+        let mut newest = None;
+        while let Some(sample) = self.weights.receive().map_err(iox("receive weights"))? {
+            newest = Some(sample);
+        }
+        Ok(newest.map(|s| {
+            let h = *s.user_header();
+            let p = s.payload();
+            let (n, d) = (h.actor_len as usize, h.obs_dim as usize);
+            Weights {
+                version: h.version,
+                stop: h.stop != 0,
+                actor: p[..n].iter().map(|&x| x as f32).collect(),
+                normalizer: RunningNormalizer {
+                    mean: p[n..n + d].to_vec(),
+                    var: p[n + d..n + 2 * d].to_vec(),
+                    count: p[n + 2 * d],
+                    clip: p[n + 2 * d + 1],
+                },
+            }
+        }))
+    }
+
+    /// Loans a rollout sample, lets `fill` write it in place (header and slice),
+    /// sends it and wakes the learner. Returns whether the learner got it.
+    pub fn publish<E>(
+        &self,
+        fill: impl FnOnce(&mut [f32]) -> Result<RolloutHeader, E>,
+    ) -> Result<Result<bool, E>, TransportError> {
+        let mut sample = self
+            .rollouts
+            .loan_slice(self.rollout_len)
+            .map_err(iox("loan a rollout sample"))?;
+        let header = match fill(sample.payload_mut()) {
+            Ok(h) => h,
+            Err(e) => return Ok(Err(e)),
+        };
+        *sample.user_header_mut() = header;
+        let delivered = sample.send().map_err(iox("send a rollout"))?;
+        self.rollout_ready
+            .notify()
+            .map_err(iox("notify the learner"))?;
+        Ok(Ok(delivered > 0))
+    }
+
+    /// Whether the run's learner node is alive (iceoryx2's node monitoring: a
+    /// learner killed with -9 shows as dead).
+    pub fn learner_alive(&self) -> bool {
+        let mut alive = false;
+        let _ = Node::<S>::list(self.node.config(), |state| {
+            if let NodeState::Alive(view) = &state {
+                if view
+                    .details()
+                    .as_ref()
+                    .is_some_and(|d| d.name().as_str() == self.learner)
+                {
+                    alive = true;
+                    return CallbackProgression::Stop;
+                }
+            }
+            CallbackProgression::Continue
+        });
+        alive
+    }
+}
+
+/// Removes the resources of dead nodes of any run (iceoryx2's stale-resource
+/// cleanup; never by deleting files). Returns how many nodes were cleaned.
+pub fn clean_stale_resources<S: Service>() -> usize {
+    let mut dead = Vec::new();
+    let _ = Node::<S>::list(Config::global_config(), |state| {
+        if let NodeState::Dead(view) = state {
+            dead.push(view);
+        }
+        CallbackProgression::Continue
+    });
+    dead.into_iter()
+        .filter(|v| v.clone().try_remove_stale_resources().is_ok())
+        .count()
+}
+
+/// Names of the nodes and services of `run` that exist (empty after a clean stop).
+pub fn resources_of_run<S: Service>(run: &str) -> Vec<String> {
+    let mut found = Vec::new();
+    let tag = format!("rfsr-{run}-");
+    let _ = Node::<S>::list(Config::global_config(), |state| {
+        let details = match &state {
+            NodeState::Alive(v) => v.details().clone(),
+            NodeState::Dead(v) => v.details().clone(),
+            _ => None,
+        };
+        if let Some(d) = details.filter(|d| d.name().as_str().starts_with(&tag)) {
+            found.push(format!("node {}", d.name().as_str()));
+        }
+        CallbackProgression::Continue
+    });
+    let prefix = format!("rfsr/{run}/");
+    let _ = S::list(Config::global_config(), |s| {
+        let name = s.static_details.name().as_str();
+        if name.starts_with(&prefix) {
+            found.push(format!("service {name}"));
+        }
+        CallbackProgression::Continue
+    });
+    found
+}

@@ -1,0 +1,243 @@
+//! A sim worker's loop, the same in a `sim-worker` process (over
+//! [`ipc::Service`](crate::transport::ipc::Service)) and in a thread of
+//! single-process mode (over [`local::Service`](crate::transport::local::Service)):
+//! wait for weights → step the environments, writing the rollout in place into
+//! a loaned sample → publish → save a snapshot of the environments.
+//!
+//! Synchronisation: a worker publishes at most `rollouts_per_version` rollouts
+//! with one policy version, then sleeps until newer weights arrive (1 =
+//! synchronous PPO). The snapshot written after each publish is what a restarted
+//! worker (or `learner train --resume`) continues from; a rollout re-collected
+//! after a crash is identical and repeats its sequence number, so the learner
+//! drops it as a duplicate.
+
+use crate::env::{EnvConfig, EnvError};
+use crate::policy::{Actor, NetworkSpec};
+use crate::rollout::{ProducerSnapshot, RolloutProducer};
+use crate::transport::{Service, TransportError, WorkerPort};
+use burn::prelude::*;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+/// How long a worker sleeps between liveness checks while it waits for weights.
+const POLL: Duration = Duration::from_millis(250);
+
+/// Where a worker starts from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Start {
+    /// Fresh environments from the seed.
+    Fresh,
+    /// The latest snapshot in the state folder (a restart after a crash).
+    Latest,
+    /// The snapshot taken right after publishing the rollout of this policy
+    /// version (`learner train --resume`).
+    AfterVersion(u64),
+}
+
+/// What a worker needs to run.
+#[derive(Clone, Debug)]
+pub struct WorkerOptions {
+    /// Run id (names the services).
+    pub run: String,
+    /// Worker id (its seed stream).
+    pub worker: u32,
+    /// The run's config (environments and `[ppo]`).
+    pub config: EnvConfig,
+    /// Folder for snapshots (`worker-<id>.json`); none: no snapshots.
+    pub state_dir: Option<PathBuf>,
+    /// Where to start.
+    pub start: Start,
+}
+
+/// Why a worker stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum WorkerError {
+    /// Environments could not be built or stepped.
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    /// The transport failed.
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+    /// A snapshot could not be read or written.
+    #[error("snapshot {path}: {detail}")]
+    Snapshot {
+        /// The file.
+        path: PathBuf,
+        /// What went wrong.
+        detail: String,
+    },
+    /// The learner is gone without saying stop.
+    #[error("the learner of run {0} is gone; exiting")]
+    LearnerGone(String),
+    /// Weights do not fit this worker's network.
+    #[error("weights with {got} actor parameters, expected {expected}")]
+    Weights {
+        /// Received.
+        got: usize,
+        /// Expected.
+        expected: usize,
+    },
+}
+
+/// What a worker did.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct WorkerSummary {
+    /// Rollouts published.
+    pub rollouts: u64,
+    /// Rollouts the learner's buffer did not take.
+    pub undelivered: u64,
+}
+
+/// A worker's snapshot file: the producer and how many rollouts it published on
+/// its current policy version.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct WorkerSnapshot {
+    /// Rollouts published on `producer.policy_version`.
+    pub published: usize,
+    /// The producer.
+    pub producer: ProducerSnapshot,
+}
+
+/// The snapshot file of `worker` in `dir`, and its predecessor.
+pub fn snapshot_paths(dir: &Path, worker: u32) -> [PathBuf; 2] {
+    [
+        dir.join(format!("worker-{worker}.json")),
+        dir.join(format!("worker-{worker}.prev.json")),
+    ]
+}
+
+fn read_snapshot(path: &Path) -> Result<WorkerSnapshot, WorkerError> {
+    let err = |detail: String| WorkerError::Snapshot {
+        path: path.into(),
+        detail,
+    };
+    let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
+    serde_json::from_str(&text).map_err(|e| err(e.to_string()))
+}
+
+/// Writes `snap` atomically, keeping the previous one.
+fn write_snapshot(dir: &Path, snap: &WorkerSnapshot) -> Result<(), WorkerError> {
+    let [latest, prev] = snapshot_paths(dir, snap.producer.worker);
+    let err = |path: &Path, e: std::io::Error| WorkerError::Snapshot {
+        path: path.into(),
+        detail: e.to_string(),
+    };
+    let tmp = latest.with_extension("json.tmp");
+    let text = serde_json::to_string(snap).expect("snapshots serialize");
+    std::fs::write(&tmp, text).map_err(|e| err(&tmp, e))?;
+    if latest.exists() {
+        std::fs::rename(&latest, &prev).map_err(|e| err(&prev, e))?;
+    }
+    std::fs::rename(&tmp, &latest).map_err(|e| err(&latest, e))
+}
+
+/// Finds the snapshot `start` asks for.
+fn find_snapshot(
+    dir: &Path,
+    worker: u32,
+    start: Start,
+) -> Result<Option<WorkerSnapshot>, WorkerError> {
+    let [latest, prev] = snapshot_paths(dir, worker);
+    match start {
+        Start::Fresh => Ok(None),
+        Start::Latest => latest.exists().then(|| read_snapshot(&latest)).transpose(),
+        Start::AfterVersion(v) => {
+            for path in [&latest, &prev] {
+                if path.exists() {
+                    let s = read_snapshot(path)?;
+                    if s.producer.policy_version == v {
+                        return Ok(Some(s));
+                    }
+                }
+            }
+            Err(WorkerError::Snapshot {
+                path: latest,
+                detail: format!("no snapshot after a rollout of policy version {v}"),
+            })
+        }
+    }
+}
+
+/// Runs the worker until the learner says stop, `stop` is set, or the learner
+/// dies.
+pub fn run_worker<S: Service>(
+    opts: &WorkerOptions,
+    stop: &AtomicBool,
+) -> Result<WorkerSummary, WorkerError> {
+    let p = &opts.config.ppo;
+    let mut producer =
+        RolloutProducer::new(&opts.config, opts.worker, p.envs_per_worker, p.n_steps, p.seed)?;
+    // A restored worker has already published `published` rollouts on the
+    // snapshot's version: it does not publish on that version again.
+    let mut resumed = None;
+    if let Some(dir) = &opts.state_dir {
+        std::fs::create_dir_all(dir).map_err(|e| WorkerError::Snapshot {
+            path: dir.clone(),
+            detail: e.to_string(),
+        })?;
+        if let Some(snap) = find_snapshot(dir, opts.worker, opts.start)? {
+            producer.restore(&snap.producer)?;
+            resumed = Some((snap.producer.policy_version, snap.published));
+        }
+    }
+    let layout = producer.layout();
+    let spec = NetworkSpec {
+        obs_dim: layout.obs_dim,
+        act_dim: layout.act_dim,
+        hidden: p.hidden.clone(),
+        log_std_init: 0.0,
+    };
+    let template = Actor::new(&spec, &Device::flex());
+    let expected = template.num_params();
+    let port = WorkerPort::<S>::open(&opts.run, opts.worker, layout.len())?;
+    let per_version = p.max_policy_lag + 1;
+    let mut version: Option<u64> = resumed.map(|r| r.0);
+    let mut published = resumed.map_or(0, |r| r.1);
+    // Weights are installed only once they arrive, even on a resumed version.
+    let mut installed = false;
+    let mut summary = WorkerSummary::default();
+    while !stop.load(Ordering::SeqCst) {
+        let must_wait = !installed || published >= per_version;
+        let timeout = if must_wait { POLL } else { Duration::ZERO };
+        if let Some(w) = port.receive_weights(timeout)? {
+            if w.stop {
+                break;
+            }
+            if w.actor.len() != expected {
+                return Err(WorkerError::Weights {
+                    got: w.actor.len(),
+                    expected,
+                });
+            }
+            if !installed || version.is_none_or(|v| w.version > v) {
+                if version != Some(w.version) {
+                    published = 0;
+                }
+                producer.set_flat_policy(template.clone(), &w.actor, w.normalizer, w.version);
+                version = Some(w.version);
+                installed = true;
+            }
+        }
+        if !installed || published >= per_version {
+            if !port.learner_alive() {
+                return Err(WorkerError::LearnerGone(opts.run.clone()));
+            }
+            continue;
+        }
+        let delivered = port.publish(|buf| producer.collect(buf))??;
+        summary.rollouts += 1;
+        summary.undelivered += u64::from(!delivered);
+        published += 1;
+        if let Some(dir) = &opts.state_dir {
+            write_snapshot(
+                dir,
+                &WorkerSnapshot {
+                    published,
+                    producer: producer.snapshot(),
+                },
+            )?;
+        }
+    }
+    Ok(summary)
+}
