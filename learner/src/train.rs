@@ -44,15 +44,19 @@ pub struct UpdateRecord {
     /// Episodes finished so far.
     pub episodes: u64,
     /// Mean return of the last (up to) 100 finished episodes (NaN before the first).
+    #[serde(deserialize_with = "nan_if_null")]
     pub mean_return: f64,
     /// Mean length of those episodes [steps].
+    #[serde(deserialize_with = "nan_if_null")]
     pub mean_length: f64,
     /// Fraction of them that ended in success.
+    #[serde(deserialize_with = "nan_if_null")]
     pub success_rate: f64,
     /// Losses and diagnostics of the update.
     #[serde(flatten)]
     pub losses: LossRecord,
     /// 1 - Var(returns - values) / Var(returns) over the batch.
+    #[serde(deserialize_with = "nan_if_null")]
     pub explained_variance: f64,
     /// Largest policy lag [versions] among the update's rollouts.
     pub policy_lag: u64,
@@ -60,6 +64,11 @@ pub struct UpdateRecord {
     pub rollouts_dropped: u64,
     /// Environment steps per second so far (this session).
     pub steps_per_s: f64,
+}
+
+/// JSON has no NaN (serde_json writes null): reads null back as NaN.
+fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(<Option<f64> as serde::Deserialize>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
 /// The update's diagnostics under cleanrl's names.

@@ -415,6 +415,11 @@ impl EnvConfig {
             let dir = path.parent().unwrap_or(Path::new("."));
             config.physics.urdf = dir.join(&config.physics.urdf);
         }
+        // Absolute, so that a copy of the config (a run folder's config.toml)
+        // names the same file wherever it lies.
+        if let Ok(full) = std::fs::canonicalize(&config.physics.urdf) {
+            config.physics.urdf = full;
+        }
         Ok(config)
     }
 
