@@ -111,7 +111,9 @@ pub struct NetworkSpec {
 static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn init_locked<T>(f: impl FnOnce() -> T) -> T {
-    let _guard = INIT.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    let _guard = INIT
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
     f()
 }
 

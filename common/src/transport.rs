@@ -96,7 +96,8 @@ pub fn check_run_id(run: &str) -> Result<(), TransportError> {
         && run
             .chars()
             .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-');
-    ok.then_some(()).ok_or_else(|| TransportError::RunId(run.into()))
+    ok.then_some(())
+        .ok_or_else(|| TransportError::RunId(run.into()))
 }
 
 fn service_name(run: &str, what: &str) -> Result<ServiceName, TransportError> {
@@ -113,7 +114,15 @@ pub fn worker_node_name(run: &str, worker: u32) -> String {
     format!("rfsr-{run}-worker-{worker}")
 }
 
+/// iceoryx2 logs at warning level by default (e.g. "no config file was
+/// loaded"): errors only, unless `IOX2_LOG_LEVEL` says otherwise.
+fn quiet() {
+    static QUIET: std::sync::Once = std::sync::Once::new();
+    QUIET.call_once(|| set_log_level_from_env_or(LogLevel::Error));
+}
+
 fn node<S: Service>(name: &str) -> Result<Node<S>, TransportError> {
+    quiet();
     let name = NodeName::new(name).map_err(iox(format!("name node {name}")))?;
     NodeBuilder::new()
         .name(&name)
@@ -261,7 +270,9 @@ impl<S: Service> LearnerPort<S> {
         };
         let out = sample.payload_mut();
         let (a, rest) = out.split_at_mut(actor.len());
-        a.iter_mut().zip(actor).for_each(|(o, &x)| *o = f64::from(x));
+        a.iter_mut()
+            .zip(actor)
+            .for_each(|(o, &x)| *o = f64::from(x));
         let (mean, rest) = rest.split_at_mut(d);
         let (var, rest) = rest.split_at_mut(d);
         mean.copy_from_slice(&normalizer.mean);
@@ -284,11 +295,7 @@ impl<S: Service> LearnerPort<S> {
     ) -> Result<Wakeup, TransportError> {
         let mut wake = Wakeup::default();
         let mut drain = |wake: &mut Wakeup| -> Result<(), TransportError> {
-            while let Some(sample) = self
-                .rollouts
-                .receive()
-                .map_err(iox("receive a rollout"))?
-            {
+            while let Some(sample) = self.rollouts.receive().map_err(iox("receive a rollout"))? {
                 f(sample.user_header(), sample.payload());
                 wake.rollouts += 1;
             }
@@ -298,10 +305,7 @@ impl<S: Service> LearnerPort<S> {
         if wake.rollouts == 0 {
             let mut dead = false;
             self.rollout_ready
-                .timed_wait(
-                    |e| dead |= e.id == EventId::new(DEAD_NOTIFIER),
-                    timeout,
-                )
+                .timed_wait(|e| dead |= e.id == EventId::new(DEAD_NOTIFIER), timeout)
                 .map_err(iox("wait for rollouts"))?;
             wake.dead_worker = dead;
             drain(&mut wake)?;
@@ -489,6 +493,7 @@ impl<S: Service> WorkerPort<S> {
 /// Removes the resources of dead nodes of any run (iceoryx2's stale-resource
 /// cleanup; never by deleting files). Returns how many nodes were cleaned.
 pub fn clean_stale_resources<S: Service>() -> usize {
+    quiet();
     let mut dead = Vec::new();
     let _ = Node::<S>::list(Config::global_config(), |state| {
         if let NodeState::Dead(view) = state {
@@ -503,6 +508,7 @@ pub fn clean_stale_resources<S: Service>() -> usize {
 
 /// Names of the nodes and services of `run` that exist (empty after a clean stop).
 pub fn resources_of_run<S: Service>(run: &str) -> Vec<String> {
+    quiet();
     let mut found = Vec::new();
     let tag = format!("rfsr-{run}-");
     let _ = Node::<S>::list(Config::global_config(), |state| {
@@ -525,4 +531,89 @@ pub fn resources_of_run<S: Service>(run: &str) -> Vec<String> {
         CallbackProgression::Continue
     });
     found
+}
+
+#[cfg(test)]
+mod tests {
+    //! Round trips over `local::Service` (the single-process variant): what is
+    //! published arrives bit for bit; nothing of the run is left after drop.
+    use super::*;
+
+    fn sizing(len: usize) -> Sizing {
+        Sizing {
+            workers: 1,
+            rollouts_per_version: 1,
+            rollout_len: len,
+            weights_len: weights_len(3, 2),
+        }
+    }
+
+    #[test]
+    fn weights_and_rollouts_arrive_exactly() {
+        let run = "unit-roundtrip";
+        {
+            let learner = LearnerPort::<local::Service>::create(run, sizing(5)).unwrap();
+            let worker = WorkerPort::<local::Service>::open(run, 0, 5).unwrap();
+            let norm = RunningNormalizer {
+                mean: vec![0.1, -3e-9],
+                var: vec![2.5, 1.0 / 3.0],
+                count: 17.0,
+                clip: 10.0,
+            };
+            let actor = [1.5f32, -0.0, f32::MIN_POSITIVE];
+            learner.publish_weights(4, &actor, &norm, false).unwrap();
+            let w = worker
+                .receive_weights(Duration::from_secs(1))
+                .unwrap()
+                .expect("weights arrive");
+            assert_eq!((w.version, w.stop), (4, false));
+            assert_eq!(
+                w.actor.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+                actor.iter().map(|x| x.to_bits()).collect::<Vec<_>>()
+            );
+            assert_eq!(w.normalizer, norm);
+            let header = RolloutHeader {
+                worker: 0,
+                envs: 1,
+                steps: 5,
+                sequence: 9,
+                policy_version: 4,
+                ..Default::default()
+            };
+            let sent = worker
+                .publish(|buf| {
+                    buf.copy_from_slice(&[1.0, 2.0, f32::NAN, 4.0, 5.0]);
+                    Ok::<_, ()>(header)
+                })
+                .unwrap()
+                .unwrap();
+            assert!(sent, "the learner subscribed");
+            let mut got = Vec::new();
+            let wake = learner
+                .receive(Duration::from_secs(1), |h, data| {
+                    got.push((*h, data.to_vec()));
+                })
+                .unwrap();
+            assert_eq!(wake.rollouts, 1);
+            assert_eq!(got[0].0, header);
+            assert_eq!(got[0].1[..2], [1.0, 2.0]);
+            assert!(got[0].1[2].is_nan());
+            assert!(!resources_of_run::<local::Service>(run).is_empty());
+        }
+        assert_eq!(
+            resources_of_run::<local::Service>(run),
+            Vec::<String>::new()
+        );
+    }
+
+    #[test]
+    fn run_ids_are_checked() {
+        assert!(check_run_id("ab-12_x").is_ok());
+        for bad in ["", "a/b", "a b", &"x".repeat(41)] {
+            assert!(
+                matches!(check_run_id(bad), Err(TransportError::RunId(_))),
+                "{bad}"
+            );
+        }
+    }
 }

@@ -166,8 +166,13 @@ pub fn run_worker<S: Service>(
     stop: &AtomicBool,
 ) -> Result<WorkerSummary, WorkerError> {
     let p = &opts.config.ppo;
-    let mut producer =
-        RolloutProducer::new(&opts.config, opts.worker, p.envs_per_worker, p.n_steps, p.seed)?;
+    let mut producer = RolloutProducer::new(
+        &opts.config,
+        opts.worker,
+        p.envs_per_worker,
+        p.n_steps,
+        p.seed,
+    )?;
     // A restored worker has already published `published` rollouts on the
     // snapshot's version: it does not publish on that version again.
     let mut resumed = None;

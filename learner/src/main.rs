@@ -246,6 +246,7 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
             "worker_restarts": out.counters.restarts,
             "max_policy_lag": out.counters.max_lag,
             "timing": out.timing,
+            "run": out.run,
         })
     );
     Ok(())

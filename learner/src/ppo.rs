@@ -145,13 +145,21 @@ impl Ppo {
 
     /// Writes Adam's state (burnpack) to `path`.
     pub fn save_optimizer(&self, path: &Path) -> anyhow::Result<()> {
-        self.optim
-            .save(path)
-            .map_err(|e| anyhow::anyhow!("unable to write the optimizer state {}: {e:?}", path.display()))
+        self.optim.save(path).map_err(|e| {
+            anyhow::anyhow!(
+                "unable to write the optimizer state {}: {e:?}",
+                path.display()
+            )
+        })
     }
 
     /// Continues from saved parameters (visit order) and Adam state.
-    pub fn restore(&mut self, actor: &[f32], critic: &[f32], optimizer: &Path) -> anyhow::Result<()> {
+    pub fn restore(
+        &mut self,
+        actor: &[f32],
+        critic: &[f32],
+        optimizer: &Path,
+    ) -> anyhow::Result<()> {
         let model = self.model.clone();
         self.model = ActorCritic {
             actor: load_flat_parameters(model.actor, actor),
@@ -161,7 +169,10 @@ impl Ppo {
             .with_epsilon(self.config.adam_eps as f32)
             .init();
         self.optim = fresh.load(optimizer).map_err(|e| {
-            anyhow::anyhow!("unable to read the optimizer state {}: {e:?}", optimizer.display())
+            anyhow::anyhow!(
+                "unable to read the optimizer state {}: {e:?}",
+                optimizer.display()
+            )
         })?;
         Ok(())
     }

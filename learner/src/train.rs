@@ -149,6 +149,8 @@ pub struct Outcome {
     pub checkpoint: Option<PathBuf>,
     /// Time split of this session [s].
     pub timing: Timing,
+    /// The run id (names the iceoryx2 services of this session).
+    pub run: String,
 }
 
 /// Where the learner's time went [s].
@@ -340,6 +342,11 @@ impl Pool {
                         restarted += 1;
                     }
                 }
+                if restarted > 0 {
+                    if let Some(dir) = state_dir.parent() {
+                        write_run_info(dir, run, children)?;
+                    }
+                }
                 Ok(restarted)
             }
         }
@@ -387,6 +394,16 @@ impl Drop for Pool {
             stop.store(true, Ordering::SeqCst);
         }
     }
+}
+
+/// `run.json` in the run folder: the run id (names its iceoryx2 services) and
+/// the process ids of the workers, for tools and tests.
+fn write_run_info(dir: &Path, run: &str, children: &[Child]) -> anyhow::Result<()> {
+    let pids: Vec<u32> = children.iter().map(Child::id).collect();
+    write_atomic(
+        &dir.join("run.json"),
+        &serde_json::json!({ "run": run, "worker_pids": pids }).to_string(),
+    )
 }
 
 /// Why a received rollout is not trained on.
@@ -529,7 +546,10 @@ fn read_history(dir: &Path, updates: usize) -> anyhow::Result<Vec<UpdateRecord>>
     Ok(out)
 }
 
-fn mean_window(window: &std::collections::VecDeque<(f64, f64, f64)>, f: fn(&(f64, f64, f64)) -> f64) -> f64 {
+fn mean_window(
+    window: &std::collections::VecDeque<(f64, f64, f64)>,
+    f: fn(&(f64, f64, f64)) -> f64,
+) -> f64 {
     if window.is_empty() {
         f64::NAN
     } else {
@@ -585,12 +605,17 @@ fn train_over<S: Service>(config: &EnvConfig, opts: &TrainOptions) -> anyhow::Re
         std::fs::create_dir_all(dir)
             .with_context(|| format!("unable to create the run folder {}", dir.display()))?;
     }
-    let config_text = toml::to_string(config).context("unable to serialize the config")?;
+    // The config as the run folder keeps it (URDF path absolute, as read back).
+    let mut used_config = config.clone();
+    if let Ok(full) = std::fs::canonicalize(&used_config.physics.urdf) {
+        used_config.physics.urdf = full;
+    }
+    let config_text = toml::to_string(&used_config).context("unable to serialize the config")?;
     if opts.resume {
         let dir = run_dir.context("--resume needs --run-dir (the run to continue)")?;
         let used = dir.join("config.toml");
         let old = EnvConfig::from_file(&used)?;
-        let mut same = config.clone();
+        let mut same = used_config.clone();
         same.ppo.total_steps = old.ppo.total_steps;
         anyhow::ensure!(
             same == old,
@@ -667,6 +692,7 @@ fn train_over<S: Service>(config: &EnvConfig, opts: &TrainOptions) -> anyhow::Re
             let children = (0..*workers)
                 .map(|k| spawn_worker(bin, &run, k, &config_path, &state_dir, start_from))
                 .collect::<anyhow::Result<Vec<_>>>()?;
+            write_run_info(dir, &run, &children)?;
             Pool::Processes {
                 children,
                 bin: bin.clone(),
@@ -678,6 +704,7 @@ fn train_over<S: Service>(config: &EnvConfig, opts: &TrainOptions) -> anyhow::Re
         }
     };
     let result = learn_loop(
+        &run,
         config,
         opts,
         &port,
@@ -726,6 +753,7 @@ struct LoopState<'a> {
 
 #[allow(clippy::too_many_lines)]
 fn learn_loop<S: Service>(
+    run: &str,
     config: &EnvConfig,
     opts: &TrainOptions,
     port: &LearnerPort<S>,
@@ -782,7 +810,15 @@ fn learn_loop<S: Service>(
             let wake = port.receive(WAKE, |h, data| {
                 let t = Instant::now();
                 let sync_seen = max_lag == 0 && headers.iter().any(|x| x.worker == h.worker);
-                match check_rollout(h, data, &layout, workers, version, max_lag, st.last_sequence) {
+                match check_rollout(
+                    h,
+                    data,
+                    &layout,
+                    workers,
+                    version,
+                    max_lag,
+                    st.last_sequence,
+                ) {
                     Err(Rejection::Invalid) => st.counters.invalid += 1,
                     Err(Rejection::Stale) => st.counters.stale += 1,
                     Err(Rejection::Duplicate) => st.counters.duplicate += 1,
@@ -961,6 +997,7 @@ fn learn_loop<S: Service>(
         counters: *st.counters,
         checkpoint,
         timing,
+        run: run.into(),
     })
 }
 
@@ -988,4 +1025,88 @@ fn save_checkpoint(dir: &Path, st: &LoopState<'_>) -> anyhow::Result<PathBuf> {
         }
     }
     Ok(path)
+}
+
+#[cfg(test)]
+mod tests {
+    //! Validation of received rollouts: each kind of bad rollout is rejected
+    //! with its reason (the loop counts the reasons).
+    use super::*;
+
+    fn layout() -> RolloutLayout {
+        RolloutLayout {
+            envs: 2,
+            steps: 3,
+            obs_dim: 4,
+            act_dim: 9,
+        }
+    }
+
+    fn header() -> RolloutHeader {
+        RolloutHeader {
+            worker: 1,
+            envs: 2,
+            steps: 3,
+            obs_dim: 4,
+            act_dim: 9,
+            episodes: 0,
+            policy_version: 5,
+            sequence: 8,
+        }
+    }
+
+    fn verdict(h: &RolloutHeader, data: &[f32], max_lag: u64) -> &'static str {
+        match check_rollout(h, data, &layout(), 2, 5, max_lag, &[0, 7]) {
+            Ok(()) => "ok",
+            Err(Rejection::Invalid) => "invalid",
+            Err(Rejection::Stale) => "stale",
+            Err(Rejection::Duplicate) => "duplicate",
+        }
+    }
+
+    #[test]
+    fn bad_rollouts_are_rejected_with_their_reason() {
+        let good = vec![0.0f32; layout().len()];
+        assert_eq!(verdict(&header(), &good, 0), "ok");
+        let mut nan = good.clone();
+        nan[3] = f32::NAN;
+        assert_eq!(verdict(&header(), &nan, 0), "invalid");
+        let mut flag = good.clone();
+        let r = layout();
+        let at = r.len() - 3 * 6 - 2 * 4 - 6 * 4 - 6; // first truncated flag
+        flag[at] = 0.5;
+        assert_eq!(verdict(&header(), &flag, 0), "invalid");
+        assert_eq!(verdict(&header(), &good[1..], 0), "invalid", "short slice");
+        let future = RolloutHeader {
+            policy_version: 6,
+            ..header()
+        };
+        assert_eq!(verdict(&future, &good, 0), "invalid");
+        let stale = RolloutHeader {
+            policy_version: 4,
+            ..header()
+        };
+        assert_eq!(verdict(&stale, &good, 0), "stale");
+        assert_eq!(verdict(&stale, &good, 1), "ok", "within the allowed lag");
+        let repeated = RolloutHeader {
+            sequence: 7,
+            ..header()
+        };
+        assert_eq!(verdict(&repeated, &good, 0), "duplicate");
+        let stranger = RolloutHeader {
+            worker: 2,
+            ..header()
+        };
+        assert_eq!(verdict(&stranger, &good, 0), "invalid");
+        let dims = RolloutHeader {
+            obs_dim: 5,
+            ..header()
+        };
+        assert_eq!(verdict(&dims, &good, 0), "invalid");
+        let episodes = RolloutHeader {
+            episodes: 7,
+            ..header()
+        };
+        assert_eq!(verdict(&episodes, &good, 0), "invalid");
+    }
 }

@@ -16,5 +16,6 @@ pub use config::{
 pub use ik::{solve_ik, IkResult};
 pub use reward::{penalty, reward, scheduled, Errors};
 pub use task::{
-    obs_dim, target_rotation, Env, EnvError, EnvSnapshot, StepInfo, ACTION_DIM, PAPER_OBS_DIM};
+    obs_dim, target_rotation, Env, EnvError, EnvSnapshot, StepInfo, ACTION_DIM, PAPER_OBS_DIM,
+};
 pub use vec::{VecEnv, VecEnvSnapshot};

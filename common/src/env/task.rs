@@ -394,8 +394,7 @@ impl Env {
         }
         let [x, y, z, w] = snap.target_rotation;
         self.target_position = Vector3::from(snap.target_position);
-        self.target_rotation =
-            UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(w, x, y, z));
+        self.target_rotation = UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(w, x, y, z));
         self.prev_action = snap.prev_action;
         self.steps = snap.steps;
         self.rng = snap.rng.clone();
