@@ -286,6 +286,20 @@ impl<S: Service> LearnerPort<S> {
         Ok(())
     }
 
+    /// Hands every rollout already waiting to `f` without sleeping (benchmarks
+    /// time the data path with it); returns how many.
+    pub fn try_receive(
+        &self,
+        mut f: impl FnMut(&RolloutHeader, &[f32]),
+    ) -> Result<usize, TransportError> {
+        let mut n = 0;
+        while let Some(sample) = self.rollouts.receive().map_err(iox("receive a rollout"))? {
+            f(sample.user_header(), sample.payload());
+            n += 1;
+        }
+        Ok(n)
+    }
+
     /// Hands every waiting rollout to `f` (header, slice), in arrival order;
     /// sleeps up to `timeout` for the first one. Each sample is released after `f`.
     pub fn receive(

@@ -4,7 +4,10 @@
 //! [`LearnerPort::receive`] here). The child stamps the wall clock into the
 //! sample right before `send`; this process reads the clock when the sample is
 //! in its hands. Ping-pong (the next rollout is requested with a weights
-//! message), so every sample travels alone; the median is reported.
+//! message), so every sample travels alone; medians are reported, two ways:
+//! the data path (this process polls `receive` — the bench only; training never
+//! spins) and event-driven (this process sleeps on the rollout listener, so the
+//! time includes the operating system waking it).
 
 use anyhow::Context;
 use rfsr_common::rl::RunningNormalizer;
@@ -35,7 +38,7 @@ fn layout(envs: usize) -> RolloutLayout {
 pub fn run(seconds: f64) -> anyhow::Result<()> {
     anyhow::ensure!(seconds > 0.0, "--seconds must be > 0");
     let exe = std::env::current_exe().context("unable to locate sim-worker")?;
-    let (mut bytes, mut medians) = (Vec::new(), Vec::new());
+    let (mut bytes, mut medians, mut woken_medians) = (Vec::new(), Vec::new(), Vec::new());
     for envs in ENVS {
         let l = layout(envs);
         let run = format!("bench-{:x}-{envs}", std::process::id());
@@ -56,41 +59,61 @@ pub fn run(seconds: f64) -> anyhow::Result<()> {
             .spawn()
             .context("unable to start the publishing process")?;
         let norm = RunningNormalizer::new(1, 10.0);
-        let mut times = Vec::new();
-        let start = Instant::now();
         let mut version = 0u64;
-        while start.elapsed().as_secs_f64() < seconds || times.len() < 5 {
-            port.publish_weights(version, &[], &norm, false)?;
-            version += 1;
-            let mut got = false;
-            let deadline = Instant::now() + Duration::from_secs(10);
-            while !got {
-                anyhow::ensure!(Instant::now() < deadline, "no rollout from the publisher");
-                port.receive(Duration::from_millis(500), |_, data| {
+        let mut measure = |poll: bool| -> anyhow::Result<Vec<u64>> {
+            let mut times = Vec::new();
+            let start = Instant::now();
+            while start.elapsed().as_secs_f64() < seconds / 2.0 || times.len() < 5 {
+                if times.len() >= 20_000 {
+                    break;
+                }
+                port.publish_weights(version, &[], &norm, false)?;
+                version += 1;
+                let mut n = 0;
+                let deadline = Instant::now() + Duration::from_secs(10);
+                let mut take = |_: &RolloutHeader, data: &[f32]| {
                     let t = now_ns();
                     let sent = u64::from(data[0].to_bits()) | (u64::from(data[1].to_bits()) << 32);
                     times.push(t.saturating_sub(sent));
-                    got = true;
-                })?;
+                };
+                while n == 0 {
+                    anyhow::ensure!(Instant::now() < deadline, "no rollout from the publisher");
+                    n += if poll {
+                        port.try_receive(&mut take)?
+                    } else {
+                        port.receive(Duration::from_millis(500), &mut take)?.rollouts
+                    };
+                }
             }
-        }
+            times.sort_unstable();
+            Ok(times)
+        };
+        measure(false)?.truncate(0); // warm-up: the child connects, pages are mapped
+        let polled = measure(true)?;
+        let woken = measure(false)?;
         port.publish_weights(version, &[], &norm, true)?;
         let _ = child.wait();
-        times.sort_unstable();
-        let median = times[times.len() / 2];
+        let median = |t: &[u64]| t[t.len() / 2];
         eprintln!(
-            "{envs:>3} envs x 512 steps: {:>9} bytes, publish -> receive median {:>8.1} µs ({} samples, min {:.1} µs)",
+            "{envs:>3} envs x 512 steps: {:>9} bytes, publish -> receive median {:>7.1} µs (data path, {} samples), {:>7.1} µs (event-driven, with wake-up, {} samples)",
             l.len() * 4,
-            median as f64 / 1e3,
-            times.len(),
-            times[0] as f64 / 1e3
+            median(&polled) as f64 / 1e3,
+            polled.len(),
+            median(&woken) as f64 / 1e3,
+            woken.len(),
         );
         bytes.push(l.len() * 4);
-        medians.push(median);
+        medians.push(median(&polled));
+        woken_medians.push(median(&woken));
     }
     println!(
         "{}",
-        serde_json::json!({ "envs": ENVS, "bytes": bytes, "publish_receive_ns": medians })
+        serde_json::json!({
+            "envs": ENVS,
+            "bytes": bytes,
+            "publish_receive_ns": medians,
+            "publish_wake_receive_ns": woken_medians,
+        })
     );
     Ok(())
 }
