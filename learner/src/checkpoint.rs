@@ -44,7 +44,8 @@ pub struct Checkpoint {
 /// The learner's side of an exact continuation.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct TrainState {
-    /// Adam's state file (burnpack, same folder).
+    /// Stem of Adam's state files (`<stem>-actor.bpk`, `<stem>-critic.bpk`,
+    /// burnpack, same folder).
     pub optimizer: String,
     /// The minibatch-shuffling stream.
     pub rng: rand_chacha::ChaCha8Rng,

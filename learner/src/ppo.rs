@@ -2,6 +2,12 @@
 //! per-minibatch advantage normalization, *global* gradient-norm clipping (burn's
 //! own clipping is per tensor), approximate-KL early stop, Adam. Non-finite
 //! losses or gradients skip the minibatch instead of being applied.
+//!
+//! Actor and critic share no parameters, so the gradient of the PPO loss splits
+//! exactly: the actor's part (surrogate and entropy) and the critic's part
+//! (value loss) are computed on two threads, each network with its own Adam
+//! (Adam is per parameter: the same as one optimizer over both); the global norm
+//! combines both before either step.
 
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -93,11 +99,12 @@ pub fn clip_global_grad_norm<M: Module>(
     norm
 }
 
-/// The learner's networks and optimizer.
+/// The learner's networks and optimizers.
 pub struct Ppo {
     /// Actor and critic on the autodiff device.
     pub model: ActorCritic,
-    optim: ModuleOptimizer,
+    actor_optim: ModuleOptimizer,
+    critic_optim: ModuleOptimizer,
     device: Device,
     config: PpoSection,
     spec: NetworkSpec,
@@ -120,18 +127,68 @@ fn tensor1(data: Vec<f32>, device: &Device) -> Tensor<1> {
     Tensor::from_data(TensorData::new(data, [n]), device)
 }
 
+/// The actor's half of one minibatch.
+struct ActorStep {
+    grads: GradientsParams,
+    norm_sq: f64,
+    policy_loss: f32,
+    entropy: f32,
+    kl: f32,
+    clipped: f32,
+    finite: bool,
+}
+
+/// The critic's half of one minibatch.
+struct CriticStep {
+    grads: GradientsParams,
+    norm_sq: f64,
+    value_loss: f32,
+    finite: bool,
+}
+
+fn norm_sq<M: Module>(module: &M, grads: &GradientsParams) -> f64 {
+    let mut n = GradNorm { grads, sum: 0.0 };
+    module.visit(&mut n);
+    n.sum
+}
+
+fn scale<M: Module>(module: &M, grads: &mut GradientsParams, factor: f32) {
+    module.visit(&mut GradScale { grads, factor });
+}
+
+/// One minibatch's samples, gathered.
+struct Minibatch {
+    rows: usize,
+    obs: Vec<f32>,
+    act: Vec<f32>,
+    old: Vec<f32>,
+    ret: Vec<f32>,
+    adv: Vec<f32>,
+}
+
+fn adam(config: &PpoSection) -> ModuleOptimizer {
+    AdamConfig::new()
+        .with_epsilon(config.adam_eps as f32)
+        .init()
+}
+
+fn optimizer_paths(dir: &Path, stem: &str) -> [std::path::PathBuf; 2] {
+    [
+        dir.join(format!("{stem}-actor.bpk")),
+        dir.join(format!("{stem}-critic.bpk")),
+    ]
+}
+
 impl Ppo {
     /// Fresh networks for `spec`, trained with `config`.
     pub fn new(spec: NetworkSpec, config: PpoSection) -> Ppo {
         let device = Device::flex().autodiff();
         // Fixed parameter ids: the saved optimizer state fits a rebuilt model.
         let (model, _) = renumber_parameters(ActorCritic::seeded(&spec, &device, config.seed), 1);
-        let optim = AdamConfig::new()
-            .with_epsilon(config.adam_eps as f32)
-            .init();
         Ppo {
             model,
-            optim,
+            actor_optim: adam(&config),
+            critic_optim: adam(&config),
             device,
             config,
             spec,
@@ -143,37 +200,39 @@ impl Ppo {
         &self.spec
     }
 
-    /// Writes Adam's state (burnpack) to `path`.
-    pub fn save_optimizer(&self, path: &Path) -> anyhow::Result<()> {
-        self.optim.save(path).map_err(|e| {
-            anyhow::anyhow!(
-                "unable to write the optimizer state {}: {e:?}",
-                path.display()
-            )
-        })
+    /// Writes Adam's state (burnpack, one file per network) as
+    /// `<dir>/<stem>-actor.bpk` and `<dir>/<stem>-critic.bpk`.
+    pub fn save_optimizer(&self, dir: &Path, stem: &str) -> anyhow::Result<()> {
+        let [a, c] = optimizer_paths(dir, stem);
+        for (optim, path) in [(&self.actor_optim, a), (&self.critic_optim, c)] {
+            optim.save(&path).map_err(|e| {
+                anyhow::anyhow!("unable to write the optimizer state {}: {e:?}", path.display())
+            })?;
+        }
+        Ok(())
     }
 
-    /// Continues from saved parameters (visit order) and Adam state.
+    /// Continues from saved parameters (visit order) and Adam states.
     pub fn restore(
         &mut self,
         actor: &[f32],
         critic: &[f32],
-        optimizer: &Path,
+        dir: &Path,
+        stem: &str,
     ) -> anyhow::Result<()> {
         let model = self.model.clone();
         self.model = ActorCritic {
             actor: load_flat_parameters(model.actor, actor),
             critic: load_flat_parameters(model.critic, critic),
         };
-        let fresh = AdamConfig::new()
-            .with_epsilon(self.config.adam_eps as f32)
-            .init();
-        self.optim = fresh.load(optimizer).map_err(|e| {
-            anyhow::anyhow!(
-                "unable to read the optimizer state {}: {e:?}",
-                optimizer.display()
-            )
-        })?;
+        let [a, c] = optimizer_paths(dir, stem);
+        let load = |path: &Path| {
+            adam(&self.config).load(path).map_err(|e| {
+                anyhow::anyhow!("unable to read the optimizer state {}: {e:?}", path.display())
+            })
+        };
+        self.actor_optim = load(&a)?;
+        self.critic_optim = load(&c)?;
         Ok(())
     }
 
@@ -189,80 +248,133 @@ impl Ppo {
         v.into_data().try_to_vec::<f32>().expect("f32 values")
     }
 
+    fn gather(&self, batch: &Batch, chunk: &[usize]) -> Minibatch {
+        let (od, ad) = (self.spec.obs_dim, self.spec.act_dim);
+        let rows = chunk.len();
+        let obs: Vec<f32> = chunk
+            .iter()
+            .flat_map(|&i| batch.obs[i * od..(i + 1) * od].iter().copied())
+            .collect();
+        let act: Vec<f32> = chunk
+            .iter()
+            .flat_map(|&i| batch.actions[i * ad..(i + 1) * ad].iter().copied())
+            .collect();
+        let old: Vec<f32> = chunk.iter().map(|&i| batch.log_probs[i]).collect();
+        let ret: Vec<f32> = chunk.iter().map(|&i| batch.returns[i]).collect();
+        let mut adv: Vec<f32> = chunk.iter().map(|&i| batch.advantages[i]).collect();
+        let mean = adv.iter().sum::<f32>() / rows as f32;
+        let std = (adv.iter().map(|a| (a - mean) * (a - mean)).sum::<f32>() / rows as f32).sqrt();
+        adv.iter_mut().for_each(|a| *a = (*a - mean) / (std + 1e-8));
+        Minibatch {
+            rows,
+            obs,
+            act,
+            old,
+            ret,
+            adv,
+        }
+    }
+
+    /// Surrogate and entropy: loss, diagnostics and the actor's gradients.
+    fn actor_step(&self, mb: &Minibatch) -> ActorStep {
+        let (c, d) = (&self.config, &self.device);
+        let (od, ad, rows) = (self.spec.obs_dim, self.spec.act_dim, mb.rows);
+        let actor = &self.model.actor;
+        let mean_t = actor.mean(tensor2(mb.obs.clone(), rows, od, d));
+        let logp = actor.log_prob(mean_t, tensor2(mb.act.clone(), rows, ad, d));
+        let log_ratio = logp - tensor1(mb.old.clone(), d);
+        let ratio = log_ratio.clone().exp();
+        let adv_t = tensor1(mb.adv.clone(), d);
+        let surrogate = (ratio.clone() * adv_t.clone())
+            .min_pair(ratio.clone().clamp(1.0 - c.clip, 1.0 + c.clip) * adv_t);
+        let policy_loss = -surrogate.mean();
+        let entropy = actor.entropy();
+        let loss = policy_loss.clone() - entropy.clone() * c.ent_coef;
+        // Diagnostics (no gradients needed).
+        let r = ratio.into_data().try_to_vec::<f32>().expect("f32");
+        let lr = log_ratio.into_data().try_to_vec::<f32>().expect("f32");
+        let kl = r.iter().zip(&lr).map(|(r, l)| (r - 1.0) - l).sum::<f32>() / rows as f32;
+        let clipped = r
+            .iter()
+            .filter(|r| (*r - 1.0).abs() > c.clip as f32)
+            .count() as f32
+            / rows as f32;
+        let loss_value = loss.clone().into_scalar::<f32>();
+        let grads = GradientsParams::from_grads(loss.backward(), actor);
+        let norm_sq = norm_sq(actor, &grads);
+        ActorStep {
+            finite: loss_value.is_finite() && kl.is_finite() && norm_sq.is_finite(),
+            grads,
+            norm_sq,
+            policy_loss: policy_loss.into_scalar::<f32>(),
+            entropy: entropy.into_scalar::<f32>(),
+            kl,
+            clipped,
+        }
+    }
+
+    /// Value loss and the critic's gradients.
+    fn critic_step(&self, mb: &Minibatch) -> CriticStep {
+        let (c, d) = (&self.config, &self.device);
+        let critic = &self.model.critic;
+        let value = critic.value(tensor2(mb.obs.clone(), mb.rows, self.spec.obs_dim, d));
+        let value_loss = (value - tensor1(mb.ret.clone(), d)).square().mean();
+        let loss = value_loss.clone() * c.vf_coef;
+        let loss_value = loss.clone().into_scalar::<f32>();
+        let grads = GradientsParams::from_grads(loss.backward(), critic);
+        let norm_sq = norm_sq(critic, &grads);
+        CriticStep {
+            finite: loss_value.is_finite() && norm_sq.is_finite(),
+            grads,
+            norm_sq,
+            value_loss: value_loss.into_scalar::<f32>(),
+        }
+    }
+
     /// Runs the epochs over `batch` and returns what happened.
     pub fn update(&mut self, batch: &Batch, rng: &mut impl Rng) -> UpdateStats {
-        let c = &self.config;
-        let (od, ad) = (self.spec.obs_dim, self.spec.act_dim);
         let n = batch.log_probs.len();
-        let mb = c.minibatch.min(n).max(1);
+        let mb = self.config.minibatch.min(n).max(1);
         let mut order: Vec<usize> = (0..n).collect();
         let mut stats = UpdateStats::default();
         let mut sums = [0.0f64; 4];
         let mut count = 0usize;
-        'epochs: for epoch in 0..c.epochs {
+        'epochs: for epoch in 0..self.config.epochs {
             order.shuffle(rng);
             for chunk in order.chunks(mb) {
-                let rows = chunk.len();
-                let obs: Vec<f32> = chunk
-                    .iter()
-                    .flat_map(|&i| batch.obs[i * od..(i + 1) * od].iter().copied())
-                    .collect();
-                let act: Vec<f32> = chunk
-                    .iter()
-                    .flat_map(|&i| batch.actions[i * ad..(i + 1) * ad].iter().copied())
-                    .collect();
-                let old: Vec<f32> = chunk.iter().map(|&i| batch.log_probs[i]).collect();
-                let ret: Vec<f32> = chunk.iter().map(|&i| batch.returns[i]).collect();
-                let mut adv: Vec<f32> = chunk.iter().map(|&i| batch.advantages[i]).collect();
-                let mean = adv.iter().sum::<f32>() / rows as f32;
-                let std =
-                    (adv.iter().map(|a| (a - mean) * (a - mean)).sum::<f32>() / rows as f32).sqrt();
-                adv.iter_mut().for_each(|a| *a = (*a - mean) / (std + 1e-8));
-
-                let d = &self.device;
-                let obs_t = tensor2(obs, rows, od, d);
-                let mean_t = self.model.actor.mean(obs_t.clone());
-                let logp = self.model.actor.log_prob(mean_t, tensor2(act, rows, ad, d));
-                let log_ratio = logp - tensor1(old, d);
-                let ratio = log_ratio.clone().exp();
-                let adv_t = tensor1(adv, d);
-                let surrogate = (ratio.clone() * adv_t.clone())
-                    .min_pair(ratio.clone().clamp(1.0 - c.clip, 1.0 + c.clip) * adv_t);
-                let policy_loss = -surrogate.mean();
-                let value = self.model.critic.value(obs_t);
-                let value_loss = (value - tensor1(ret, d)).square().mean();
-                let entropy = self.model.actor.entropy();
-                let loss = policy_loss.clone() + value_loss.clone() * c.vf_coef
-                    - entropy.clone() * c.ent_coef;
-
-                // Diagnostics (no gradients needed).
-                let r = ratio.into_data().try_to_vec::<f32>().expect("f32");
-                let lr = log_ratio.into_data().try_to_vec::<f32>().expect("f32");
-                let kl = r.iter().zip(&lr).map(|(r, l)| (r - 1.0) - l).sum::<f32>() / rows as f32;
-                let clipped = r
-                    .iter()
-                    .filter(|r| (*r - 1.0).abs() > c.clip as f32)
-                    .count() as f32
-                    / rows as f32;
-                let loss_value = loss.clone().into_scalar::<f32>();
-                if !loss_value.is_finite() || !kl.is_finite() {
+                let m = self.gather(batch, chunk);
+                let (mut a, mut c) = std::thread::scope(|s| {
+                    let actor = s.spawn(|| self.actor_step(&m));
+                    let critic = self.critic_step(&m);
+                    (actor.join().expect("actor step"), critic)
+                });
+                if !a.finite || !c.finite {
                     stats.skipped += 1;
                     continue;
                 }
-                let mut grads = GradientsParams::from_grads(loss.backward(), &self.model);
-                let norm = clip_global_grad_norm(&self.model, &mut grads, c.max_grad_norm);
-                if !norm.is_finite() {
-                    stats.skipped += 1;
-                    continue;
+                let norm = (a.norm_sq + c.norm_sq).sqrt();
+                let max = self.config.max_grad_norm;
+                if norm > max {
+                    let factor = (max / (norm + 1e-6)) as f32;
+                    scale(&self.model.actor, &mut a.grads, factor);
+                    scale(&self.model.critic, &mut c.grads, factor);
                 }
-                self.model = self.optim.step(c.learning_rate, self.model.clone(), grads);
-                sums[0] += f64::from(policy_loss.into_scalar::<f32>());
-                sums[1] += f64::from(value_loss.into_scalar::<f32>());
-                sums[2] += f64::from(entropy.into_scalar::<f32>());
-                sums[3] += f64::from(clipped);
+                let lr = self.config.learning_rate;
+                let ActorCritic { actor, critic } = self.model.clone();
+                let (actor_optim, critic_optim) = (&mut self.actor_optim, &mut self.critic_optim);
+                let (actor, critic) = std::thread::scope(|s| {
+                    let h = s.spawn(move || actor_optim.step(lr, actor, a.grads));
+                    let critic = critic_optim.step(lr, critic, c.grads);
+                    (h.join().expect("actor Adam step"), critic)
+                });
+                self.model = ActorCritic { actor, critic };
+                sums[0] += f64::from(a.policy_loss);
+                sums[1] += f64::from(c.value_loss);
+                sums[2] += f64::from(a.entropy);
+                sums[3] += f64::from(a.clipped);
                 count += 1;
-                stats.approx_kl = kl;
-                if f64::from(kl) > 1.5 * c.target_kl {
+                stats.approx_kl = a.kl;
+                if f64::from(a.kl) > 1.5 * self.config.target_kl {
                     stats.epochs = epoch;
                     break 'epochs;
                 }

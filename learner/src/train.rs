@@ -632,7 +632,7 @@ fn train_over<S: Service>(config: &EnvConfig, opts: &TrainOptions) -> anyhow::Re
             "unable to resume: the run had {} workers, this one {workers}",
             t.last_sequence.len()
         );
-        ppo.restore(&ckpt.actor, &ckpt.critic, &dir.join(&t.optimizer))?;
+        ppo.restore(&ckpt.actor, &ckpt.critic, dir, &t.optimizer)?;
         norm = ckpt.normalizer();
         rng = t.rng;
         window.extend(t.window);
@@ -1005,8 +1005,8 @@ fn learn_loop<S: Service>(
 /// then removes older optimizer files.
 fn save_checkpoint(dir: &Path, st: &LoopState<'_>) -> anyhow::Result<PathBuf> {
     let update = *st.update;
-    let optimizer = format!("optimizer-{update}.bpk");
-    st.ppo.save_optimizer(&dir.join(&optimizer))?;
+    let optimizer = format!("optimizer-{update}");
+    st.ppo.save_optimizer(dir, &optimizer)?;
     let mut c = Checkpoint::capture(&st.ppo.model, st.ppo.spec(), st.norm, update, *st.env_steps);
     c.train = Some(TrainState {
         optimizer: optimizer.clone(),
@@ -1020,7 +1020,8 @@ fn save_checkpoint(dir: &Path, st: &LoopState<'_>) -> anyhow::Result<PathBuf> {
     c.save(&path)?;
     for entry in std::fs::read_dir(dir)?.flatten() {
         let name = entry.file_name().to_string_lossy().into_owned();
-        if name.starts_with("optimizer-") && name.ends_with(".bpk") && name != optimizer {
+        let ours = name.starts_with(&format!("{optimizer}-"));
+        if name.starts_with("optimizer-") && name.ends_with(".bpk") && !ours {
             let _ = std::fs::remove_file(entry.path());
         }
     }
