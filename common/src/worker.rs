@@ -246,3 +246,43 @@ pub fn run_worker<S: Service>(
     }
     Ok(summary)
 }
+
+/// Parses a `--start` value: `fresh`, `latest` or `after:V`.
+pub fn parse_start(s: &str) -> Option<Start> {
+    match s {
+        "fresh" => Some(Start::Fresh),
+        "latest" => Some(Start::Latest),
+        _ => s
+            .strip_prefix("after:")
+            .and_then(|v| v.parse().ok())
+            .map(Start::AfterVersion),
+    }
+}
+
+/// Worker mode of a process (`sim-worker --run ID --worker K ...`): reads the
+/// config, runs [`run_worker`] over `ipc::Service` and reports on stderr.
+pub fn run_process(
+    run: &str,
+    worker: u32,
+    config: &Path,
+    state_dir: Option<PathBuf>,
+    start: &str,
+) -> Result<WorkerSummary, String> {
+    let start = parse_start(start)
+        .ok_or_else(|| format!("--start {start}: expected fresh, latest or after:V"))?;
+    let config = EnvConfig::from_file(config).map_err(|e| e.to_string())?;
+    let opts = WorkerOptions {
+        run: run.into(),
+        worker,
+        config,
+        state_dir,
+        start,
+    };
+    let summary = run_worker::<crate::transport::ipc::Service>(&opts, &AtomicBool::new(false))
+        .map_err(|e| format!("sim worker {worker} of run {run}: {e}"))?;
+    eprintln!(
+        "sim worker {worker}: {} rollouts published ({} not delivered)",
+        summary.rollouts, summary.undelivered
+    );
+    Ok(summary)
+}

@@ -43,9 +43,30 @@ enum Command {
         /// Continue the run in --run-dir from its checkpoint, exactly.
         #[arg(long, requires = "run_dir")]
         resume: bool,
-        /// The sim-worker executable (default: next to this one).
+        /// The sim-worker executable (default: the one next to this executable,
+        /// else this executable in worker mode).
         #[arg(long)]
         worker_bin: Option<PathBuf>,
+    },
+    /// Worker mode, as `sim-worker --run ID --worker K` (used when no sim-worker
+    /// executable lies next to the learner).
+    #[command(hide = true)]
+    Worker {
+        /// Run id.
+        #[arg(long)]
+        run: String,
+        /// Worker id.
+        #[arg(long)]
+        worker: u32,
+        /// Run config.
+        #[arg(long)]
+        config: PathBuf,
+        /// Snapshot folder.
+        #[arg(long)]
+        state_dir: Option<PathBuf>,
+        /// fresh, latest or after:V.
+        #[arg(long, default_value = "fresh")]
+        start: String,
     },
     /// Time the learner (PPO samples per second) and batched actor inference.
     Bench {
@@ -86,6 +107,18 @@ enum Command {
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
+        Command::Worker {
+            run,
+            worker,
+            config,
+            state_dir,
+            start,
+        } => {
+            let _ = ctrlc::set_handler(|| {}); // the learner says when to stop
+            rfsr_common::worker::run_process(&run, worker, &config, state_dir, &start)
+                .map(|_| ())
+                .map_err(anyhow::Error::msg)
+        }
         Command::Bench { seconds } => {
             anyhow::ensure!(seconds > 0.0, "unable to bench since --seconds must be > 0");
             let (samples, inference) = learner::bench::run(seconds);
@@ -166,10 +199,16 @@ struct TrainArgs {
     worker_bin: Option<PathBuf>,
 }
 
-/// The `sim-worker` next to this executable.
-fn default_worker_bin() -> anyhow::Result<PathBuf> {
+/// The `sim-worker` next to this executable; without one, this executable in
+/// worker mode (`learner worker`, the same library code).
+fn default_worker_bin() -> anyhow::Result<(PathBuf, Vec<String>)> {
     let me = std::env::current_exe().context("unable to locate the learner executable")?;
-    Ok(me.with_file_name(format!("sim-worker{}", std::env::consts::EXE_SUFFIX)))
+    let sim = me.with_file_name(format!("sim-worker{}", std::env::consts::EXE_SUFFIX));
+    Ok(if sim.is_file() {
+        (sim, Vec::new())
+    } else {
+        (me, vec!["worker".to_string()])
+    })
 }
 
 fn train(a: TrainArgs) -> anyhow::Result<()> {
@@ -189,16 +228,20 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
     } else {
         let workers = a.workers.unwrap_or(cfg.ppo.workers);
         anyhow::ensure!(workers >= 1, "--workers must be >= 1");
-        let bin = match a.worker_bin {
-            Some(b) => b,
+        let (bin, prefix) = match a.worker_bin {
+            Some(b) => (b, Vec::new()),
             None => default_worker_bin()?,
         };
         anyhow::ensure!(
             bin.is_file(),
-            "no sim-worker executable at {} (build it with `cargo build --release -p sim-worker`, pass --worker-bin, or use --single-process)",
+            "no sim-worker executable at {} (build it with `cargo build --release -p sim-worker`, or use --single-process)",
             bin.display()
         );
-        learner::train::Launch::Processes { workers, bin }
+        learner::train::Launch::Processes {
+            workers,
+            bin,
+            prefix,
+        }
     };
     let total = a.steps.unwrap_or(cfg.ppo.total_steps);
     learner::train::stop_on_signal()?;

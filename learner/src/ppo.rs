@@ -5,9 +5,11 @@
 //!
 //! Actor and critic share no parameters, so the gradient of the PPO loss splits
 //! exactly: the actor's part (surrogate and entropy) and the critic's part
-//! (value loss) are computed on two threads, each network with its own Adam
-//! (Adam is per parameter: the same as one optimizer over both); the global norm
-//! combines both before either step.
+//! (value loss), each network with its own Adam (Adam is per parameter: the same
+//! as one optimizer over both); the global norm combines both before either
+//! step. Measured: running the halves on two threads was faster in the
+//! opt-level-1 build (+15-20 %) but 25-30 % slower in the release build (thread
+//! hand-off per 1 ms minibatch), so they run one after the other.
 
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -78,25 +80,6 @@ impl ModuleVisitor for GradScale<'_> {
             self.grads.register::<D>(param.id, g * self.factor);
         }
     }
-}
-
-/// Global L2 norm of the gradients, then scaled so it is at most `max_norm`.
-/// Returns the norm before clipping.
-pub fn clip_global_grad_norm<M: Module>(
-    module: &M,
-    grads: &mut GradientsParams,
-    max_norm: f64,
-) -> f64 {
-    let mut n = GradNorm { grads, sum: 0.0 };
-    module.visit(&mut n);
-    let norm = n.sum.sqrt();
-    if norm > max_norm && norm.is_finite() {
-        module.visit(&mut GradScale {
-            grads,
-            factor: (max_norm / (norm + 1e-6)) as f32,
-        });
-    }
-    norm
 }
 
 /// The learner's networks and optimizers.
@@ -343,11 +326,7 @@ impl Ppo {
             order.shuffle(rng);
             for chunk in order.chunks(mb) {
                 let m = self.gather(batch, chunk);
-                let (mut a, mut c) = std::thread::scope(|s| {
-                    let actor = s.spawn(|| self.actor_step(&m));
-                    let critic = self.critic_step(&m);
-                    (actor.join().expect("actor step"), critic)
-                });
+                let (mut a, mut c) = (self.actor_step(&m), self.critic_step(&m));
                 if !a.finite || !c.finite {
                     stats.skipped += 1;
                     continue;
@@ -361,13 +340,10 @@ impl Ppo {
                 }
                 let lr = self.config.learning_rate;
                 let ActorCritic { actor, critic } = self.model.clone();
-                let (actor_optim, critic_optim) = (&mut self.actor_optim, &mut self.critic_optim);
-                let (actor, critic) = std::thread::scope(|s| {
-                    let h = s.spawn(move || actor_optim.step(lr, actor, a.grads));
-                    let critic = critic_optim.step(lr, critic, c.grads);
-                    (h.join().expect("actor Adam step"), critic)
-                });
-                self.model = ActorCritic { actor, critic };
+                self.model = ActorCritic {
+                    actor: self.actor_optim.step(lr, actor, a.grads),
+                    critic: self.critic_optim.step(lr, critic, c.grads),
+                };
                 sums[0] += f64::from(a.policy_loss);
                 sums[1] += f64::from(c.value_loss);
                 sums[2] += f64::from(a.entropy);
@@ -389,5 +365,45 @@ impl Ppo {
             stats.clip_fraction = (sums[3] / k) as f32;
         }
         stats
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! The global gradient norm: the visitor's sum of squares equals the sum
+    //! over the flattened gradients (f64, relative 1e-6), and scaling by f
+    //! scales the norm by f.
+    use super::*;
+
+    #[test]
+    fn global_norm_and_scaling() {
+        let spec = NetworkSpec {
+            obs_dim: 3,
+            act_dim: 2,
+            hidden: vec![5],
+            log_std_init: 0.0,
+        };
+        let device = Device::flex().autodiff();
+        let model = ActorCritic::seeded(&spec, &device, 1);
+        let obs = tensor2(vec![0.3, -1.0, 2.0, 0.5, 0.1, -0.7], 2, 3, &device);
+        let loss = model.critic.value(obs).square().sum();
+        let mut grads = GradientsParams::from_grads(loss.backward(), &model.critic);
+        let by_visitor = norm_sq(&model.critic, &grads);
+        struct Collect<'a>(&'a GradientsParams, f64);
+        impl ModuleVisitor for Collect<'_> {
+            fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+                if let Some(g) = self.0.get::<D>(p.id) {
+                    let v = g.into_data().try_to_vec::<f32>().unwrap();
+                    self.1 += v.iter().map(|&x| f64::from(x) * f64::from(x)).sum::<f64>();
+                }
+            }
+        }
+        let mut c = Collect(&grads, 0.0);
+        model.critic.visit(&mut c);
+        assert!(by_visitor > 0.0);
+        assert!((by_visitor - c.1).abs() <= 1e-6 * c.1, "{by_visitor} vs {}", c.1);
+        scale(&model.critic, &mut grads, 0.25);
+        let scaled = norm_sq(&model.critic, &grads).sqrt();
+        assert!((scaled - 0.25 * by_visitor.sqrt()).abs() <= 1e-6 * scaled);
     }
 }

@@ -173,12 +173,14 @@ pub struct Timing {
 pub enum Launch {
     /// Threads of this process over `local::Service` (single-process mode).
     Threads(usize),
-    /// `sim-worker` processes over `ipc::Service`.
+    /// Worker processes over `ipc::Service`.
     Processes {
         /// How many.
         workers: usize,
-        /// The `sim-worker` executable.
+        /// The executable: `sim-worker`, or the learner itself (`learner worker`).
         bin: PathBuf,
+        /// Arguments before the worker flags (`["worker"]` for the learner).
+        prefix: Vec<String>,
     },
 }
 
@@ -257,6 +259,7 @@ enum Pool {
     Processes {
         children: Vec<Child>,
         bin: PathBuf,
+        prefix: Vec<String>,
         run: String,
         config: PathBuf,
         state_dir: PathBuf,
@@ -266,6 +269,7 @@ enum Pool {
 
 fn spawn_worker(
     bin: &Path,
+    prefix: &[String],
     run: &str,
     worker: usize,
     config: &Path,
@@ -278,6 +282,7 @@ fn spawn_worker(
         Start::AfterVersion(v) => format!("after:{v}"),
     };
     Command::new(bin)
+        .args(prefix)
         .arg("--run")
         .arg(run)
         .arg("--worker")
@@ -322,6 +327,7 @@ impl Pool {
             Pool::Processes {
                 children,
                 bin,
+                prefix,
                 run,
                 config,
                 state_dir,
@@ -338,7 +344,7 @@ impl Pool {
                         );
                         eprintln!("warning: sim worker {k} exited ({status}); restarting it");
                         port.clean_dead_nodes();
-                        *child = spawn_worker(bin, run, k, config, state_dir, Start::Latest)?;
+                        *child = spawn_worker(bin, prefix, run, k, config, state_dir, Start::Latest)?;
                         restarted += 1;
                     }
                 }
@@ -685,17 +691,22 @@ fn train_over<S: Service>(config: &EnvConfig, opts: &TrainOptions) -> anyhow::Re
                 .collect();
             Pool::Threads { handles, stop }
         }
-        Launch::Processes { workers, bin } => {
+        Launch::Processes {
+            workers,
+            bin,
+            prefix,
+        } => {
             let dir = run_dir.context("multi-process training needs a run folder")?;
             let state_dir = state_dir.clone().expect("run folder");
             let config_path = dir.join("config.toml");
             let children = (0..*workers)
-                .map(|k| spawn_worker(bin, &run, k, &config_path, &state_dir, start_from))
+                .map(|k| spawn_worker(bin, prefix, &run, k, &config_path, &state_dir, start_from))
                 .collect::<anyhow::Result<Vec<_>>>()?;
             write_run_info(dir, &run, &children)?;
             Pool::Processes {
                 children,
                 bin: bin.clone(),
+                prefix: prefix.clone(),
                 run: run.clone(),
                 config: config_path,
                 state_dir,
@@ -786,14 +797,19 @@ fn learn_loop<S: Service>(
     } else {
         indicatif::ProgressBar::hidden()
     };
-    // The learner's rollout store: one slot per rollout of an update.
-    let mut store = vec![0.0f32; workers * len];
-    let mut headers: Vec<RolloutHeader> = Vec::with_capacity(workers);
+    // The learner's rollout store: room for every rollout the workers may have
+    // in flight (asynchronous mode carries rollouts beyond the N of an update
+    // over to the next one).
+    let capacity = workers * (p.max_policy_lag + 1) + workers;
+    let mut store = vec![0.0f32; capacity * len];
+    let mut free: Vec<usize> = (0..capacity).rev().collect();
+    // Accepted, not yet trained: (slot, header), in arrival order.
+    let mut pending: Vec<(usize, RolloutHeader)> = Vec::with_capacity(capacity);
     let (mut obs_n, mut adv, mut ret, mut values_all) = (
-        vec![0.0f32; workers * rows * layout.obs_dim],
-        vec![0.0f32; workers * rows],
-        vec![0.0f32; workers * rows],
-        vec![0.0f32; workers * rows],
+        vec![0.0f32; capacity * rows * layout.obs_dim],
+        vec![0.0f32; capacity * rows],
+        vec![0.0f32; capacity * rows],
+        vec![0.0f32; capacity * rows],
     );
     let mut terminated = vec![false; rows];
     let mut truncated = vec![false; rows];
@@ -803,13 +819,22 @@ fn learn_loop<S: Service>(
         // Gather: synchronous = one rollout of the current version per worker;
         // asynchronous = any `workers` rollouts within the lag.
         let version = *st.update as u64;
-        headers.clear();
+        // Carried-over rollouts may have aged past the lag.
+        pending.retain(|(slot, h)| {
+            let fresh = version - h.policy_version <= max_lag;
+            if !fresh {
+                free.push(*slot);
+                st.counters.stale += 1;
+            }
+            fresh
+        });
         let t0 = Instant::now();
         let mut receive_s = 0.0;
-        while headers.len() < workers && !stopping() {
+        while pending.len() < workers && !stopping() {
             let wake = port.receive(WAKE, |h, data| {
                 let t = Instant::now();
-                let sync_seen = max_lag == 0 && headers.iter().any(|x| x.worker == h.worker);
+                let sync_seen =
+                    max_lag == 0 && pending.iter().any(|(_, x)| x.worker == h.worker);
                 match check_rollout(
                     h,
                     data,
@@ -822,14 +847,18 @@ fn learn_loop<S: Service>(
                     Err(Rejection::Invalid) => st.counters.invalid += 1,
                     Err(Rejection::Stale) => st.counters.stale += 1,
                     Err(Rejection::Duplicate) => st.counters.duplicate += 1,
-                    Ok(()) if sync_seen || headers.len() == workers => st.counters.duplicate += 1,
-                    Ok(()) => {
-                        let slot = headers.len();
-                        store[slot * len..(slot + 1) * len].copy_from_slice(data);
-                        st.last_sequence[h.worker as usize] = h.sequence;
-                        st.counters.accepted += 1;
-                        headers.push(*h);
-                    }
+                    Ok(()) if sync_seen => st.counters.duplicate += 1,
+                    Ok(()) => match free.pop() {
+                        Some(slot) => {
+                            store[slot * len..(slot + 1) * len].copy_from_slice(data);
+                            st.last_sequence[h.worker as usize] = h.sequence;
+                            st.counters.accepted += 1;
+                            pending.push((slot, *h));
+                        }
+                        // More in flight than the lag allows: cannot happen
+                        // with well-behaved workers; never trained on.
+                        None => st.counters.invalid += 1,
+                    },
                 }
                 receive_s += t.elapsed().as_secs_f64();
             })?;
@@ -839,25 +868,27 @@ fn learn_loop<S: Service>(
         }
         timing.wait_s += t0.elapsed().as_secs_f64() - receive_s;
         timing.receive_s += receive_s;
-        if headers.len() < workers {
+        if pending.len() < workers {
             break; // stopping
         }
         *st.update += 1;
         let update = *st.update;
         let t1 = Instant::now();
-        // Deterministic order whatever the arrival order.
-        let mut order: Vec<usize> = (0..workers).collect();
-        order.sort_by_key(|&s| (headers[s].worker, headers[s].sequence));
+        // Every pending rollout (synchronous: exactly one per worker;
+        // asynchronous: at least `workers`, all within the lag), in a
+        // deterministic order whatever the arrival order.
+        let mut order: Vec<(usize, RolloutHeader)> = pending.drain(..).collect();
+        order.sort_by_key(|(_, h)| (h.worker, h.sequence));
+        let taken = order.len();
         let mut batch = Batch {
             obs: Vec::new(),
-            actions: Vec::with_capacity(workers * rows * ACTION_DIM),
-            log_probs: Vec::with_capacity(workers * rows),
+            actions: Vec::with_capacity(taken * rows * ACTION_DIM),
+            log_probs: Vec::with_capacity(taken * rows),
             advantages: Vec::new(),
             returns: Vec::new(),
         };
         let mut lag = 0;
-        for (b, &slot) in order.iter().enumerate() {
-            let h = headers[slot];
+        for (b, &(slot, h)) in order.iter().enumerate() {
             lag = lag.max(version - h.policy_version);
             let r = layout.split(&store[slot * len..(slot + 1) * len]);
             for e in r.episodes[..3 * h.episodes as usize].chunks(3) {
@@ -908,22 +939,24 @@ fn learn_loop<S: Service>(
             batch.actions.extend_from_slice(r.actions);
             batch.log_probs.extend_from_slice(r.log_probs);
         }
-        batch.obs.clone_from(&obs_n);
-        batch.advantages.clone_from(&adv);
-        batch.returns.clone_from(&ret);
-        let ev = explained_variance(&values_all, &ret);
+        let used = taken * rows;
+        batch.obs.extend_from_slice(&obs_n[..used * layout.obs_dim]);
+        batch.advantages.extend_from_slice(&adv[..used]);
+        batch.returns.extend_from_slice(&ret[..used]);
+        let ev = explained_variance(&values_all[..used], &ret[..used]);
         timing.prepare_s += t1.elapsed().as_secs_f64();
         let t2 = Instant::now();
         let stats = st.ppo.update(&batch, st.rng);
         timing.learn_s += t2.elapsed().as_secs_f64();
         let t3 = Instant::now();
-        for &slot in &order {
+        for &(slot, _) in &order {
             st.norm
                 .update(layout.split(&store[slot * len..(slot + 1) * len]).obs);
+            free.push(slot);
         }
-        st.counters.trained += workers as u64;
+        st.counters.trained += taken as u64;
         st.counters.max_lag = st.counters.max_lag.max(lag);
-        *st.env_steps += (workers * rows) as u64;
+        *st.env_steps += (taken * rows) as u64;
         let session = *st.env_steps - start_steps;
         let record = UpdateRecord {
             update,
