@@ -189,7 +189,10 @@ impl Ppo {
         let [a, c] = optimizer_paths(dir, stem);
         for (optim, path) in [(&self.actor_optim, a), (&self.critic_optim, c)] {
             optim.save(&path).map_err(|e| {
-                anyhow::anyhow!("unable to write the optimizer state {}: {e:?}", path.display())
+                anyhow::anyhow!(
+                    "unable to write the optimizer state {}: {e:?}",
+                    path.display()
+                )
             })?;
         }
         Ok(())
@@ -211,7 +214,10 @@ impl Ppo {
         let [a, c] = optimizer_paths(dir, stem);
         let load = |path: &Path| {
             adam(&self.config).load(path).map_err(|e| {
-                anyhow::anyhow!("unable to read the optimizer state {}: {e:?}", path.display())
+                anyhow::anyhow!(
+                    "unable to read the optimizer state {}: {e:?}",
+                    path.display()
+                )
             })
         };
         self.actor_optim = load(&a)?;
@@ -401,7 +407,11 @@ mod tests {
         let mut c = Collect(&grads, 0.0);
         model.critic.visit(&mut c);
         assert!(by_visitor > 0.0);
-        assert!((by_visitor - c.1).abs() <= 1e-6 * c.1, "{by_visitor} vs {}", c.1);
+        assert!(
+            (by_visitor - c.1).abs() <= 1e-6 * c.1,
+            "{by_visitor} vs {}",
+            c.1
+        );
         scale(&model.critic, &mut grads, 0.25);
         let scaled = norm_sq(&model.critic, &grads).sqrt();
         assert!((scaled - 0.25 * by_visitor.sqrt()).abs() <= 1e-6 * scaled);

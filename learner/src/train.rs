@@ -344,7 +344,8 @@ impl Pool {
                         );
                         eprintln!("warning: sim worker {k} exited ({status}); restarting it");
                         port.clean_dead_nodes();
-                        *child = spawn_worker(bin, prefix, run, k, config, state_dir, Start::Latest)?;
+                        *child =
+                            spawn_worker(bin, prefix, run, k, config, state_dir, Start::Latest)?;
                         restarted += 1;
                     }
                 }
@@ -833,8 +834,7 @@ fn learn_loop<S: Service>(
         while pending.len() < workers && !stopping() {
             let wake = port.receive(WAKE, |h, data| {
                 let t = Instant::now();
-                let sync_seen =
-                    max_lag == 0 && pending.iter().any(|(_, x)| x.worker == h.worker);
+                let sync_seen = max_lag == 0 && pending.iter().any(|(_, x)| x.worker == h.worker);
                 match check_rollout(
                     h,
                     data,

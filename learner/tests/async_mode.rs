@@ -37,6 +37,9 @@ fn async_mode_trains_within_the_lag() {
     assert_eq!(n.invalid + n.duplicate, 0);
     // Accepted = trained + aged out while pending (stale) + still pending at the
     // end (at most 2 workers x 2).
-    assert!(n.accepted >= n.trained && n.accepted <= n.trained + n.stale + 4, "{n:?}");
+    assert!(
+        n.accepted >= n.trained && n.accepted <= n.trained + n.stale + 4,
+        "{n:?}"
+    );
     eprintln!("async: {n:?}");
 }

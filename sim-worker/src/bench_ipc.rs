@@ -81,7 +81,8 @@ pub fn run(seconds: f64) -> anyhow::Result<()> {
                     n += if poll {
                         port.try_receive(&mut take)?
                     } else {
-                        port.receive(Duration::from_millis(500), &mut take)?.rollouts
+                        port.receive(Duration::from_millis(500), &mut take)?
+                            .rollouts
                     };
                 }
             }
