@@ -17,37 +17,7 @@ struct Cli {
 enum Command {
     /// Train a policy (PPO) on a run config with sim workers (processes, or
     /// threads with --single-process).
-    Train {
-        /// Run config (TOML), e.g. configs/paper.toml.
-        #[arg(long)]
-        config: PathBuf,
-        /// Environment steps to train for (default: the config's ppo.total_steps).
-        #[arg(long)]
-        steps: Option<u64>,
-        /// Run folder for the config used and the metrics (default runs/<time>).
-        #[arg(long)]
-        run_dir: Option<PathBuf>,
-        /// Seed (default: the config's ppo.seed).
-        #[arg(long)]
-        seed: Option<u64>,
-        /// Sim worker processes (default: the config's ppo.workers).
-        #[arg(long, conflicts_with = "single_process")]
-        workers: Option<usize>,
-        /// Single-process mode: the sim workers run as threads of this process
-        /// (one, or --threads N) over iceoryx2's local service.
-        #[arg(long)]
-        single_process: bool,
-        /// Worker threads in single-process mode.
-        #[arg(long, default_value_t = 1, requires = "single_process")]
-        threads: usize,
-        /// Continue the run in --run-dir from its checkpoint, exactly.
-        #[arg(long, requires = "run_dir")]
-        resume: bool,
-        /// The sim-worker executable (default: the one next to this executable,
-        /// else this executable in worker mode).
-        #[arg(long)]
-        worker_bin: Option<PathBuf>,
-    },
+    Train(TrainArgs),
     /// Worker mode, as `sim-worker --run ID --worker K` (used when no sim-worker
     /// executable lies next to the learner).
     #[command(hide = true)]
@@ -132,27 +102,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             );
             Ok(())
         }
-        Command::Train {
-            config,
-            steps,
-            run_dir,
-            seed,
-            workers,
-            single_process,
-            threads,
-            resume,
-            worker_bin,
-        } => train(TrainArgs {
-            config,
-            steps,
-            run_dir,
-            seed,
-            workers,
-            single_process,
-            threads,
-            resume,
-            worker_bin,
-        }),
+        Command::Train(args) => train(args),
         Command::Eval {
             checkpoint,
             controller,
@@ -187,15 +137,36 @@ fn run(cli: Cli) -> anyhow::Result<()> {
 }
 
 /// `learner train`'s arguments.
+#[derive(clap::Args)]
 struct TrainArgs {
+    /// Run config (TOML), e.g. configs/paper.toml.
+    #[arg(long)]
     config: PathBuf,
+    /// Environment steps to train for (default: the config's ppo.total_steps).
+    #[arg(long)]
     steps: Option<u64>,
+    /// Run folder for the config used and the metrics (default runs/<time>).
+    #[arg(long)]
     run_dir: Option<PathBuf>,
+    /// Seed (default: the config's ppo.seed).
+    #[arg(long)]
     seed: Option<u64>,
+    /// Sim worker processes (default: the config's ppo.workers).
+    #[arg(long, conflicts_with = "single_process")]
     workers: Option<usize>,
+    /// Single-process mode: the sim workers run as threads of this process
+    /// (one, or --threads N) over iceoryx2's local service.
+    #[arg(long)]
     single_process: bool,
+    /// Worker threads in single-process mode.
+    #[arg(long, default_value_t = 1, requires = "single_process")]
     threads: usize,
+    /// Continue the run in --run-dir from its checkpoint, exactly.
+    #[arg(long, requires = "run_dir")]
     resume: bool,
+    /// The sim-worker executable (default: the one next to this executable,
+    /// else this executable in worker mode).
+    #[arg(long)]
     worker_bin: Option<PathBuf>,
 }
 
