@@ -178,6 +178,7 @@ pub fn evaluate(
     }
     let (mut successes, mut steps_sum, mut max_base, mut final_pos) = (0usize, 0f64, 0f64, 0f64);
     let mut figures = Figures::default();
+    let mut frames: Vec<crate::staging::Frame> = Vec::new();
     for ep in 0..episodes {
         let mut env =
             Env::new(config, seed + ep as u64, 0).context("unable to build the environment")?;
@@ -209,6 +210,15 @@ pub fn evaluate(
             let info = env.step(&action)?;
             if ep == 0 && out.is_some() {
                 figures.record(&env, &action);
+                let done = info.terminated || info.truncated;
+                if env.steps() % 10 == 1 || done {
+                    let (target, _) = env.target();
+                    frames.push(crate::staging::Frame {
+                        step: env.steps(),
+                        q: env.state().q.as_slice().to_vec(),
+                        target: [target.x, target.y, target.z],
+                    });
+                }
             }
             max_base = max_base.max(info.errors.base);
             if let Some(w) = csv.as_mut() {
@@ -247,6 +257,13 @@ pub fn evaluate(
     if let Some(dir) = out {
         if let Err(e) = figures.write(dir) {
             eprintln!("warning: no figure plots: {e:#}");
+        }
+        let staged = crate::staging::Staging::new(config).and_then(|mut s| {
+            s.figure(&frames, &dir.join("staging.png"))?;
+            s.gif(&frames, &dir.join("episode.gif"))
+        });
+        if let Err(e) = staged {
+            eprintln!("warning: no staging figure / GIF: {e:#}");
         }
     }
     let n = episodes.max(1) as f64;

@@ -6,4 +6,5 @@ pub mod checkpoint;
 pub mod eval;
 pub mod plot;
 pub mod ppo;
+pub mod staging;
 pub mod train;

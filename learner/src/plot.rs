@@ -10,7 +10,8 @@ use std::sync::OnceLock;
 /// Where Debian's fonts-dejavu-core puts its sans-serif face.
 const FONT: &str = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf";
 
-fn register_font() -> anyhow::Result<()> {
+/// Registers DejaVu Sans as plotters' "sans-serif" (once).
+pub(crate) fn register_font() -> anyhow::Result<()> {
     static DONE: OnceLock<Result<(), String>> = OnceLock::new();
     DONE.get_or_init(|| {
         let bytes =

@@ -80,6 +80,12 @@ fn train_then_eval_the_checkpoint_and_the_baseline() {
     ] {
         assert!(traj.join(format!("{f}.png")).exists(), "{f}");
     }
+    // The staging figure (paper fig. 3) and the episode's GIF.
+    assert!(!err.contains("no staging"), "{err}");
+    let png = std::fs::read(traj.join("staging.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+    let gif = std::fs::read(traj.join("episode.gif")).unwrap();
+    assert_eq!(&gif[..6], b"GIF89a");
 
     let (code, out, err) = learner(&["eval", "--controller", "baseline", "--episodes", "1"]);
     assert_eq!(code, 0, "{err}");
