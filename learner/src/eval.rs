@@ -43,7 +43,8 @@ pub struct Summary {
 }
 
 const HEADER: &str = "step,e_p,e_ee,e_b,ee_x,ee_y,ee_z,target_x,target_y,target_z,base_x,base_y,base_z,\
-base_qx,base_qy,base_qz,base_qw,a0,a1,a2,a3,a4,a5,a6,a7,a8,tau0,tau1,tau2,tau3,tau4,tau5,tau6,tau7,tau8";
+base_qx,base_qy,base_qz,base_qw,a0,a1,a2,a3,a4,a5,a6,a7,a8,tau0,tau1,tau2,tau3,tau4,tau5,tau6,tau7,tau8,\
+q0,q1,q2,q3,q4,q5,q6,q7,q8";
 
 /// Time series of one episode for the paper's figures 4-9.
 #[derive(Default)]
@@ -241,6 +242,8 @@ pub fn evaluate(
                 row.extend_from_slice(&q.as_slice()[..7]);
                 row.extend(action.iter().map(|&a| f64::from(a)));
                 row.extend_from_slice(&info.torques);
+                // Joint angles [rad], URDF order (wheels, then the arm).
+                row.extend_from_slice(&q.as_slice()[7..]);
                 let line: Vec<String> = row.iter().map(|x| format!("{x}")).collect();
                 writeln!(w, "{}", line.join(","))?;
             }

@@ -69,7 +69,11 @@ fn train_then_eval_the_checkpoint_and_the_baseline() {
     assert_eq!(code, 0, "{err}");
     let e = last_json(&out);
     assert_eq!(e["episodes"], 1);
-    assert!(traj.join("episode_0.csv").exists());
+    let csv = std::fs::read_to_string(traj.join("episode_0.csv")).unwrap();
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let row: Vec<&str> = csv.lines().nth(1).unwrap().split(',').collect();
+    assert_eq!(header.len(), row.len());
+    assert_eq!(header.last(), Some(&"q8"), "joint angles in the trajectory");
     for f in [
         "fig4_ee_position",
         "fig5_ee_euler",
