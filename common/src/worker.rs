@@ -6,10 +6,12 @@
 //!
 //! Synchronisation: a worker publishes at most `rollouts_per_version` rollouts
 //! with one policy version, then sleeps until newer weights arrive (1 =
-//! synchronous PPO). The snapshot written after each publish is what a restarted
-//! worker (or `learner train --resume`) continues from; a rollout re-collected
-//! after a crash is identical and repeats its sequence number, so the learner
-//! drops it as a duplicate.
+//! synchronous PPO). The snapshot written after each rollout is collected and
+//! before it is sent is what a restarted worker (or `learner train --resume`)
+//! continues from: a rollout lost mid-collection is collected again bit for bit
+//! (same state, stream and weights); one the learner holds is never collected
+//! twice; one that died between snapshot and send (the learner says what it
+//! accepted, `acked`) is replaced by the next.
 
 use crate::env::{EnvConfig, EnvError};
 use crate::policy::{Actor, NetworkSpec};
@@ -48,6 +50,9 @@ pub struct WorkerOptions {
     pub state_dir: Option<PathBuf>,
     /// Where to start.
     pub start: Start,
+    /// On a restart: the last sequence number the learner accepted from this
+    /// worker.
+    pub acked: Option<u64>,
 }
 
 /// Why a worker stopped with an error.
@@ -183,7 +188,11 @@ pub fn run_worker<S: Service>(
         })?;
         if let Some(snap) = find_snapshot(dir, opts.worker, opts.start)? {
             producer.restore(&snap.producer)?;
-            resumed = Some((snap.producer.policy_version, snap.published));
+            // A snapshot ahead of what the learner accepted belongs to a rollout
+            // that died between snapshot and send: publish on this version again.
+            let lost = opts.acked.is_some_and(|a| snap.producer.sequence > a);
+            let published = if lost { 0 } else { snap.published };
+            resumed = Some((snap.producer.policy_version, published));
         }
     }
     let layout = producer.layout();
@@ -230,19 +239,25 @@ pub fn run_worker<S: Service>(
             }
             continue;
         }
-        let delivered = port.publish(|buf| producer.collect(buf))??;
+        // The snapshot is written after collecting and before sending: a
+        // rollout the learner holds is always covered by the snapshot a restart
+        // continues from.
+        let delivered = port.publish(|buf| -> Result<_, WorkerError> {
+            let header = producer.collect(buf)?;
+            if let Some(dir) = &opts.state_dir {
+                write_snapshot(
+                    dir,
+                    &WorkerSnapshot {
+                        published: published + 1,
+                        producer: producer.snapshot(),
+                    },
+                )?;
+            }
+            Ok(header)
+        })??;
         summary.rollouts += 1;
         summary.undelivered += u64::from(!delivered);
         published += 1;
-        if let Some(dir) = &opts.state_dir {
-            write_snapshot(
-                dir,
-                &WorkerSnapshot {
-                    published,
-                    producer: producer.snapshot(),
-                },
-            )?;
-        }
     }
     Ok(summary)
 }
@@ -267,6 +282,7 @@ pub fn run_process(
     config: &Path,
     state_dir: Option<PathBuf>,
     start: &str,
+    acked: Option<u64>,
 ) -> Result<WorkerSummary, String> {
     let start = parse_start(start)
         .ok_or_else(|| format!("--start {start}: expected fresh, latest or after:V"))?;
@@ -277,6 +293,7 @@ pub fn run_process(
         config,
         state_dir,
         start,
+        acked,
     };
     let summary = run_worker::<crate::transport::ipc::Service>(&opts, &AtomicBool::new(false))
         .map_err(|e| format!("sim worker {worker} of run {run}: {e}"))?;

@@ -37,6 +37,9 @@ enum Command {
         /// fresh, latest or after:V.
         #[arg(long, default_value = "fresh")]
         start: String,
+        /// On a restart: the last sequence number the learner accepted.
+        #[arg(long)]
+        acked: Option<u64>,
     },
     /// Time the learner (PPO samples per second) and batched actor inference.
     Bench {
@@ -83,9 +86,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             config,
             state_dir,
             start,
+            acked,
         } => {
             let _ = ctrlc::set_handler(|| {}); // the learner says when to stop
-            rfsr_common::worker::run_process(&run, worker, &config, state_dir, &start)
+            rfsr_common::worker::run_process(&run, worker, &config, state_dir, &start, acked)
                 .map(|_| ())
                 .map_err(anyhow::Error::msg)
         }

@@ -267,6 +267,7 @@ enum Pool {
     },
 }
 
+#[allow(clippy::too_many_arguments)]
 fn spawn_worker(
     bin: &Path,
     prefix: &[String],
@@ -275,15 +276,19 @@ fn spawn_worker(
     config: &Path,
     state_dir: &Path,
     start: Start,
+    acked: Option<u64>,
 ) -> anyhow::Result<Child> {
     let start = match start {
         Start::Fresh => "fresh".to_string(),
         Start::Latest => "latest".to_string(),
         Start::AfterVersion(v) => format!("after:{v}"),
     };
-    Command::new(bin)
-        .args(prefix)
-        .arg("--run")
+    let mut cmd = Command::new(bin);
+    cmd.args(prefix);
+    if let Some(a) = acked {
+        cmd.arg("--acked").arg(a.to_string());
+    }
+    cmd.arg("--run")
         .arg(run)
         .arg("--worker")
         .arg(worker.to_string())
@@ -309,7 +314,7 @@ impl Pool {
     /// Finds workers that died: threads fail the run; processes are restarted
     /// from their latest snapshot after iceoryx2 cleaned what they left.
     /// Returns how many were restarted.
-    fn check<S: Service>(&mut self, port: &LearnerPort<S>) -> anyhow::Result<u64> {
+    fn check<S: Service>(&mut self, port: &LearnerPort<S>, acked: &[u64]) -> anyhow::Result<u64> {
         match self {
             Pool::Threads { handles, .. } => {
                 for (k, h) in handles.iter_mut().enumerate() {
@@ -344,8 +349,16 @@ impl Pool {
                         );
                         eprintln!("warning: sim worker {k} exited ({status}); restarting it");
                         port.clean_dead_nodes();
-                        *child =
-                            spawn_worker(bin, prefix, run, k, config, state_dir, Start::Latest)?;
+                        *child = spawn_worker(
+                            bin,
+                            prefix,
+                            run,
+                            k,
+                            config,
+                            state_dir,
+                            Start::Latest,
+                            Some(acked[k]),
+                        )?;
                         restarted += 1;
                     }
                 }
@@ -683,6 +696,7 @@ fn train_over<S: Service>(config: &EnvConfig, opts: &TrainOptions) -> anyhow::Re
                         config: config.clone(),
                         state_dir: state_dir.clone(),
                         start: start_from,
+                        acked: None,
                     };
                     let stop = stop.clone();
                     Some(std::thread::spawn(move || {
@@ -701,7 +715,18 @@ fn train_over<S: Service>(config: &EnvConfig, opts: &TrainOptions) -> anyhow::Re
             let state_dir = state_dir.clone().expect("run folder");
             let config_path = dir.join("config.toml");
             let children = (0..*workers)
-                .map(|k| spawn_worker(bin, prefix, &run, k, &config_path, &state_dir, start_from))
+                .map(|k| {
+                    spawn_worker(
+                        bin,
+                        prefix,
+                        &run,
+                        k,
+                        &config_path,
+                        &state_dir,
+                        start_from,
+                        None,
+                    )
+                })
                 .collect::<anyhow::Result<Vec<_>>>()?;
             write_run_info(dir, &run, &children)?;
             Pool::Processes {
@@ -863,7 +888,7 @@ fn learn_loop<S: Service>(
                 receive_s += t.elapsed().as_secs_f64();
             })?;
             if wake.rollouts == 0 || wake.dead_worker {
-                st.counters.restarts += pool.check(port)?;
+                st.counters.restarts += pool.check(port, st.last_sequence)?;
             }
         }
         timing.wait_s += t0.elapsed().as_secs_f64() - receive_s;

@@ -62,7 +62,16 @@ fn start(config: &Path, run_dir: &Path) -> std::process::Child {
         .expect("learner starts")
 }
 
-fn finish(child: std::process::Child) -> serde_json::Value {
+fn finish(mut child: std::process::Child) -> serde_json::Value {
+    // A hung pipeline fails the test instead of hanging CI.
+    let t0 = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if t0.elapsed() > Duration::from_secs(180) {
+            let _ = child.kill();
+            panic!("the learner did not finish within 180 s");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
     let out = child.wait_with_output().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "learner failed: {stderr}");

@@ -28,6 +28,9 @@ struct Cli {
     /// snapshot after the rollout of policy version V).
     #[arg(long, default_value = "fresh")]
     start: String,
+    /// Worker mode, on a restart: the last sequence number the learner accepted.
+    #[arg(long)]
+    acked: Option<u64>,
 }
 
 #[derive(Subcommand)]
@@ -85,9 +88,14 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         None => match (cli.run, cli.worker) {
-            (Some(run), Some(worker)) => {
-                sim_worker::work::run(&run, worker, &cli.config, cli.state_dir, &cli.start)
-            }
+            (Some(run), Some(worker)) => sim_worker::work::run(
+                &run,
+                worker,
+                &cli.config,
+                cli.state_dir,
+                &cli.start,
+                cli.acked,
+            ),
             _ => Err(anyhow::anyhow!(
                 "nothing to do: give a subcommand (see --help) or --run ID --worker K"
             )),

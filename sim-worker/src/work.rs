@@ -12,11 +12,12 @@ pub fn run(
     config: &Path,
     state_dir: Option<PathBuf>,
     start: &str,
+    acked: Option<u64>,
 ) -> anyhow::Result<()> {
     // Ctrl-C reaches the whole process group; the learner decides when the
     // workers stop (it publishes stop), so the worker ignores the signal.
     let _ = ctrlc::set_handler(|| {});
-    rfsr_common::worker::run_process(run, worker, config, state_dir, start)
+    rfsr_common::worker::run_process(run, worker, config, state_dir, start, acked)
         .map(|_| ())
         .map_err(anyhow::Error::msg)
 }
