@@ -21,26 +21,7 @@ enum Command {
     /// Worker mode, as `sim-worker --run ID --worker K` (used when no sim-worker
     /// executable lies next to the learner).
     #[command(hide = true)]
-    Worker {
-        /// Run id.
-        #[arg(long)]
-        run: String,
-        /// Worker id.
-        #[arg(long)]
-        worker: u32,
-        /// Run config.
-        #[arg(long)]
-        config: PathBuf,
-        /// Snapshot folder.
-        #[arg(long)]
-        state_dir: Option<PathBuf>,
-        /// fresh, latest or after:V.
-        #[arg(long, default_value = "fresh")]
-        start: String,
-        /// On a restart: the last sequence number the learner accepted.
-        #[arg(long)]
-        acked: Option<u64>,
-    },
+    Worker(sim_worker::work::WorkerArgs),
     /// Time the learner (PPO samples per second) and batched actor inference.
     Bench {
         /// Wall-clock budget [s].
@@ -80,19 +61,7 @@ enum Command {
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
-        Command::Worker {
-            run,
-            worker,
-            config,
-            state_dir,
-            start,
-            acked,
-        } => {
-            let _ = ctrlc::set_handler(|| {}); // the learner says when to stop
-            rfsr_common::worker::run_process(&run, worker, &config, state_dir, &start, acked)
-                .map(|_| ())
-                .map_err(anyhow::Error::msg)
-        }
+        Command::Worker(args) => sim_worker::work::run(&args),
         Command::Bench { seconds } => {
             anyhow::ensure!(seconds > 0.0, "unable to bench since --seconds must be > 0");
             let (samples, inference) = learner::bench::run(seconds);

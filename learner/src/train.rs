@@ -258,56 +258,65 @@ enum Pool {
     },
     Processes {
         children: Vec<Child>,
-        bin: PathBuf,
-        prefix: Vec<String>,
-        run: String,
-        config: PathBuf,
-        state_dir: PathBuf,
+        command: WorkerCommand,
         restarts: Vec<u32>,
     },
 }
 
-#[allow(clippy::too_many_arguments)]
-fn spawn_worker(
-    bin: &Path,
-    prefix: &[String],
-    run: &str,
-    worker: usize,
-    config: &Path,
-    state_dir: &Path,
-    start: Start,
-    acked: Option<u64>,
-) -> anyhow::Result<Child> {
-    let start = match start {
-        Start::Fresh => "fresh".to_string(),
-        Start::Latest => "latest".to_string(),
-        Start::AfterVersion(v) => format!("after:{v}"),
-    };
-    let mut cmd = Command::new(bin);
-    cmd.args(prefix);
-    if let Some(a) = acked {
-        cmd.arg("--acked").arg(a.to_string());
+/// How to start a worker process of this run.
+struct WorkerCommand {
+    /// `sim-worker`, or the learner itself.
+    bin: PathBuf,
+    /// Words before the flags (`["worker"]` for the learner).
+    prefix: Vec<String>,
+    run: String,
+    /// The run folder (`config.toml`, `run.json`, `workers/`).
+    run_dir: PathBuf,
+}
+
+impl WorkerCommand {
+    fn spawn(&self, worker: usize, start: Start, acked: Option<u64>) -> anyhow::Result<Child> {
+        let start = match start {
+            Start::Fresh => "fresh".to_string(),
+            Start::Latest => "latest".to_string(),
+            Start::AfterVersion(v) => format!("after:{v}"),
+        };
+        let mut cmd = Command::new(&self.bin);
+        cmd.args(&self.prefix);
+        if let Some(a) = acked {
+            cmd.arg("--acked").arg(a.to_string());
+        }
+        cmd.arg("--run")
+            .arg(&self.run)
+            .arg("--worker")
+            .arg(worker.to_string())
+            .arg("--config")
+            .arg(self.run_dir.join("config.toml"))
+            .arg("--state-dir")
+            .arg(self.run_dir.join("workers"))
+            .arg("--start")
+            .arg(start)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .with_context(|| {
+                format!(
+                    "unable to start the sim worker {} (build it with `cargo build -p sim-worker`, or pass --worker-bin)",
+                    self.bin.display()
+                )
+            })
     }
-    cmd.arg("--run")
-        .arg(run)
-        .arg("--worker")
-        .arg(worker.to_string())
-        .arg("--config")
-        .arg(config)
-        .arg("--state-dir")
-        .arg(state_dir)
-        .arg("--start")
-        .arg(start)
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .with_context(|| {
-            format!(
-                "unable to start the sim worker {} (build it with `cargo build -p sim-worker`, or pass --worker-bin)",
-                bin.display()
-            )
-        })
+
+    /// `run.json` in the run folder: the run id (names its iceoryx2 services)
+    /// and the process ids of the workers, for tools and tests.
+    fn write_run_info(&self, children: &[Child]) -> anyhow::Result<()> {
+        let pids: Vec<u32> = children.iter().map(Child::id).collect();
+        write_atomic(
+            &self.run_dir.join("run.json"),
+            &serde_json::json!({ "run": self.run, "worker_pids": pids }).to_string(),
+        )
+    }
 }
 
 impl Pool {
@@ -331,11 +340,7 @@ impl Pool {
             }
             Pool::Processes {
                 children,
-                bin,
-                prefix,
-                run,
-                config,
-                state_dir,
+                command,
                 restarts,
             } => {
                 let mut restarted = 0;
@@ -349,23 +354,12 @@ impl Pool {
                         );
                         eprintln!("warning: sim worker {k} exited ({status}); restarting it");
                         port.clean_dead_nodes();
-                        *child = spawn_worker(
-                            bin,
-                            prefix,
-                            run,
-                            k,
-                            config,
-                            state_dir,
-                            Start::Latest,
-                            Some(acked[k]),
-                        )?;
+                        *child = command.spawn(k, Start::Latest, Some(acked[k]))?;
                         restarted += 1;
                     }
                 }
                 if restarted > 0 {
-                    if let Some(dir) = state_dir.parent() {
-                        write_run_info(dir, run, children)?;
-                    }
+                    command.write_run_info(children)?;
                 }
                 Ok(restarted)
             }
@@ -414,16 +408,6 @@ impl Drop for Pool {
             stop.store(true, Ordering::SeqCst);
         }
     }
-}
-
-/// `run.json` in the run folder: the run id (names its iceoryx2 services) and
-/// the process ids of the workers, for tools and tests.
-fn write_run_info(dir: &Path, run: &str, children: &[Child]) -> anyhow::Result<()> {
-    let pids: Vec<u32> = children.iter().map(Child::id).collect();
-    write_atomic(
-        &dir.join("run.json"),
-        &serde_json::json!({ "run": run, "worker_pids": pids }).to_string(),
-    )
 }
 
 /// Why a received rollout is not trained on.
@@ -531,16 +515,14 @@ struct Metrics {
 impl Metrics {
     /// Creates them, holding `history` (what a resumed run keeps).
     fn create(dir: &Path, history: &[UpdateRecord]) -> anyhow::Result<Metrics> {
-        let mut jsonl = std::fs::File::create(dir.join("metrics.jsonl"))?;
+        let jsonl = std::fs::File::create(dir.join("metrics.jsonl"))?;
         let mut csv = std::fs::File::create(dir.join("metrics.csv"))?;
         writeln!(csv, "{CSV_HEADER}")?;
         let mut m = Metrics { jsonl, csv };
         for r in history {
             m.write(r)?;
         }
-        jsonl = m.jsonl;
-        csv = m.csv;
-        Ok(Metrics { jsonl, csv })
+        Ok(m)
     }
 
     fn write(&mut self, r: &UpdateRecord) -> anyhow::Result<()> {
@@ -711,31 +693,21 @@ fn train_over<S: Service>(config: &EnvConfig, opts: &TrainOptions) -> anyhow::Re
             bin,
             prefix,
         } => {
-            let dir = run_dir.context("multi-process training needs a run folder")?;
-            let state_dir = state_dir.clone().expect("run folder");
-            let config_path = dir.join("config.toml");
-            let children = (0..*workers)
-                .map(|k| {
-                    spawn_worker(
-                        bin,
-                        prefix,
-                        &run,
-                        k,
-                        &config_path,
-                        &state_dir,
-                        start_from,
-                        None,
-                    )
-                })
-                .collect::<anyhow::Result<Vec<_>>>()?;
-            write_run_info(dir, &run, &children)?;
-            Pool::Processes {
-                children,
+            let command = WorkerCommand {
                 bin: bin.clone(),
                 prefix: prefix.clone(),
                 run: run.clone(),
-                config: config_path,
-                state_dir,
+                run_dir: run_dir
+                    .context("multi-process training needs a run folder")?
+                    .to_path_buf(),
+            };
+            let children = (0..*workers)
+                .map(|k| command.spawn(k, start_from, None))
+                .collect::<anyhow::Result<Vec<_>>>()?;
+            command.write_run_info(&children)?;
+            Pool::Processes {
+                children,
+                command,
                 restarts: vec![0; *workers],
             }
         }
@@ -831,12 +803,9 @@ fn learn_loop<S: Service>(
     let mut free: Vec<usize> = (0..capacity).rev().collect();
     // Accepted, not yet trained: (slot, header), in arrival order.
     let mut pending: Vec<(usize, RolloutHeader)> = Vec::with_capacity(capacity);
-    let (mut obs_n, mut adv, mut ret, mut values_all) = (
-        vec![0.0f32; capacity * rows * layout.obs_dim],
-        vec![0.0f32; capacity * rows],
-        vec![0.0f32; capacity * rows],
-        vec![0.0f32; capacity * rows],
-    );
+    // The training batch, reused: written in place from the rollout store.
+    let mut batch = Batch::default();
+    let mut values_all: Vec<f32> = Vec::with_capacity(capacity * rows);
     let mut terminated = vec![false; rows];
     let mut truncated = vec![false; rows];
     let actor_now = |ppo: &Ppo| flat_parameters(&ppo.model.actor.valid());
@@ -905,13 +874,13 @@ fn learn_loop<S: Service>(
         let mut order: Vec<(usize, RolloutHeader)> = pending.drain(..).collect();
         order.sort_by_key(|(_, h)| (h.worker, h.sequence));
         let taken = order.len();
-        let mut batch = Batch {
-            obs: Vec::new(),
-            actions: Vec::with_capacity(taken * rows * ACTION_DIM),
-            log_probs: Vec::with_capacity(taken * rows),
-            advantages: Vec::new(),
-            returns: Vec::new(),
-        };
+        let used = taken * rows;
+        batch.obs.resize(used * layout.obs_dim, 0.0);
+        batch.advantages.resize(used, 0.0);
+        batch.returns.resize(used, 0.0);
+        batch.actions.clear();
+        batch.log_probs.clear();
+        values_all.clear();
         let mut lag = 0;
         for (b, &(slot, h)) in order.iter().enumerate() {
             lag = lag.max(version - h.policy_version);
@@ -931,7 +900,7 @@ fn learn_loop<S: Service>(
                 st.norm.normalize(&mut v);
                 v
             };
-            let on = &mut obs_n[b * rows * layout.obs_dim..(b + 1) * rows * layout.obs_dim];
+            let on = &mut batch.obs[b * rows * layout.obs_dim..(b + 1) * rows * layout.obs_dim];
             on.copy_from_slice(r.obs);
             st.norm.normalize(on);
             let values = st.ppo.values(on);
@@ -957,18 +926,14 @@ fn learn_loop<S: Service>(
                 },
                 p.gamma as f32,
                 p.gae_lambda as f32,
-                &mut adv[b * rows..(b + 1) * rows],
-                &mut ret[b * rows..(b + 1) * rows],
+                &mut batch.advantages[b * rows..(b + 1) * rows],
+                &mut batch.returns[b * rows..(b + 1) * rows],
             );
-            values_all[b * rows..(b + 1) * rows].copy_from_slice(&values);
+            values_all.extend_from_slice(&values);
             batch.actions.extend_from_slice(r.actions);
             batch.log_probs.extend_from_slice(r.log_probs);
         }
-        let used = taken * rows;
-        batch.obs.extend_from_slice(&obs_n[..used * layout.obs_dim]);
-        batch.advantages.extend_from_slice(&adv[..used]);
-        batch.returns.extend_from_slice(&ret[..used]);
-        let ev = explained_variance(&values_all[..used], &ret[..used]);
+        let ev = explained_variance(&values_all, &batch.returns);
         timing.prepare_s += t1.elapsed().as_secs_f64();
         let t2 = Instant::now();
         let stats = st.ppo.update(&batch, st.rng);

@@ -89,7 +89,7 @@ pub fn run(seconds: f64) -> anyhow::Result<()> {
             times.sort_unstable();
             Ok(times)
         };
-        measure(false)?.truncate(0); // warm-up: the child connects, pages are mapped
+        let _warm_up = measure(false)?; // the child connects, pages are mapped
         let polled = measure(true)?;
         let woken = measure(false)?;
         port.publish_weights(version, &[], &norm, true)?;

@@ -12,25 +12,8 @@ use std::process::ExitCode;
 struct Cli {
     #[command(subcommand)]
     command: Option<Command>,
-    /// Worker mode: the run id the learner created the services under.
-    #[arg(long, requires = "worker")]
-    run: Option<String>,
-    /// Worker mode: this worker's id (its seed stream).
-    #[arg(long, requires = "run")]
-    worker: Option<u32>,
-    /// Worker mode: the run config (default configs/paper.toml).
-    #[arg(long, default_value = "configs/paper.toml")]
-    config: PathBuf,
-    /// Worker mode: folder for this worker's snapshots.
-    #[arg(long)]
-    state_dir: Option<PathBuf>,
-    /// Worker mode: `fresh`, `latest` (the latest snapshot) or `after:V` (the
-    /// snapshot after the rollout of policy version V).
-    #[arg(long, default_value = "fresh")]
-    start: String,
-    /// Worker mode, on a restart: the last sequence number the learner accepted.
-    #[arg(long)]
-    acked: Option<u64>,
+    #[command(flatten)]
+    worker: sim_worker::work::WorkerArgs,
 }
 
 #[derive(Subcommand)]
@@ -87,19 +70,7 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
-        None => match (cli.run, cli.worker) {
-            (Some(run), Some(worker)) => sim_worker::work::run(
-                &run,
-                worker,
-                &cli.config,
-                cli.state_dir,
-                &cli.start,
-                cli.acked,
-            ),
-            _ => Err(anyhow::anyhow!(
-                "nothing to do: give a subcommand (see --help) or --run ID --worker K"
-            )),
-        },
+        None => sim_worker::work::run(&cli.worker),
         Some(Command::BenchIpc { seconds }) => sim_worker::bench_ipc::run(seconds),
         Some(Command::BenchIpcPublisher { run, envs }) => {
             sim_worker::bench_ipc::publisher(&run, envs)
