@@ -28,6 +28,16 @@ enum Command {
         #[arg(long, default_value_t = 10.0)]
         seconds: f64,
     },
+    /// Compare training runs (e.g. rewards x seeds): one figure each of mean episode
+    /// length, mean return and success rate; prints a Markdown table of milestones.
+    Compare {
+        /// Run folders, as DIR (grouped by the run's reward kind) or LABEL=DIR.
+        #[arg(required = true)]
+        runs: Vec<String>,
+        /// Folder for the figures.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Evaluate a checkpoint (deterministic mean actions) or the baseline controller.
     Eval {
         /// Checkpoint written by `learner train`.
@@ -76,6 +86,19 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Train(args) => train(args),
+        Command::Compare { runs, out } => {
+            let specs = runs
+                .iter()
+                .map(|r| learner::compare::RunSpec::parse(r))
+                .collect::<anyhow::Result<Vec<_>>>()?;
+            let rows = learner::compare::compare(&specs, &out)?;
+            print!("{}", learner::compare::markdown(&rows));
+            eprintln!(
+                "figures: {}/compare_{{mean_length,mean_return,success_rate}}.png",
+                out.display()
+            );
+            Ok(())
+        }
         Command::Eval {
             checkpoint,
             controller,
@@ -137,6 +160,10 @@ struct TrainArgs {
     /// Continue the run in --run-dir from its checkpoint, exactly.
     #[arg(long, requires = "run_dir")]
     resume: bool,
+    /// Start from this checkpoint's networks and normalizer (fine-tuning, e.g.
+    /// the precision config from a trained policy); a new run otherwise.
+    #[arg(long, conflicts_with = "resume")]
+    init: Option<PathBuf>,
     /// The sim-worker executable (default: the one next to this executable,
     /// else this executable in worker mode).
     #[arg(long)]
@@ -195,6 +222,7 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
         progress: true,
         launch,
         resume: a.resume,
+        init: a.init,
     };
     let out = learner::train::train(&cfg, &opts).context("training failed")?;
     let last = out

@@ -24,8 +24,18 @@ pub(crate) fn register_font() -> anyhow::Result<()> {
     .map_err(|e| anyhow!(e))
 }
 
-/// A plot of several named series sharing the axes, with a legend; NaN points are
-/// skipped.
+/// One line of a plot: legend name, palette index, points (x, y).
+#[derive(Clone, Debug)]
+pub struct Series {
+    /// Legend entry.
+    pub name: String,
+    /// Palette index: series with the same index share a colour.
+    pub colour: usize,
+    /// The points; NaN points are skipped.
+    pub points: Vec<(f64, f64)>,
+}
+
+/// A plot of several named series sharing the axes, a colour each, with a legend.
 pub fn multi_line_plot(
     path: &Path,
     title: &str,
@@ -33,13 +43,35 @@ pub fn multi_line_plot(
     y_label: &str,
     series: &[(String, Vec<(f64, f64)>)],
 ) -> anyhow::Result<()> {
-    register_font()?;
-    let clean: Vec<(String, Vec<(f64, f64)>)> = series
+    let series: Vec<Series> = series
         .iter()
-        .map(|(name, pts)| {
+        .enumerate()
+        .map(|(k, (name, points))| Series {
+            name: name.clone(),
+            colour: k,
+            points: points.clone(),
+        })
+        .collect();
+    grouped_line_plot(path, title, x_label, y_label, &series)
+}
+
+/// A plot of `series` sharing the axes, coloured by their palette index, with a
+/// legend; NaN points are skipped.
+pub fn grouped_line_plot(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Series],
+) -> anyhow::Result<()> {
+    register_font()?;
+    let clean: Vec<(&Series, Vec<(f64, f64)>)> = series
+        .iter()
+        .map(|s| {
             (
-                name.clone(),
-                pts.iter()
+                s,
+                s.points
+                    .iter()
                     .copied()
                     .filter(|(x, y)| x.is_finite() && y.is_finite())
                     .collect(),
@@ -80,14 +112,15 @@ pub fn multi_line_plot(
         .configure_mesh()
         .x_desc(x_label)
         .y_desc(y_label)
+        .x_label_formatter(&|x| compact(*x))
         .draw()
         .map_err(|e| anyhow!("{e}"))?;
-    for (k, (name, pts)) in clean.into_iter().enumerate() {
-        let color = Palette99::pick(k).to_rgba();
+    for (s, pts) in clean {
+        let color = Palette99::pick(s.colour).to_rgba();
         chart
             .draw_series(LineSeries::new(pts, color.stroke_width(2)))
             .map_err(|e| anyhow!("{e}"))?
-            .label(name)
+            .label(s.name.as_str())
             .legend(move |(x, y)| {
                 PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
             });
@@ -101,6 +134,17 @@ pub fn multi_line_plot(
     root.present()
         .with_context(|| format!("unable to write {}", path.display()))?;
     Ok(())
+}
+
+/// Axis label text: 1.5M, 250k, or the number itself below 10 000.
+fn compact(x: f64) -> String {
+    if x.abs() >= 1e6 {
+        format!("{}M", (x / 1e5).round() / 10.0)
+    } else if x.abs() >= 1e4 {
+        format!("{}k", (x / 1e3).round())
+    } else {
+        format!("{}", (x * 1e3).round() / 1e3)
+    }
 }
 
 /// One line plot of `points` (x, y) to `path`.
@@ -147,4 +191,15 @@ pub fn training_curves(dir: &Path, history: &[crate::train::UpdateRecord]) -> an
         &series(|r| r.success_rate),
     )?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn compact_axis_labels() {
+        assert_eq!(super::compact(1_500_000.0), "1.5M");
+        assert_eq!(super::compact(250_000.0), "250k");
+        assert_eq!(super::compact(0.125), "0.125");
+        assert_eq!(super::compact(-2.0), "-2");
+    }
 }

@@ -206,11 +206,7 @@ impl Ppo {
         dir: &Path,
         stem: &str,
     ) -> anyhow::Result<()> {
-        let model = self.model.clone();
-        self.model = ActorCritic {
-            actor: load_flat_parameters(model.actor, actor),
-            critic: load_flat_parameters(model.critic, critic),
-        };
+        self.set_parameters(actor, critic);
         let [a, c] = optimizer_paths(dir, stem);
         let load = |path: &Path| {
             adam(&self.config).load(path).map_err(|e| {
@@ -223,6 +219,16 @@ impl Ppo {
         self.actor_optim = load(&a)?;
         self.critic_optim = load(&c)?;
         Ok(())
+    }
+
+    /// Replaces the networks' parameters (flat, in visit order); Adam's state is
+    /// kept as it is (fresh for a new run: fine-tuning from a checkpoint).
+    pub fn set_parameters(&mut self, actor: &[f32], critic: &[f32]) {
+        let model = self.model.clone();
+        self.model = ActorCritic {
+            actor: load_flat_parameters(model.actor, actor),
+            critic: load_flat_parameters(model.critic, critic),
+        };
     }
 
     /// Critic values of normalized observations `[rows, obs_dim]` (no gradients).

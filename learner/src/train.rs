@@ -64,6 +64,10 @@ pub struct UpdateRecord {
     pub rollouts_dropped: u64,
     /// Environment steps per second so far (this session).
     pub steps_per_s: f64,
+    /// Wall-clock seconds since the run started, summed over its sessions
+    /// (`--resume` continues the count).
+    #[serde(default)]
+    pub wall_s: f64,
 }
 
 /// JSON has no NaN (serde_json writes null): reads null back as NaN.
@@ -206,6 +210,10 @@ pub struct TrainOptions {
     pub launch: Launch,
     /// Continue the run in `run_dir` from its checkpoint.
     pub resume: bool,
+    /// Start a new run from this checkpoint's networks and observation
+    /// normalizer (fine-tuning, e.g. to tighter thresholds); Adam, counters and
+    /// metrics start fresh.
+    pub init: Option<PathBuf>,
 }
 
 impl TrainOptions {
@@ -217,6 +225,7 @@ impl TrainOptions {
             progress: false,
             launch: Launch::Threads(1),
             resume: false,
+            init: None,
         }
     }
 }
@@ -480,12 +489,12 @@ fn write_atomic(path: &Path, text: &str) -> anyhow::Result<()> {
 
 const CSV_HEADER: &str = "update,env_steps,episodes,mean_return,mean_length,success_rate,\
 policy_loss,value_loss,entropy,approx_kl,clipfrac,epochs,skipped,explained_variance,\
-policy_lag,rollouts_dropped,steps_per_s";
+policy_lag,rollouts_dropped,steps_per_s,wall_s";
 
 fn csv_line(r: &UpdateRecord) -> String {
     let l = &r.losses;
     format!(
-        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
         r.update,
         r.env_steps,
         r.episodes,
@@ -502,7 +511,8 @@ fn csv_line(r: &UpdateRecord) -> String {
         r.explained_variance,
         r.policy_lag,
         r.rollouts_dropped,
-        r.steps_per_s
+        r.steps_per_s,
+        r.wall_s
     )
 }
 
@@ -533,7 +543,7 @@ impl Metrics {
 }
 
 /// The run's history up to update `updates` from its metrics.jsonl.
-fn read_history(dir: &Path, updates: usize) -> anyhow::Result<Vec<UpdateRecord>> {
+pub fn read_history(dir: &Path, updates: usize) -> anyhow::Result<Vec<UpdateRecord>> {
     let path = dir.join("metrics.jsonl");
     let text = std::fs::read_to_string(&path)
         .with_context(|| format!("unable to read {}", path.display()))?;
@@ -613,6 +623,24 @@ fn train_over<S: Service>(config: &EnvConfig, opts: &TrainOptions) -> anyhow::Re
         used_config.physics.urdf = full;
     }
     let config_text = toml::to_string(&used_config).context("unable to serialize the config")?;
+    if let Some(path) = &opts.init {
+        anyhow::ensure!(
+            !opts.resume,
+            "--init starts a new run; it cannot be combined with --resume"
+        );
+        let ckpt = Checkpoint::load(path)?;
+        anyhow::ensure!(
+            ckpt.obs_dim == od && ckpt.act_dim == ACTION_DIM && ckpt.hidden == p.hidden,
+            "unable to start from {}: its networks are {}-{:?}-{}, this config's {od}-{:?}-{ACTION_DIM}",
+            path.display(),
+            ckpt.obs_dim,
+            ckpt.hidden,
+            ckpt.act_dim,
+            p.hidden
+        );
+        ppo.set_parameters(&ckpt.actor, &ckpt.critic);
+        norm = ckpt.normalizer();
+    }
     if opts.resume {
         let dir = run_dir.context("--resume needs --run-dir (the run to continue)")?;
         let used = dir.join("config.toml");
@@ -777,6 +805,7 @@ fn learn_loop<S: Service>(
     let max_lag = p.max_policy_lag as u64;
     let start = Instant::now();
     let start_steps = *st.env_steps;
+    let wall_before = st.history.last().map_or(0.0, |r| r.wall_s);
     let mut timing = Timing::default();
     let mut checkpoint = None;
     let mut saved_at = None;
@@ -960,6 +989,7 @@ fn learn_loop<S: Service>(
             policy_lag: lag,
             rollouts_dropped: st.counters.invalid + st.counters.stale + st.counters.duplicate,
             steps_per_s: session as f64 / start.elapsed().as_secs_f64(),
+            wall_s: wall_before + start.elapsed().as_secs_f64(),
         };
         if let Some(m) = st.metrics.as_mut() {
             m.write(&record)?;

@@ -23,7 +23,7 @@ fn async_mode_trains_within_the_lag() {
             run_dir: None,
             progress: false,
             launch: Launch::Threads(2),
-            resume: false,
+            ..TrainOptions::single(budget)
         },
     )
     .unwrap();

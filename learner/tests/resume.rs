@@ -21,17 +21,57 @@ fn small() -> EnvConfig {
 }
 
 fn run(c: &EnvConfig, dir: &Path, steps: u64, resume: bool) -> learner::train::Outcome {
-    train(
-        c,
-        &TrainOptions {
-            total_steps: steps,
-            run_dir: Some(dir.into()),
-            progress: false,
-            launch: Launch::Threads(1),
-            resume,
-        },
+    train(c, &options(dir, steps, resume, None)).unwrap()
+}
+
+fn options(dir: &Path, steps: u64, resume: bool, init: Option<&Path>) -> TrainOptions {
+    TrainOptions {
+        total_steps: steps,
+        run_dir: Some(dir.into()),
+        progress: false,
+        launch: Launch::Threads(1),
+        resume,
+        init: init.map(Path::to_path_buf),
+    }
+}
+
+#[test]
+fn init_starts_a_new_run_from_a_checkpoints_networks() {
+    let base = std::env::temp_dir().join(format!("rfsr-init-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&base);
+    let c = small();
+    let per_update = 64 * 4;
+    run(&c, &base.join("a"), 2 * per_update, false);
+    let from = base.join("a/checkpoint.json");
+    let a = Checkpoint::load(&from).unwrap();
+    let fine = train(
+        &c,
+        &options(&base.join("b"), per_update, false, Some(&from)),
     )
-    .unwrap()
+    .unwrap();
+    run(&c, &base.join("c"), per_update, false);
+    assert_eq!(
+        (fine.updates, fine.env_steps),
+        (1, per_update),
+        "counters start fresh"
+    );
+    let b = Checkpoint::load(&base.join("b/checkpoint.json")).unwrap();
+    let f = Checkpoint::load(&base.join("c/checkpoint.json")).unwrap();
+    // The normalizer goes on from a's statistics: one more rollout of rows.
+    assert_eq!(b.obs_count, a.obs_count + per_update as f64);
+    assert_ne!(b.actor, f.actor, "not the fresh run's networks");
+    assert_eq!(b.train.unwrap().window.len() as u64, fine.episodes.min(100));
+    // A checkpoint of other networks is refused, naming the file.
+    let mut wide = c.clone();
+    wide.ppo.hidden = vec![16, 16];
+    let err = train(
+        &wide,
+        &options(&base.join("d"), per_update, false, Some(&from)),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("checkpoint.json"), "{err}");
+    let _ = std::fs::remove_dir_all(&base);
 }
 
 #[test]
