@@ -28,6 +28,63 @@ fn paper_config_is_the_default_setup() {
 }
 
 #[test]
+fn config_extends_another_file() {
+    let dir = std::env::temp_dir().join(format!("rfsr-extends-{}", std::process::id()));
+    let sub = dir.join("sub");
+    std::fs::create_dir_all(&sub).unwrap();
+    let urdf = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/rfsr.urdf");
+    std::fs::copy(&urdf, dir.join("robot.urdf")).unwrap();
+    std::fs::write(
+        dir.join("base.toml"),
+        "[physics]\nurdf = \"robot.urdf\"\n[reward]\nkind = \"log\"\nthreshold = 0.4\n",
+    )
+    .unwrap();
+    std::fs::write(
+        sub.join("child.toml"),
+        "extends = \"../base.toml\"\n[reward]\nthreshold = 0.5\n[ppo]\nseed = 3\n",
+    )
+    .unwrap();
+    let c = EnvConfig::from_file(sub.join("child.toml")).unwrap();
+    assert_eq!(
+        c.reward.kind,
+        rfsr_common::env::RewardKind::Log,
+        "from the base"
+    );
+    assert_eq!((c.reward.threshold, c.ppo.seed), (0.5, 3), "from the child");
+    assert_eq!(
+        c.reward.penalty_scale,
+        EnvConfig::default().reward.penalty_scale
+    );
+    // The URDF is resolved against the folder of the file that names it.
+    assert_eq!(
+        c.physics.urdf,
+        std::fs::canonicalize(dir.join("robot.urdf")).unwrap()
+    );
+    assert_eq!(c.extends, None);
+    // An unknown key in the child: the child file and its line are named.
+    std::fs::write(
+        sub.join("bad.toml"),
+        "extends = \"../base.toml\"\n[reward]\nthresh = 1\n",
+    )
+    .unwrap();
+    let e = EnvConfig::from_file(sub.join("bad.toml"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("bad.toml") && e.contains("thresh") && e.contains("line 3"),
+        "{e}"
+    );
+    // A cycle ends with an error, not a stack overflow.
+    std::fs::write(dir.join("a.toml"), "extends = \"b.toml\"\n").unwrap();
+    std::fs::write(dir.join("b.toml"), "extends = \"a.toml\"\n").unwrap();
+    let e = EnvConfig::from_file(dir.join("a.toml"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("8 files deep"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn config_errors_name_the_key() {
     let e = EnvConfig::from_toml_str("[task]\nmax_stepz = 3\n").unwrap_err();
     assert!(

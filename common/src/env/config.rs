@@ -345,6 +345,12 @@ impl Default for PpoSection {
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EnvConfig {
+    /// Another config file this one starts from (relative to this file's
+    /// folder): its keys, overridden by this file's. Resolved by
+    /// [`EnvConfig::from_file`]; never written back (a run folder keeps the
+    /// merged config).
+    #[serde(skip_serializing)]
+    pub extends: Option<PathBuf>,
     /// The physics step.
     pub physics: PhysicsSection,
     /// Target and success.
@@ -359,6 +365,58 @@ pub struct EnvConfig {
     pub observation: ObservationSection,
     /// Learner.
     pub ppo: PpoSection,
+}
+
+/// The TOML table of the config file `path`, merged over the one it `extends`;
+/// each file's keys and types are checked on its own text first, so errors
+/// name that file and line.
+fn merged_table(path: &Path, depth: usize) -> Result<toml::Table, ConfigError> {
+    let parse = |message: String| ConfigError::Parse {
+        path: Some(path.to_path_buf()),
+        message,
+    };
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let own: EnvConfig = toml::from_str(&text).map_err(|e| parse(e.to_string()))?;
+    let mut table: toml::Table = toml::from_str(&text).map_err(|e| parse(e.to_string()))?;
+    let dir = std::path::absolute(path.parent().unwrap_or(Path::new("."))).map_err(|source| {
+        ConfigError::Io {
+            path: path.to_path_buf(),
+            source,
+        }
+    })?;
+    if table.get("physics").and_then(|p| p.get("urdf")).is_some() && own.physics.urdf.is_relative()
+    {
+        let full = dir.join(&own.physics.urdf).to_string_lossy().into_owned();
+        table["physics"]["urdf"] = toml::Value::String(full);
+    }
+    let Some(base) = own.extends else {
+        return Ok(table);
+    };
+    table.remove("extends");
+    if depth >= 8 {
+        return Err(parse(format!(
+            "`extends` goes more than 8 files deep (a cycle?) at {}",
+            base.display()
+        )));
+    }
+    let mut merged = merged_table(&dir.join(base), depth + 1)?;
+    merge(&mut merged, table);
+    Ok(merged)
+}
+
+/// Overrides `base` with `top`, section by section.
+fn merge(base: &mut toml::Table, top: toml::Table) {
+    for (key, value) in top {
+        match (base.get_mut(&key), value) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(t)) => merge(b, t),
+            (_, value) => {
+                base.insert(key, value);
+            }
+        }
+    }
 }
 
 fn check(
@@ -397,24 +455,26 @@ impl EnvConfig {
         Ok(config)
     }
 
-    /// Reads a config file; `physics.urdf` is resolved against its folder.
+    /// Reads a config file; `physics.urdf` is resolved against the folder of the
+    /// file that names it; `extends = "other.toml"` starts from another file
+    /// (up to 8 deep).
     pub fn from_file(path: impl AsRef<Path>) -> Result<EnvConfig, ConfigError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        let mut config = EnvConfig::from_toml_str(&text).map_err(|e| match e {
-            ConfigError::Parse { message, .. } => ConfigError::Parse {
-                path: Some(path.to_path_buf()),
-                message,
-            },
-            other => other,
-        })?;
+        let table = merged_table(path, 0)?;
+        let mut config: EnvConfig =
+            toml::Value::Table(table)
+                .try_into()
+                .map_err(|e: toml::de::Error| ConfigError::Parse {
+                    path: Some(path.to_path_buf()),
+                    message: e.to_string(),
+                })?;
+        config.extends = None;
         if config.physics.urdf.is_relative() {
+            // The default, relative to the file read.
             let dir = path.parent().unwrap_or(Path::new("."));
             config.physics.urdf = dir.join(&config.physics.urdf);
         }
+        config.validate()?;
         // Absolute, so that a copy of the config (a run folder's config.toml)
         // names the same file wherever it lies.
         if let Ok(full) = std::fs::canonicalize(&config.physics.urdf) {
