@@ -176,9 +176,14 @@ fn replay_prints_one_json_line_per_step() {
     assert_eq!(last["v"].as_array().unwrap().len(), 15);
     assert_eq!(last["terminated"], false);
     assert_eq!(last["truncated"], false);
-    // The shoulder pan joint (q[10]) moved at 0.5 rad/s for 25 steps of 1/240 s.
+    // The shoulder pan joint (q[10]) moved at 0.5 x the config's joint speed for
+    // 25 steps of 1/240 s.
+    let speed = rfsr_common::env::EnvConfig::from_file(paper_config())
+        .unwrap()
+        .action
+        .joint_speed;
     let pan = last["q"][10].as_f64().unwrap();
-    assert!((pan - 0.5 * 25.0 / 240.0).abs() < 1e-9, "pan {pan}");
+    assert!((pan - 0.5 * speed * 25.0 / 240.0).abs() < 1e-9, "pan {pan}");
     for key in ["reward", "e_p", "e_ee", "e_b"] {
         assert!(last[key].as_f64().is_some(), "{key}");
     }

@@ -207,9 +207,10 @@ impl Default for RewardSection {
 #[serde(deny_unknown_fields, default)]
 pub struct ResetSection {
     /// Arm joint angles at the start [rad], UR5 order (pan, lift, elbow, wrist 1-3).
-    /// Default (0, -1.2, 2.0, -0.8, 0, 0): folded, the tool 0.90 m from the target
-    /// pointing along world +y (90° from the target orientation). Assumption (the
-    /// paper gives none).
+    /// Default (0, -1.2, -2.4, -2.4, 0, 0): folded elbow-up, the tool 0.50 m from
+    /// the target and 1.59 rad from its orientation. Assumption (the paper gives
+    /// none; from the first choice, (0, -1.2, 2.0, -0.8, 0, 0) at 0.90 m, PPO
+    /// did not learn: docs/RESULTS.md).
     pub home_joints: [f64; 6],
     /// Uniform noise on each arm joint at reset [rad], ±. Default 0.
     pub joint_noise: f64,
@@ -236,7 +237,7 @@ impl Default for ResetSection {
 }
 
 /// The default folded arm pose [rad] (see [`ResetSection::home_joints`]).
-pub const DEFAULT_HOME: [f64; 6] = [0.0, -1.2, 2.0, -0.8, 0.0, 0.0];
+pub const DEFAULT_HOME: [f64; 6] = [0.0, -1.2, -2.4, -2.4, 0.0, 0.0];
 
 /// `[observation]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
