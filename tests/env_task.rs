@@ -27,7 +27,10 @@ fn paper_config_is_the_default_setup() {
     assert_eq!((c.action.wheel_speed, c.action.joint_speed), (60.0, 2.0));
     d.action = c.action.clone();
     assert_eq!(c, d, "configs/paper.toml states the documented defaults");
-    assert!(Env::new(&c, 0, 0).unwrap().errors().position >= 0.5, "SPEC: start >= 0.5 m");
+    assert!(
+        Env::new(&c, 0, 0).unwrap().errors().position >= 0.5,
+        "SPEC: start >= 0.5 m"
+    );
     assert!(c.physics.urdf.exists());
 }
 

@@ -173,6 +173,16 @@ pub fn evaluate(
     seed: u64,
     out: Option<&Path>,
 ) -> anyhow::Result<Summary> {
+    if let Controller::Policy(_, norm) = controller {
+        let want = rfsr_common::env::obs_dim(config);
+        anyhow::ensure!(
+            norm.mean.len() == want,
+            "the policy takes {} observations but this config gives {want} \
+             (observation.kind {:?}): evaluate it with the config it was trained on",
+            norm.mean.len(),
+            config.observation.kind
+        );
+    }
     if let Some(dir) = out {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("unable to create {}", dir.display()))?;

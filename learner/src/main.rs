@@ -38,6 +38,16 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Write a checkpoint's policy without its training state (what
+    /// assets/policies/ ships): `learner eval` loads it, `--resume` cannot.
+    Export {
+        /// Checkpoint written by `learner train`.
+        #[arg(long)]
+        checkpoint: PathBuf,
+        /// The policy file to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Evaluate a checkpoint (deterministic mean actions) or the baseline controller.
     Eval {
         /// Checkpoint written by `learner train`.
@@ -86,6 +96,18 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Train(args) => train(args),
+        Command::Export { checkpoint, out } => {
+            let mut c = learner::checkpoint::Checkpoint::load(&checkpoint)?;
+            c.train = None;
+            c.save(&out)?;
+            eprintln!(
+                "wrote {} ({} updates, {} env steps)",
+                out.display(),
+                c.updates,
+                c.env_steps
+            );
+            Ok(())
+        }
         Command::Compare { runs, out } => {
             let specs = runs
                 .iter()

@@ -96,6 +96,47 @@ fn train_then_eval_the_checkpoint_and_the_baseline() {
     let b = last_json(&out);
     assert_eq!(b["success_rate"], 1.0);
     assert!(b["max_base_angle"].as_f64().unwrap() < 0.15);
+
+    // Export: the policy without its training state; eval loads it.
+    let policy = dir.join("policy.json");
+    let (code, _, err) = learner(&[
+        "export",
+        "--checkpoint",
+        ckpt.to_str().unwrap(),
+        "--out",
+        policy.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let full: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&ckpt).unwrap()).unwrap();
+    let small: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&policy).unwrap()).unwrap();
+    assert!(full.get("train").is_some() && small.get("train").is_none());
+    assert_eq!(full["actor"], small["actor"]);
+    // A config whose observation the policy does not take: one clear error.
+    let (code, _, err) = learner(&[
+        "eval",
+        "--checkpoint",
+        policy.to_str().unwrap(),
+        "--config",
+        "configs/robust.toml",
+    ]);
+    assert_ne!(code, 0);
+    assert!(err.contains("takes 20 observations"), "{err}");
+
+    // Compare: the figures and a table row for the run.
+    let cmp = dir.join("cmp");
+    let (code, out, err) = learner(&[
+        "compare",
+        "--out",
+        cmp.to_str().unwrap(),
+        run.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("| scheduled | 0 | never |"), "{out}");
+    for f in ["mean_length", "mean_return", "success_rate"] {
+        assert!(cmp.join(format!("compare_{f}.png")).exists(), "{f}");
+    }
     std::fs::remove_dir_all(dir).unwrap();
 }
 
