@@ -113,10 +113,12 @@ pub fn grouped_line_plot(
         .x_desc(x_label)
         .y_desc(y_label)
         .x_label_formatter(&|x| compact(*x))
+        .y_label_formatter(&|y| compact(*y))
         .draw()
         .map_err(|e| anyhow!("{e}"))?;
     for (s, pts) in clean {
-        let color = Palette99::pick(s.colour).to_rgba();
+        let (r, g, b) = PALETTE[s.colour % PALETTE.len()];
+        let color = RGBColor(r, g, b).to_rgba();
         chart
             .draw_series(LineSeries::new(pts, color.stroke_width(2)))
             .map_err(|e| anyhow!("{e}"))?
@@ -135,6 +137,18 @@ pub fn grouped_line_plot(
         .with_context(|| format!("unable to write {}", path.display()))?;
     Ok(())
 }
+
+/// Line colours, told apart on white and in print (ColorBrewer's Set1).
+const PALETTE: [(u8, u8, u8); 8] = [
+    (228, 26, 28),
+    (55, 126, 184),
+    (77, 175, 74),
+    (152, 78, 163),
+    (255, 127, 0),
+    (166, 86, 40),
+    (247, 129, 191),
+    (80, 80, 80),
+];
 
 /// Axis label text: 1.5M, 250k, or the number itself below 10 000.
 fn compact(x: f64) -> String {
