@@ -182,8 +182,9 @@ struct TrainArgs {
     /// Continue the run in --run-dir from its checkpoint, exactly.
     #[arg(long, requires = "run_dir")]
     resume: bool,
-    /// Start from this checkpoint's networks and normalizer (fine-tuning, e.g.
-    /// the precision config from a trained policy); a new run otherwise.
+    /// Start from this checkpoint's networks, normalizer and Adam state
+    /// (fine-tuning, e.g. the precision config from a trained policy); a new
+    /// run otherwise.
     #[arg(long, conflicts_with = "resume")]
     init: Option<PathBuf>,
     /// The sim-worker executable (default: the one next to this executable,

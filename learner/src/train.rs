@@ -210,9 +210,9 @@ pub struct TrainOptions {
     pub launch: Launch,
     /// Continue the run in `run_dir` from its checkpoint.
     pub resume: bool,
-    /// Start a new run from this checkpoint's networks and observation
-    /// normalizer (fine-tuning, e.g. to tighter thresholds); Adam, counters and
-    /// metrics start fresh.
+    /// Start a new run from this checkpoint's networks, observation normalizer
+    /// and (where the checkpoint has its training state) Adam's state:
+    /// fine-tuning, e.g. to tighter thresholds. Counters and metrics start fresh.
     pub init: Option<PathBuf>,
 }
 
@@ -638,7 +638,16 @@ fn train_over<S: Service>(config: &EnvConfig, opts: &TrainOptions) -> anyhow::Re
             ckpt.act_dim,
             p.hidden
         );
-        ppo.set_parameters(&ckpt.actor, &ckpt.critic);
+        // Adam's moments come along where the checkpoint has them, so the
+        // fine-tune continues the optimizer instead of restarting its
+        // bias-corrected first steps (each about the learning rate per parameter).
+        match &ckpt.train {
+            Some(t) => {
+                let dir = path.parent().unwrap_or(Path::new("."));
+                ppo.restore(&ckpt.actor, &ckpt.critic, dir, &t.optimizer)?;
+            }
+            None => ppo.set_parameters(&ckpt.actor, &ckpt.critic),
+        }
         norm = ckpt.normalizer();
     }
     if opts.resume {
