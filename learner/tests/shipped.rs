@@ -1,0 +1,22 @@
+//! The policies under assets/policies/ load with the configs they were trained on
+//! and do what docs/RESULTS.md says: the paper policy reaches the goal from the
+//! paper's start within the thresholds, the base never past 0.15 rad. A change to
+//! the physics, the environment or the network code that breaks them fails here.
+
+use learner::eval::{evaluate, Controller};
+use rfsr_common::env::EnvConfig;
+use std::path::Path;
+
+fn root() -> &'static Path {
+    Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+}
+
+#[test]
+fn paper_policy_reaches_the_goal_from_the_papers_start() {
+    let cfg = EnvConfig::from_file(root().join("configs/paper.toml")).unwrap();
+    let policy = Controller::from_checkpoint(&root().join("assets/policies/paper.json")).unwrap();
+    let s = evaluate(&cfg, &policy, 1, 0, None).unwrap();
+    assert_eq!(s.success_rate, 1.0);
+    assert!(s.mean_steps_to_goal < 1500.0, "{} steps", s.mean_steps_to_goal);
+    assert!(s.max_base_angle < 0.15, "base {} rad", s.max_base_angle);
+}
