@@ -1,6 +1,6 @@
 //! `learner bench`: the learner's speed with the paper's networks
 //! (128-64-64, both actor and critic): PPO training samples per second (forward,
-//! backward and Adam over minibatches of 64) and the latency of one batched actor
+//! backward and Adam over minibatches of a given size, 64 by default) and the latency of one batched actor
 //! inference for a worker's environments.
 
 use crate::ppo::{Batch, Ppo};
@@ -11,15 +11,15 @@ use rfsr_common::env::{PpoSection, ACTION_DIM, PAPER_OBS_DIM};
 use rfsr_common::policy::NetworkSpec;
 use std::time::Instant;
 
-/// Runs both measurements for about `seconds` and returns
-/// `(learner_samples_per_s, inference_us_per_batch)`.
-pub fn run(seconds: f64) -> (f64, f64) {
+/// Runs both measurements for about `seconds` with minibatches of `minibatch`
+/// samples and returns `(learner_samples_per_s, inference_us_per_batch)`.
+pub fn run(seconds: f64, minibatch: usize) -> (f64, f64) {
     let mut config = PpoSection {
         epochs: 1,
         target_kl: 1e9,
         ..PpoSection::default()
     };
-    config.minibatch = 64;
+    config.minibatch = minibatch;
     let spec = NetworkSpec {
         obs_dim: PAPER_OBS_DIM,
         act_dim: ACTION_DIM,

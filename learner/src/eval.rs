@@ -38,6 +38,11 @@ pub struct Summary {
     pub mean_steps_to_goal: f64,
     /// Largest base attitude error over all episodes [rad].
     pub max_base_angle: f64,
+    /// Mean over episodes of each episode's largest base attitude error [rad].
+    pub mean_worst_base_angle: f64,
+    /// Episodes whose base attitude error went above the success threshold
+    /// (`task.success_base`) at any step.
+    pub episodes_base_over_threshold: usize,
     /// Mean final position error [m].
     pub mean_final_position_error: f64,
 }
@@ -188,6 +193,7 @@ pub fn evaluate(
             .with_context(|| format!("unable to create {}", dir.display()))?;
     }
     let (mut successes, mut steps_sum, mut max_base, mut final_pos) = (0usize, 0f64, 0f64, 0f64);
+    let (mut worst_sum, mut over) = (0f64, 0usize);
     let mut figures = Figures::default();
     let mut frames: Vec<crate::staging::Frame> = Vec::new();
     for ep in 0..episodes {
@@ -195,6 +201,7 @@ pub fn evaluate(
             Env::new(config, seed + ep as u64, 0).context("unable to build the environment")?;
         let mut baseline = BaselineController::new(&env, BaselineGains::default());
         let mut obs = vec![0.0f32; env.obs_dim()];
+        let mut worst = env.errors().base;
         let mut csv = match out {
             Some(dir) => Some(std::io::BufWriter::new(std::fs::File::create(
                 dir.join(format!("episode_{ep}.csv")),
@@ -231,7 +238,7 @@ pub fn evaluate(
                     });
                 }
             }
-            max_base = max_base.max(info.errors.base);
+            worst = worst.max(info.errors.base);
             if let Some(w) = csv.as_mut() {
                 let tool = env.tool_pose().trans;
                 let (target, _) = env.target();
@@ -263,6 +270,9 @@ pub fn evaluate(
                     steps_sum += f64::from(env.steps());
                 }
                 final_pos += info.errors.position;
+                max_base = max_base.max(worst);
+                worst_sum += worst;
+                over += usize::from(worst > config.task.success_base);
                 break;
             }
         }
@@ -289,6 +299,8 @@ pub fn evaluate(
             f64::NAN
         },
         max_base_angle: max_base,
+        mean_worst_base_angle: worst_sum / n,
+        episodes_base_over_threshold: over,
         mean_final_position_error: final_pos / n,
     })
 }

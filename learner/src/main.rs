@@ -27,6 +27,9 @@ enum Command {
         /// Wall-clock budget [s].
         #[arg(long, default_value_t = 10.0)]
         seconds: f64,
+        /// Minibatch size [samples] (SB3's default 64; configs/robust.toml uses 512).
+        #[arg(long, default_value_t = 64)]
+        minibatch: usize,
     },
     /// Compare training runs (e.g. rewards x seeds): one figure each of mean episode
     /// length, mean return and success rate; prints a Markdown table of milestones.
@@ -82,11 +85,15 @@ enum Command {
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Worker(args) => sim_worker::work::run(&args),
-        Command::Bench { seconds } => {
+        Command::Bench { seconds, minibatch } => {
             anyhow::ensure!(seconds > 0.0, "unable to bench since --seconds must be > 0");
-            let (samples, inference) = learner::bench::run(seconds);
+            anyhow::ensure!(
+                (1..=4096).contains(&minibatch),
+                "unable to bench since --minibatch must be in 1..=4096"
+            );
+            let (samples, inference) = learner::bench::run(seconds, minibatch);
             eprintln!(
-                "bench: {samples:.0} PPO samples/s (forward + backward + Adam, minibatch 64, both networks); \
+                "bench: {samples:.0} PPO samples/s (forward + backward + Adam, minibatch {minibatch}, both networks); \
                  actor inference {inference:.1} µs per batch of 8"
             );
             println!(

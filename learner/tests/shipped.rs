@@ -17,6 +17,10 @@ fn paper_policy_reaches_the_goal_from_the_papers_start() {
     let policy = Controller::from_checkpoint(&root().join("assets/policies/paper.json")).unwrap();
     let s = evaluate(&cfg, &policy, 1, 0, None).unwrap();
     assert_eq!(s.success_rate, 1.0);
-    assert!(s.mean_steps_to_goal < 1500.0, "{} steps", s.mean_steps_to_goal);
+    assert!(
+        s.mean_steps_to_goal < 1500.0,
+        "{} steps",
+        s.mean_steps_to_goal
+    );
     assert!(s.max_base_angle < 0.15, "base {} rad", s.max_base_angle);
 }
