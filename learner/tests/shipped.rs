@@ -24,3 +24,14 @@ fn paper_policy_reaches_the_goal_from_the_papers_start() {
     );
     assert!(s.max_base_angle < 0.15, "base {} rad", s.max_base_angle);
 }
+
+#[test]
+fn precision_policy_reaches_1_cm_from_the_papers_start() {
+    let cfg = EnvConfig::from_file(root().join("configs/precision.toml")).unwrap();
+    assert_eq!((cfg.task.success_position, cfg.task.success_orientation), (0.01, 0.02));
+    let policy =
+        Controller::from_checkpoint(&root().join("assets/policies/precision.json")).unwrap();
+    let s = evaluate(&cfg, &policy, 1, 0, None).unwrap();
+    assert_eq!(s.success_rate, 1.0);
+    assert!(s.mean_final_position_error < 0.01);
+}
