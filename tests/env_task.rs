@@ -23,9 +23,12 @@ fn paper_config_is_the_default_setup() {
     let c = paper();
     let mut d = EnvConfig::paper();
     d.physics.urdf = c.physics.urdf.clone();
-    // The one section it sets otherwise: the action scaling (tuned, documented).
+    // What it sets otherwise (tuned, documented): the action scaling and one
+    // worker process.
     assert_eq!((c.action.wheel_speed, c.action.joint_speed), (60.0, 2.0));
+    assert_eq!(c.ppo.workers, 1);
     d.action = c.action.clone();
+    d.ppo.workers = c.ppo.workers;
     assert_eq!(c, d, "configs/paper.toml states the documented defaults");
     assert!(
         Env::new(&c, 0, 0).unwrap().errors().position >= 0.5,

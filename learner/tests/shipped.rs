@@ -35,3 +35,14 @@ fn precision_policy_reaches_1_cm_from_the_papers_start() {
     assert_eq!(s.success_rate, 1.0);
     assert!(s.mean_final_position_error < 0.01);
 }
+
+#[test]
+fn robust_policy_succeeds_from_most_randomized_starts() {
+    let cfg = EnvConfig::from_file(root().join("configs/robust.toml")).unwrap();
+    assert!(cfg.randomized());
+    let policy = Controller::from_checkpoint(&root().join("assets/policies/robust.json")).unwrap();
+    // docs/RESULTS.md: 91 of the 100 starts with seeds 1000-1099; here the first 20.
+    let s = evaluate(&cfg, &policy, 20, 1000, None).unwrap();
+    assert!(s.success_rate >= 0.8, "success {}", s.success_rate);
+    assert!(s.mean_steps_to_goal < 1500.0, "{} steps", s.mean_steps_to_goal);
+}
