@@ -110,17 +110,38 @@ pub struct NetworkSpec {
 /// interleaving with another thread's (worker threads, parallel tests).
 static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
-fn init_locked<T>(f: impl FnOnce() -> T) -> T {
+/// Builds a module under [`INIT`] and initializes every parameter before the
+/// lock is released: burn's initializers are lazy (a parameter draws its values
+/// at its first use), so without this the draw would happen later, outside the
+/// lock, from a generator another thread may have reseeded (found when two
+/// training runs in one test binary diverged).
+fn init_locked<T>(build: impl FnOnce() -> T, touch: fn(&T)) -> T {
     let _guard = INIT
         .lock()
         .unwrap_or_else(std::sync::PoisonError::into_inner);
-    f()
+    let m = build();
+    touch(&m);
+    m
+}
+
+/// Forces the lazy initialization of every parameter of `m`.
+fn touch<M: Module>(m: &M) {
+    m.visit(&mut Touch);
+}
+
+/// Reads every float parameter once (forcing lazy initialization).
+struct Touch;
+
+impl ModuleVisitor for Touch {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let _ = param.val();
+    }
 }
 
 impl Actor {
     /// A fresh actor (initial weights from burn's generator, unseeded).
     pub fn new(spec: &NetworkSpec, device: &Device) -> Actor {
-        init_locked(|| Actor::build(spec, device))
+        init_locked(|| Actor::build(spec, device), touch)
     }
 
     fn build(spec: &NetworkSpec, device: &Device) -> Actor {
@@ -163,7 +184,7 @@ impl Actor {
 impl Critic {
     /// A fresh critic (initial weights from burn's generator, unseeded).
     pub fn new(spec: &NetworkSpec, device: &Device) -> Critic {
-        init_locked(|| Critic::build(spec, device))
+        init_locked(|| Critic::build(spec, device), touch)
     }
 
     fn build(spec: &NetworkSpec, device: &Device) -> Critic {
@@ -186,21 +207,30 @@ impl Critic {
 impl ActorCritic {
     /// Fresh networks on `device` (unseeded).
     pub fn new(spec: &NetworkSpec, device: &Device) -> ActorCritic {
-        init_locked(|| ActorCritic {
-            actor: Actor::build(spec, device),
-            critic: Critic::build(spec, device),
-        })
+        init_locked(|| ActorCritic::build(spec, device), ActorCritic::touch)
     }
 
     /// Fresh networks on `device`, the same for the same `seed`.
     pub fn seeded(spec: &NetworkSpec, device: &Device, seed: u64) -> ActorCritic {
-        init_locked(|| {
-            device.seed(seed);
-            ActorCritic {
-                actor: Actor::build(spec, device),
-                critic: Critic::build(spec, device),
-            }
-        })
+        init_locked(
+            || {
+                device.seed(seed);
+                ActorCritic::build(spec, device)
+            },
+            ActorCritic::touch,
+        )
+    }
+
+    fn build(spec: &NetworkSpec, device: &Device) -> ActorCritic {
+        ActorCritic {
+            actor: Actor::build(spec, device),
+            critic: Critic::build(spec, device),
+        }
+    }
+
+    fn touch(&self) {
+        touch(&self.actor);
+        touch(&self.critic);
     }
 }
 

@@ -253,10 +253,14 @@ fn stopping() -> bool {
 
 /// A run id unique on this machine: process id and start time.
 fn new_run_id() -> String {
+    // The counter keeps runs started in the same microsecond by one process
+    // (parallel tests) apart.
+    static RUNS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+    let k = RUNS.fetch_add(1, Ordering::Relaxed);
     let t = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_micros());
-    format!("{:x}-{:x}", std::process::id(), t & 0xffff_ffff_ffff)
+    format!("{:x}-{:x}-{k}", std::process::id(), t & 0xffff_ffff_ffff)
 }
 
 /// The running workers.

@@ -28,7 +28,10 @@ fn paper_policy_reaches_the_goal_from_the_papers_start() {
 #[test]
 fn precision_policy_reaches_1_cm_from_the_papers_start() {
     let cfg = EnvConfig::from_file(root().join("configs/precision.toml")).unwrap();
-    assert_eq!((cfg.task.success_position, cfg.task.success_orientation), (0.01, 0.02));
+    assert_eq!(
+        (cfg.task.success_position, cfg.task.success_orientation),
+        (0.01, 0.02)
+    );
     let policy =
         Controller::from_checkpoint(&root().join("assets/policies/precision.json")).unwrap();
     let s = evaluate(&cfg, &policy, 1, 0, None).unwrap();
@@ -44,5 +47,9 @@ fn robust_policy_succeeds_from_most_randomized_starts() {
     // docs/RESULTS.md: 91 of the 100 starts with seeds 1000-1099; here the first 20.
     let s = evaluate(&cfg, &policy, 20, 1000, None).unwrap();
     assert!(s.success_rate >= 0.8, "success {}", s.success_rate);
-    assert!(s.mean_steps_to_goal < 1500.0, "{} steps", s.mean_steps_to_goal);
+    assert!(
+        s.mean_steps_to_goal < 1500.0,
+        "{} steps",
+        s.mean_steps_to_goal
+    );
 }
