@@ -660,9 +660,12 @@ fn train_over<S: Service>(config: &EnvConfig, opts: &TrainOptions) -> anyhow::Re
         let old = EnvConfig::from_file(&used)?;
         let mut same = used_config.clone();
         same.ppo.total_steps = old.ppo.total_steps;
+        // The worker count is checked against the checkpoint below (the config's
+        // value is only the default of --workers).
+        same.ppo.workers = old.ppo.workers;
         anyhow::ensure!(
             same == old,
-            "unable to resume: the config differs from the run's {} (only ppo.total_steps may change)",
+            "unable to resume: the config differs from the run's {} (only ppo.total_steps and ppo.workers may change)",
             used.display()
         );
         let ckpt = Checkpoint::load(&dir.join("checkpoint.json"))?;
