@@ -68,7 +68,17 @@ fn finish(mut child: std::process::Child) -> serde_json::Value {
     while child.try_wait().unwrap().is_none() {
         if t0.elapsed() > Duration::from_secs(180) {
             let _ = child.kill();
-            panic!("the learner did not finish within 180 s");
+            let out = child.wait_with_output().unwrap();
+            let stderr = String::from_utf8_lossy(&out.stderr);
+            let tail: String = stderr
+                .chars()
+                .rev()
+                .take(4000)
+                .collect::<Vec<_>>()
+                .into_iter()
+                .rev()
+                .collect();
+            panic!("the learner did not finish within 180 s; its stderr ends:\n{tail}");
         }
         std::thread::sleep(Duration::from_millis(20));
     }
