@@ -121,7 +121,10 @@ fn read_snapshot(path: &Path) -> Result<WorkerSnapshot, WorkerError> {
     serde_json::from_str(&text).map_err(|e| err(e.to_string()))
 }
 
-/// Writes `snap` atomically, keeping the previous one.
+/// Writes `snap` atomically, keeping the previous one. The latest snapshot file
+/// exists at every instant (old or new): the previous one is kept through a
+/// link or copy, never by moving the latest away (a worker killed between two
+/// renames once found no snapshot, restarted fresh and hung the run).
 fn write_snapshot(dir: &Path, snap: &WorkerSnapshot) -> Result<(), WorkerError> {
     let [latest, prev] = snapshot_paths(dir, snap.producer.worker);
     let err = |path: &Path, e: std::io::Error| WorkerError::Snapshot {
@@ -132,7 +135,12 @@ fn write_snapshot(dir: &Path, snap: &WorkerSnapshot) -> Result<(), WorkerError> 
     let text = serde_json::to_string(snap).expect("snapshots serialize");
     std::fs::write(&tmp, text).map_err(|e| err(&tmp, e))?;
     if latest.exists() {
-        std::fs::rename(&latest, &prev).map_err(|e| err(&prev, e))?;
+        let prev_tmp = prev.with_extension("json.tmp");
+        let _ = std::fs::remove_file(&prev_tmp);
+        if std::fs::hard_link(&latest, &prev_tmp).is_err() {
+            std::fs::copy(&latest, &prev_tmp).map_err(|e| err(&prev_tmp, e))?;
+        }
+        std::fs::rename(&prev_tmp, &prev).map_err(|e| err(&prev, e))?;
     }
     std::fs::rename(&tmp, &latest).map_err(|e| err(&latest, e))
 }
@@ -186,7 +194,21 @@ pub fn run_worker<S: Service>(
             path: dir.clone(),
             detail: e.to_string(),
         })?;
-        if let Some(snap) = find_snapshot(dir, opts.worker, opts.start)? {
+        let found = find_snapshot(dir, opts.worker, opts.start)?;
+        // Starting over while the learner holds this worker's rollouts would
+        // publish sequence numbers it has seen (dropped as duplicates): a hang.
+        if let (None, Some(a)) = (&found, opts.acked) {
+            if a > 0 {
+                return Err(WorkerError::Snapshot {
+                    path: dir.clone(),
+                    detail: format!(
+                        "no snapshot of worker {} to continue from, but the learner holds its rollouts up to {a}",
+                        opts.worker
+                    ),
+                });
+            }
+        }
+        if let Some(snap) = found {
             producer.restore(&snap.producer)?;
             // A snapshot ahead of what the learner accepted belongs to a rollout
             // that died between snapshot and send: publish on this version again.
