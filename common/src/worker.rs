@@ -197,16 +197,14 @@ pub fn run_worker<S: Service>(
         let found = find_snapshot(dir, opts.worker, opts.start)?;
         // Starting over while the learner holds this worker's rollouts would
         // publish sequence numbers it has seen (dropped as duplicates): a hang.
-        if let (None, Some(a)) = (&found, opts.acked) {
-            if a > 0 {
-                return Err(WorkerError::Snapshot {
-                    path: dir.clone(),
-                    detail: format!(
-                        "no snapshot of worker {} to continue from, but the learner holds its rollouts up to {a}",
-                        opts.worker
-                    ),
-                });
-            }
+        if let (None, Some(a @ 1..)) = (&found, opts.acked) {
+            return Err(WorkerError::Snapshot {
+                path: dir.clone(),
+                detail: format!(
+                    "no snapshot of worker {} to continue from, but the learner holds its rollouts up to {a}",
+                    opts.worker
+                ),
+            });
         }
         if let Some(snap) = found {
             producer.restore(&snap.producer)?;

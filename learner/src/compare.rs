@@ -11,31 +11,28 @@ use anyhow::Context;
 use rfsr_common::env::EnvConfig;
 use std::path::{Path, PathBuf};
 
-/// One run to compare: a label (its group) and its folder.
+/// One run to compare: its folder and, optionally, a label (its group).
 #[derive(Clone, Debug)]
 pub struct RunSpec {
-    /// Group name, e.g. the reward kind.
-    pub label: String,
+    /// Group name; None: the reward kind of the run's config.
+    pub label: Option<String>,
     /// Run folder written by `learner train`.
     pub dir: PathBuf,
 }
 
 impl RunSpec {
-    /// Parses `LABEL=DIR` or `DIR` (label: the reward kind of `DIR/config.toml`).
-    pub fn parse(arg: &str) -> anyhow::Result<RunSpec> {
-        if let Some((label, dir)) = arg.split_once('=') {
-            return Ok(RunSpec {
-                label: label.to_string(),
+    /// Parses `LABEL=DIR` or `DIR`.
+    pub fn parse(arg: &str) -> RunSpec {
+        match arg.split_once('=') {
+            Some((label, dir)) => RunSpec {
+                label: Some(label.to_string()),
                 dir: PathBuf::from(dir),
-            });
+            },
+            None => RunSpec {
+                label: None,
+                dir: PathBuf::from(arg),
+            },
         }
-        let dir = PathBuf::from(arg);
-        let cfg = EnvConfig::from_file(dir.join("config.toml"))
-            .with_context(|| format!("{}: not a run folder", dir.display()))?;
-        Ok(RunSpec {
-            label: format!("{:?}", cfg.reward.kind).to_lowercase(),
-            dir,
-        })
     }
 }
 
@@ -99,11 +96,15 @@ pub fn compare(runs: &[RunSpec], out: &Path) -> anyhow::Result<Vec<RunRow>> {
             .with_context(|| format!("{}: not a run folder", run.dir.display()))?;
         let history = read_history(&run.dir, usize::MAX)?;
         anyhow::ensure!(!history.is_empty(), "{}: no metrics yet", run.dir.display());
-        rows.push(milestones(&run.label, &run.dir, cfg.ppo.seed, &history));
+        let label = run
+            .label
+            .clone()
+            .unwrap_or_else(|| format!("{:?}", cfg.reward.kind).to_lowercase());
+        rows.push(milestones(&label, &run.dir, cfg.ppo.seed, &history));
         histories.push(history);
     }
     let mut groups: Vec<&str> = Vec::new();
-    for r in runs {
+    for r in &rows {
         if !groups.contains(&r.label.as_str()) {
             groups.push(&r.label);
         }
@@ -130,13 +131,12 @@ pub fn compare(runs: &[RunSpec], out: &Path) -> anyhow::Result<Vec<RunRow>> {
         ),
     ];
     for (file, title, y, f) in figures {
-        let series: Vec<crate::plot::Series> = runs
+        let series: Vec<crate::plot::Series> = rows
             .iter()
-            .zip(&rows)
             .zip(&histories)
-            .map(|((run, row), h)| crate::plot::Series {
-                name: format!("{} seed {}", run.label, row.seed),
-                colour: colour(&run.label),
+            .map(|(row, h)| crate::plot::Series {
+                name: format!("{} seed {}", row.label, row.seed),
+                colour: colour(&row.label),
                 points: h.iter().map(|r| (r.env_steps as f64, f(r))).collect(),
             })
             .collect();
@@ -185,24 +185,24 @@ mod tests {
         serde_json::from_value(json).expect("a record")
     }
 
-    #[test]
-    fn milestones_find_first_success_and_the_stable_tail() {
-        let rates = [f64::NAN, 0.0, 0.2, 0.95, 0.5, 0.91, 0.97, 1.0];
-        let h: Vec<_> = rates
+    /// One record per success rate, updates 1, 2, ...
+    fn history(rates: &[f64]) -> Vec<UpdateRecord> {
+        rates
             .iter()
             .enumerate()
             .map(|(k, &s)| record(k + 1, s))
-            .collect();
+            .collect()
+    }
+
+    #[test]
+    fn milestones_find_first_success_and_the_stable_tail() {
+        let h = history(&[f64::NAN, 0.0, 0.2, 0.95, 0.5, 0.91, 0.97, 1.0]);
         let m = milestones("x", Path::new("."), 0, &h);
         assert_eq!(m.first_success, Some((300, 6.0)));
         // 0.95 at update 4 is not stable (0.5 follows); from update 6 on it is.
         assert_eq!(m.stable_90, Some((600, 12.0)));
         assert_eq!(m.final_success, 1.0);
-        let failing: Vec<_> = [0.0, 0.95, 0.3]
-            .iter()
-            .enumerate()
-            .map(|(k, &s)| record(k + 1, s))
-            .collect();
+        let failing = history(&[0.0, 0.95, 0.3]);
         let m = milestones("x", Path::new("."), 0, &failing);
         assert_eq!(m.first_success, Some((200, 4.0)));
         assert_eq!(m.stable_90, None);

@@ -116,10 +116,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Compare { runs, out } => {
-            let specs = runs
+            let specs: Vec<_> = runs
                 .iter()
                 .map(|r| learner::compare::RunSpec::parse(r))
-                .collect::<anyhow::Result<Vec<_>>>()?;
+                .collect();
             let rows = learner::compare::compare(&specs, &out)?;
             print!("{}", learner::compare::markdown(&rows));
             eprintln!(
