@@ -7,21 +7,21 @@
 use nalgebra::{UnitQuaternion, Vector3};
 use rand::Rng;
 use rfsr_common::env::{
-    solve_ik, BaselineController, BaselineGains, ConfigError, Env, EnvConfig, EnvError,
+    solve_ik, BaselineController, BaselineGains, ConfigError, Env, RunConfig, EnvError,
     ObservationKind, VecEnv,
 };
 use rfsr_common::spatial::Se3;
 use std::path::Path;
 
-fn paper() -> EnvConfig {
-    EnvConfig::from_file(Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/paper.toml"))
+fn paper() -> RunConfig {
+    RunConfig::from_file(Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/paper.toml"))
         .expect("paper.toml loads")
 }
 
 #[test]
 fn paper_config_is_the_default_setup() {
     let c = paper();
-    let mut d = EnvConfig::paper();
+    let mut d = RunConfig::paper();
     d.physics.urdf = c.physics.urdf.clone();
     // What it sets otherwise (tuned, documented): the action scaling and one
     // worker process.
@@ -54,7 +54,7 @@ fn config_extends_another_file() {
         "extends = \"../base.toml\"\n[reward]\nthreshold = 0.5\n[ppo]\nseed = 3\n",
     )
     .unwrap();
-    let c = EnvConfig::from_file(sub.join("child.toml")).unwrap();
+    let c = RunConfig::from_file(sub.join("child.toml")).unwrap();
     assert_eq!(
         c.reward.kind,
         rfsr_common::env::RewardKind::Log,
@@ -63,21 +63,20 @@ fn config_extends_another_file() {
     assert_eq!((c.reward.threshold, c.ppo.seed), (0.5, 3), "from the child");
     assert_eq!(
         c.reward.penalty_scale,
-        EnvConfig::default().reward.penalty_scale
+        RunConfig::default().reward.penalty_scale
     );
     // The URDF is resolved against the folder of the file that names it.
     assert_eq!(
         c.physics.urdf,
         std::fs::canonicalize(dir.join("robot.urdf")).unwrap()
     );
-    assert_eq!(c.extends, None);
     // An unknown key in the child: the child file and its line are named.
     std::fs::write(
         sub.join("bad.toml"),
         "extends = \"../base.toml\"\n[reward]\nthresh = 1\n",
     )
     .unwrap();
-    let e = EnvConfig::from_file(sub.join("bad.toml"))
+    let e = RunConfig::from_file(sub.join("bad.toml"))
         .unwrap_err()
         .to_string();
     assert!(
@@ -87,7 +86,7 @@ fn config_extends_another_file() {
     // A cycle ends with an error, not a stack overflow.
     std::fs::write(dir.join("a.toml"), "extends = \"b.toml\"\n").unwrap();
     std::fs::write(dir.join("b.toml"), "extends = \"a.toml\"\n").unwrap();
-    let e = EnvConfig::from_file(dir.join("a.toml"))
+    let e = RunConfig::from_file(dir.join("a.toml"))
         .unwrap_err()
         .to_string();
     assert!(e.contains("8 files deep"), "{e}");
@@ -96,15 +95,15 @@ fn config_extends_another_file() {
 
 #[test]
 fn config_errors_name_the_key() {
-    let e = EnvConfig::from_toml_str("[task]\nmax_stepz = 3\n").unwrap_err();
+    let e = RunConfig::from_toml_str("[task]\nmax_stepz = 3\n").unwrap_err();
     assert!(
         matches!(e, ConfigError::Parse { .. }) && e.to_string().contains("max_stepz"),
         "{e}"
     );
     assert!(e.to_string().contains("line 2"), "{e}");
-    let e = EnvConfig::from_toml_str("[reward]\nthreshold = \"high\"\n").unwrap_err();
+    let e = RunConfig::from_toml_str("[reward]\nthreshold = \"high\"\n").unwrap_err();
     assert!(e.to_string().contains("threshold"), "{e}");
-    let e = EnvConfig::from_toml_str("[action]\njoint_speed = -1.0\n").unwrap_err();
+    let e = RunConfig::from_toml_str("[action]\njoint_speed = -1.0\n").unwrap_err();
     assert!(
         matches!(
             e,
@@ -115,7 +114,7 @@ fn config_errors_name_the_key() {
         ),
         "{e}"
     );
-    let e = EnvConfig::from_toml_str("[reset]\ntarget_position_noise = 0.1\n").unwrap_err();
+    let e = RunConfig::from_toml_str("[reset]\ntarget_position_noise = 0.1\n").unwrap_err();
     assert!(
         matches!(
             e,
@@ -126,7 +125,7 @@ fn config_errors_name_the_key() {
         ),
         "{e}"
     );
-    let e = EnvConfig::from_file("/no/such.toml").unwrap_err();
+    let e = RunConfig::from_file("/no/such.toml").unwrap_err();
     assert!(e.to_string().contains("/no/such.toml"), "{e}");
 }
 
@@ -191,8 +190,7 @@ fn observation_follows_the_spec_layout() {
     assert_eq!(o.len(), 20);
     env.observe(&mut o);
     let s = env.state();
-    let q =
-        UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(s.q[6], s.q[3], s.q[4], s.q[5]));
+    let q = rfsr_common::dynamics::base_rotation(s.q.as_slice());
     let sign = if q.w < 0.0 { -1.0 } else { 1.0 };
     for k in 0..4 {
         assert!((o[k] as f64 - sign * q.coords[k]).abs() < 1e-6);
@@ -281,7 +279,7 @@ fn non_finite_actions_are_rejected_before_stepping() {
     assert_eq!(env.steps(), 0);
 }
 
-fn randomized() -> EnvConfig {
+fn randomized() -> RunConfig {
     let mut c = paper();
     c.reset.joint_noise = 0.2;
     c.reset.base_attitude_noise = 0.1;
@@ -294,7 +292,7 @@ fn randomized() -> EnvConfig {
 }
 
 fn run(seed: u64) -> Vec<u32> {
-    let mut v = VecEnv::new(&randomized(), 4, seed).unwrap();
+    let mut v = VecEnv::new(&randomized(), 0..4, seed).unwrap();
     let mut r = rfsr_tests::rng(99);
     let mut trace: Vec<u32> = v.obs.iter().map(|x| x.to_bits()).collect();
     for _ in 0..100 {
@@ -313,7 +311,7 @@ fn same_seed_same_trajectories_bit_for_bit() {
 
 #[test]
 fn auto_reset_keeps_the_final_observation() {
-    let mut v = VecEnv::new(&randomized(), 3, 1).unwrap();
+    let mut v = VecEnv::new(&randomized(), 0..3, 1).unwrap();
     let start: Vec<f32> = v.obs.clone();
     let d = v.obs_dim();
     for k in 1..=40 {

@@ -6,7 +6,7 @@
 //! quaternion stays unit.
 
 use approx::assert_relative_eq;
-use nalgebra::{DVector, UnitQuaternion, Vector3, Vector6};
+use nalgebra::{DVector, Vector3, Vector6};
 use rfsr_common::dynamics::{
     aba, base_placement, crba, forward_kinematics_velocity, spatial_momentum,
 };
@@ -125,8 +125,7 @@ fn wheel_spin_turns_the_base_the_other_way() {
     assert!(worst < 1e-6 * wheel_momentum, "momentum drift {worst:e}");
     // Base yaw rate is negative; its yaw angle too.
     assert!(s.v[5] < 0.0, "base ω_z = {}", s.v[5]);
-    let quat =
-        UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(s.q[6], s.q[3], s.q[4], s.q[5]));
+    let quat = rfsr_common::dynamics::base_rotation(s.q.as_slice());
     assert!(quat.euler_angles().2 < 0.0);
 }
 

@@ -86,6 +86,9 @@ fn missing_file_names_the_path() {
     let e = Model::from_urdf_file("/no/such/robot.urdf").unwrap_err();
     assert!(matches!(e.kind(), ModelError::Io(_)));
     assert!(e.to_string().contains("/no/such/robot.urdf"), "{e}");
+    // The chain names the OS reason once, after the file.
+    let chain = rfsr_common::error_chain(&e);
+    assert_eq!(chain.matches("No such file").count(), 1, "{chain}");
 }
 
 #[test]
@@ -259,10 +262,10 @@ fn error_from_a_file_names_the_file() {
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("bad.urdf");
     std::fs::write(&path, robot(&[link("a"), link("b")])).unwrap();
-    let e = Model::from_urdf_file(&path).unwrap_err();
+    let e = rfsr_common::error_chain(&Model::from_urdf_file(&path).unwrap_err());
     assert!(
-        e.to_string().contains("bad.urdf") && e.to_string().contains("more than one root"),
-        "{e}"
+        e.contains("bad.urdf") && e.matches("more than one root").count() == 1,
+        "each cause once: {e}"
     );
     std::fs::remove_dir_all(dir).unwrap();
     assert!(default_urdf_path().exists());

@@ -47,7 +47,7 @@ fn main() {
     }
     // Environment steps with random actions (drawn beforehand).
     let mut env =
-        rfsr_common::env::Env::new(&rfsr_common::env::EnvConfig::paper(), 0, 0).expect("env");
+        rfsr_common::env::Env::new(&rfsr_common::env::RunConfig::paper(), 0, 0).expect("env");
     use rand::{Rng, SeedableRng};
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
     let actions: Vec<f32> = (0..4096 * 9).map(|_| rng.random_range(-1.0..1.0)).collect();

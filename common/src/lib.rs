@@ -6,8 +6,10 @@
 //! ([`dynamics`]), the physics step with coupled implicit velocity motors
 //! ([`physics`]) and the RFSR environment ([`env`]). All physical quantities are SI (m, kg, s, rad, N, N m) in f64.
 
+pub mod config;
 pub mod dynamics;
 pub mod env;
+pub mod fsio;
 pub mod model;
 pub mod physics;
 pub mod policy;
@@ -20,3 +22,16 @@ pub mod worker;
 pub use dynamics::Data;
 pub use model::{Model, ModelError};
 pub use physics::{Integrator, PhysicsConfig, PhysicsError, Simulator, State};
+
+/// An error and its causes, each once, joined by ": " (what anyhow's `{:#}`
+/// prints): for errors that travel as text (a worker's exit line).
+pub fn error_chain(e: &dyn std::error::Error) -> String {
+    let mut out = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        out.push_str(": ");
+        out.push_str(&c.to_string());
+        cause = c.source();
+    }
+    out
+}

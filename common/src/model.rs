@@ -25,7 +25,7 @@ pub const BASE_NV: usize = 6;
 #[derive(Debug, thiserror::Error)]
 pub enum ModelError {
     /// Wraps any other variant with the file it came from.
-    #[error("unable to load the robot model from {path}: {source}")]
+    #[error("unable to load the robot model from {path}")]
     InFile {
         /// The URDF file.
         path: PathBuf,
@@ -33,7 +33,7 @@ pub enum ModelError {
         source: Box<ModelError>,
     },
     /// The file could not be read.
-    #[error("unable to read the file since {0}")]
+    #[error("unable to read the file")]
     Io(#[from] std::io::Error),
     /// The XML (or its URDF structure) could not be parsed.
     #[error("unable to parse the URDF since {message}")]

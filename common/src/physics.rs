@@ -287,9 +287,10 @@ impl MotorSolver {
         Ok(())
     }
 
-    /// Solves for joint torques and accelerations given the target accelerations
-    /// `a_star` [rad/s^2] and effort limits `effort` [N m] (set with
-    /// [`MotorSolver::set_problem`] or by the simulator).
+    /// Solves for joint torques and accelerations given the Schur matrix, the
+    /// bias, the target accelerations `a_star` [rad/s^2] and the torque bounds
+    /// [N m] already in place (set by [`MotorSolver::solve_reduced`] or by the
+    /// simulator).
     fn solve_box(&mut self) -> Result<(), PhysicsError> {
         let n = self.n;
         self.bound.iter_mut().for_each(|b| *b = Bound::Free);

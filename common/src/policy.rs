@@ -105,6 +105,19 @@ pub struct NetworkSpec {
     pub log_std_init: f32,
 }
 
+impl NetworkSpec {
+    /// The networks a run of `config` trains: its observation, the 9 actions,
+    /// `ppo.hidden` and `ppo.log_std_init`.
+    pub fn of(config: &crate::config::RunConfig) -> NetworkSpec {
+        NetworkSpec {
+            obs_dim: crate::env::obs_dim(config),
+            act_dim: crate::env::ACTION_DIM,
+            hidden: config.ppo.hidden.clone(),
+            log_std_init: config.ppo.log_std_init as f32,
+        }
+    }
+}
+
 /// burn's flex backend draws initial weights from one process-wide generator;
 /// seeding and initializing under this lock keeps an initialization from
 /// interleaving with another thread's (worker threads, parallel tests).

@@ -6,7 +6,8 @@
 //! [`RolloutProducer`] owns a worker's environments, its copy of the policy and the
 //! normalizer it was shipped with; [`RolloutProducer::collect`] fills one buffer.
 
-use crate::env::{EnvConfig, EnvError, VecEnv, VecEnvSnapshot, ACTION_DIM};
+use crate::config::RunConfig;
+use crate::env::{EnvError, VecEnv, VecEnvSnapshot, ACTION_DIM};
 use crate::policy::{load_flat_parameters, Actor};
 use crate::rl::RunningNormalizer;
 use burn::prelude::*;
@@ -193,8 +194,8 @@ pub struct ProducerSnapshot {
     pub policy_version: u64,
     /// Sequence number of the last rollout.
     pub sequence: u64,
-    /// The action-sampling stream.
-    pub rng: ChaCha8Rng,
+    /// The action-sampling streams, one per environment.
+    pub rngs: Vec<ChaCha8Rng>,
     /// The environments.
     pub envs: VecEnvSnapshot,
 }
@@ -209,22 +210,33 @@ pub struct RolloutProducer {
     sequence: u64,
     worker: u32,
     steps: usize,
-    rng: ChaCha8Rng,
+    /// One action-sampling stream per environment (keyed by its global index).
+    rngs: Vec<ChaCha8Rng>,
     scratch: Vec<f32>,
     clipped: Vec<f32>,
 }
 
 impl RolloutProducer {
-    /// `envs` environments of `config` (seed stream of worker `worker`), rollouts
-    /// of `steps` steps.
+    /// Worker `worker`'s environments `envs` (global indices in the run) of
+    /// `config`, rollouts of `config.ppo.n_steps` steps. Environment `g` resets
+    /// from stream `g` of the run's seed and samples its actions from stream `g`
+    /// of a second generator: what an environment does depends on the seed and
+    /// its index only, not on which worker steps it.
     pub fn new(
-        config: &EnvConfig,
+        config: &RunConfig,
         worker: u32,
-        envs: usize,
-        steps: usize,
-        seed: u64,
+        envs: std::ops::Range<usize>,
     ) -> Result<Self, EnvError> {
-        let envs = VecEnv::new(config, envs, seed.wrapping_add(u64::from(worker) << 32))?;
+        let seed = config.ppo.seed;
+        let rngs = envs
+            .clone()
+            .map(|g| {
+                let mut r = ChaCha8Rng::seed_from_u64(seed ^ 0x9e37_79b9_7f4a_7c15);
+                r.set_stream(g as u64);
+                r
+            })
+            .collect();
+        let envs = VecEnv::new(config, envs, seed)?;
         let d = envs.obs_dim();
         let k = envs.len();
         Ok(RolloutProducer {
@@ -234,8 +246,8 @@ impl RolloutProducer {
             version: 0,
             sequence: 0,
             worker,
-            steps,
-            rng: ChaCha8Rng::seed_from_u64(seed ^ 0x9e37_79b9_7f4a_7c15 ^ u64::from(worker)),
+            steps: config.ppo.n_steps,
+            rngs,
             scratch: vec![0.0; k * d],
             clipped: vec![0.0; k * ACTION_DIM],
         })
@@ -282,15 +294,21 @@ impl RolloutProducer {
             worker: self.worker,
             policy_version: self.version,
             sequence: self.sequence,
-            rng: self.rng.clone(),
+            rngs: self.rngs.clone(),
             envs: self.envs.snapshot(),
         }
     }
 
     /// Continues from `snap` (same config, worker and number of environments).
     pub fn restore(&mut self, snap: &ProducerSnapshot) -> Result<(), EnvError> {
+        if snap.rngs.len() != self.rngs.len() {
+            return Err(EnvError::SnapshotEnvs {
+                got: snap.rngs.len(),
+                expected: self.rngs.len(),
+            });
+        }
         self.envs.restore(&snap.envs)?;
-        self.rng = snap.rng.clone();
+        self.rngs.clone_from(&snap.rngs);
         self.sequence = snap.sequence;
         self.version = snap.policy_version;
         Ok(())
@@ -323,7 +341,7 @@ impl RolloutProducer {
                 let i = t * k + e;
                 let a = &mut out.actions[i * ad..(i + 1) * ad];
                 for j in 0..ad {
-                    a[j] = means[e * ad + j] + log_std[j].exp() * normal(&mut self.rng);
+                    a[j] = means[e * ad + j] + log_std[j].exp() * normal(&mut self.rngs[e]);
                     self.clipped[e * ad + j] = a[j].clamp(-1.0, 1.0);
                 }
                 out.log_probs[i] = gaussian_log_prob(a, &means[e * ad..(e + 1) * ad], log_std);
@@ -401,13 +419,38 @@ mod tests {
         }
     }
 
+    /// The split of a run's environments over workers relies on this: the
+    /// actor's output for one row does not depend on which other rows share its
+    /// batch (8 rows at once = 4 + 4 = 2 x 2 = 8 x 1, bit for bit).
+    #[test]
+    fn inference_rows_do_not_depend_on_the_batch() {
+        let c = RunConfig::paper();
+        let spec = NetworkSpec::of(&c);
+        let actor = Actor::new(&spec, &Device::flex());
+        let d = spec.obs_dim;
+        let obs: Vec<f32> = (0..8 * d).map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0).collect();
+        let means = |rows: &[f32]| {
+            let n = rows.len() / d;
+            let t = Tensor::<2>::from_data(TensorData::new(rows.to_vec(), [n, d]), &Device::flex());
+            actor.mean(t).into_data().try_to_vec::<f32>().unwrap()
+        };
+        let whole = means(&obs);
+        for per in [1, 2, 4] {
+            let parts: Vec<f32> = obs.chunks(per * d).flat_map(|c| means(c)).collect();
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&parts), bits(&whole), "batches of {per}");
+        }
+    }
+
     /// A producer fills every field: 2 envs x 16 steps with a 10-step cap gives
     /// exactly one truncation per env, its final observation, and two episodes.
     #[test]
     fn producer_fills_the_layout_in_place() {
-        let mut c = EnvConfig::paper();
+        let mut c = RunConfig::paper();
         c.task.max_steps = 10;
-        let mut p = RolloutProducer::new(&c, 1, 2, 16, 5).unwrap();
+        c.ppo.n_steps = 16;
+        c.ppo.seed = 5;
+        let mut p = RolloutProducer::new(&c, 1, 2..4).unwrap();
         let layout = p.layout();
         assert_eq!(
             layout.len(),

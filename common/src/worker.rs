@@ -1,23 +1,32 @@
-//! A sim worker's loop, the same in a `sim-worker` process (over
+//! A sim worker: its contract with the learner ([`WorkerArgs`], the one
+//! definition of the worker flags that `learner train` writes and `sim-worker` /
+//! `learner worker` parse) and its loop, the same in a `sim-worker` process (over
 //! [`ipc::Service`](crate::transport::ipc::Service)) and in a thread of
 //! single-process mode (over [`local::Service`](crate::transport::local::Service)):
 //! wait for weights → step the environments, writing the rollout in place into
-//! a loaned sample → publish → save a snapshot of the environments.
+//! a loaned sample → save a snapshot of the environments → publish.
+//!
+//! The environments are the run's (`ppo.envs`), split evenly over the workers:
+//! worker k of N steps environments `k * E/N .. (k + 1) * E/N` ([`env_range`]),
+//! each on the random stream of its global index, so the worker count changes
+//! who steps an environment, never what it does.
 //!
 //! Synchronisation: a worker publishes at most `rollouts_per_version` rollouts
 //! with one policy version, then sleeps until newer weights arrive (1 =
 //! synchronous PPO). The snapshot written after each rollout is collected and
 //! before it is sent is what a restarted worker (or `learner train --resume`)
 //! continues from: a rollout lost mid-collection is collected again bit for bit
-//! (same state, stream and weights); one the learner holds is never collected
+//! (same state, streams and weights); one the learner holds is never collected
 //! twice; one that died between snapshot and send (the learner says what it
 //! accepted, `acked`) is replaced by the next.
 
-use crate::env::{EnvConfig, EnvError};
+use crate::config::{ConfigError, RunConfig};
+use crate::env::EnvError;
 use crate::policy::{Actor, NetworkSpec};
 use crate::rollout::{ProducerSnapshot, RolloutProducer};
 use crate::transport::{Service, TransportError, WorkerPort};
 use burn::prelude::*;
+use std::ffi::OsString;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
@@ -37,15 +46,130 @@ pub enum Start {
     AfterVersion(u64),
 }
 
+impl std::str::FromStr for Start {
+    type Err = String;
+
+    /// `fresh`, `latest` or `after:V`.
+    fn from_str(s: &str) -> Result<Start, String> {
+        match s {
+            "fresh" => Ok(Start::Fresh),
+            "latest" => Ok(Start::Latest),
+            _ => s
+                .strip_prefix("after:")
+                .and_then(|v| v.parse().ok())
+                .map(Start::AfterVersion)
+                .ok_or_else(|| format!("`{s}`: expected fresh, latest or after:V")),
+        }
+    }
+}
+
+impl std::fmt::Display for Start {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Start::Fresh => f.write_str("fresh"),
+            Start::Latest => f.write_str("latest"),
+            Start::AfterVersion(v) => write!(f, "after:{v}"),
+        }
+    }
+}
+
+/// The worker flags: what `learner train` passes to each worker process
+/// (`sim-worker --run ID --worker K ...`, or `learner worker ...`). One
+/// definition: [`WorkerArgs::to_args`] writes them, clap parses them back.
+#[derive(Clone, Debug, PartialEq, Eq, clap::Args)]
+pub struct WorkerArgs {
+    /// Worker mode: the run id the learner created the services under.
+    #[arg(long)]
+    pub run: String,
+    /// Worker mode: this worker's index (0-based).
+    #[arg(long)]
+    pub worker: u32,
+    /// Worker mode: how many workers share the run's `ppo.envs` environments.
+    #[arg(long, default_value_t = 1)]
+    pub workers: u32,
+    /// Worker mode: the run config.
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Worker mode: folder for this worker's snapshots (none: no snapshots).
+    #[arg(long)]
+    pub state_dir: Option<PathBuf>,
+    /// Worker mode: `fresh`, `latest` (the latest snapshot) or `after:V` (the
+    /// snapshot after the rollout of policy version V).
+    #[arg(long, default_value_t = Start::Fresh)]
+    pub start: Start,
+    /// Worker mode, on a restart: the last sequence number the learner accepted.
+    #[arg(long)]
+    pub acked: Option<u64>,
+}
+
+impl WorkerArgs {
+    /// The command-line words that parse back into `self`.
+    pub fn to_args(&self) -> Vec<OsString> {
+        let mut out: Vec<OsString> = vec![
+            "--run".into(),
+            self.run.clone().into(),
+            "--worker".into(),
+            self.worker.to_string().into(),
+            "--workers".into(),
+            self.workers.to_string().into(),
+            "--config".into(),
+            self.config.clone().into(),
+            "--start".into(),
+            self.start.to_string().into(),
+        ];
+        if let Some(dir) = &self.state_dir {
+            out.extend(["--state-dir".into(), dir.clone().into()]);
+        }
+        if let Some(a) = self.acked {
+            out.extend(["--acked".into(), a.to_string().into()]);
+        }
+        out
+    }
+}
+
+/// Why the run's environments cannot be split over its workers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("unable to split ppo.envs = {envs} environments over {workers} workers: the worker count must divide it (e.g. {divisors})", divisors = divisors(*envs))]
+pub struct SplitError {
+    /// `ppo.envs`.
+    pub envs: usize,
+    /// The worker count.
+    pub workers: usize,
+}
+
+fn divisors(n: usize) -> String {
+    let d: Vec<String> = (1..=n.min(64))
+        .filter(|k| n % k == 0)
+        .map(|k| k.to_string())
+        .collect();
+    d.join(", ")
+}
+
+/// The global indices of the environments worker `worker` of `workers` steps
+/// (an even split of `envs`).
+pub fn env_range(
+    envs: usize,
+    workers: usize,
+    worker: usize,
+) -> Result<std::ops::Range<usize>, SplitError> {
+    if workers == 0 || envs % workers != 0 || worker >= workers {
+        return Err(SplitError { envs, workers });
+    }
+    let per = envs / workers;
+    Ok(worker * per..(worker + 1) * per)
+}
+
 /// What a worker needs to run.
 #[derive(Clone, Debug)]
 pub struct WorkerOptions {
     /// Run id (names the services).
     pub run: String,
-    /// Worker id (its seed stream).
+    /// Worker index.
     pub worker: u32,
+    /// Workers sharing the run's environments.
+    pub workers: u32,
     /// The run's config (environments and `[ppo]`).
-    pub config: EnvConfig,
+    pub config: RunConfig,
     /// Folder for snapshots (`worker-<id>.json`); none: no snapshots.
     pub state_dir: Option<PathBuf>,
     /// Where to start.
@@ -64,8 +188,14 @@ pub enum WorkerError {
     /// The transport failed.
     #[error(transparent)]
     Transport(#[from] TransportError),
+    /// The config could not be read.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// The environments do not split over the workers.
+    #[error(transparent)]
+    Split(#[from] SplitError),
     /// A snapshot could not be read or written.
-    #[error("snapshot {path}: {detail}")]
+    #[error("unable to use the snapshot {path} since {detail}")]
     Snapshot {
         /// The file.
         path: PathBuf,
@@ -121,28 +251,26 @@ fn read_snapshot(path: &Path) -> Result<WorkerSnapshot, WorkerError> {
     serde_json::from_str(&text).map_err(|e| err(e.to_string()))
 }
 
-/// Writes `snap` atomically, keeping the previous one. The latest snapshot file
-/// exists at every instant (old or new): the previous one is kept through a
-/// link or copy, never by moving the latest away (a worker killed between two
-/// renames once found no snapshot, restarted fresh and hung the run).
+/// Writes `snap` atomically and durably, keeping the previous one. The latest
+/// snapshot file exists at every instant (old or new): the previous one is kept
+/// through a link or copy, never by moving the latest away (a worker killed
+/// between two renames once found no snapshot, restarted fresh and hung the run).
 fn write_snapshot(dir: &Path, snap: &WorkerSnapshot) -> Result<(), WorkerError> {
     let [latest, prev] = snapshot_paths(dir, snap.producer.worker);
-    let err = |path: &Path, e: std::io::Error| WorkerError::Snapshot {
+    let err = |path: &Path, e: &dyn std::fmt::Display| WorkerError::Snapshot {
         path: path.into(),
         detail: e.to_string(),
     };
-    let tmp = latest.with_extension("json.tmp");
-    let text = serde_json::to_string(snap).expect("snapshots serialize");
-    std::fs::write(&tmp, text).map_err(|e| err(&tmp, e))?;
     if latest.exists() {
         let prev_tmp = prev.with_extension("json.tmp");
         let _ = std::fs::remove_file(&prev_tmp);
         if std::fs::hard_link(&latest, &prev_tmp).is_err() {
-            std::fs::copy(&latest, &prev_tmp).map_err(|e| err(&prev_tmp, e))?;
+            std::fs::copy(&latest, &prev_tmp).map_err(|e| err(&prev_tmp, &e))?;
         }
-        std::fs::rename(&prev_tmp, &prev).map_err(|e| err(&prev, e))?;
+        std::fs::rename(&prev_tmp, &prev).map_err(|e| err(&prev, &e))?;
     }
-    std::fs::rename(&tmp, &latest).map_err(|e| err(&latest, e))
+    let text = serde_json::to_string(snap).expect("snapshots serialize");
+    crate::fsio::write_atomic(&latest, text.as_bytes()).map_err(|e| err(&latest, &crate::error_chain(&e)))
 }
 
 /// Finds the snapshot `start` asks for.
@@ -179,13 +307,8 @@ pub fn run_worker<S: Service>(
     stop: &AtomicBool,
 ) -> Result<WorkerSummary, WorkerError> {
     let p = &opts.config.ppo;
-    let mut producer = RolloutProducer::new(
-        &opts.config,
-        opts.worker,
-        p.envs_per_worker,
-        p.n_steps,
-        p.seed,
-    )?;
+    let envs = env_range(p.envs, opts.workers as usize, opts.worker as usize)?;
+    let mut producer = RolloutProducer::new(&opts.config, opts.worker, envs)?;
     // A restored worker has already published `published` rollouts on the
     // snapshot's version: it does not publish on that version again.
     let mut resumed = None;
@@ -216,13 +339,7 @@ pub fn run_worker<S: Service>(
         }
     }
     let layout = producer.layout();
-    let spec = NetworkSpec {
-        obs_dim: layout.obs_dim,
-        act_dim: layout.act_dim,
-        hidden: p.hidden.clone(),
-        log_std_init: 0.0,
-    };
-    let template = Actor::new(&spec, &Device::flex());
+    let template = Actor::new(&NetworkSpec::of(&opts.config), &Device::flex());
     let expected = template.num_params();
     let port = WorkerPort::<S>::open(&opts.run, opts.worker, layout.len())?;
     let per_version = p.max_policy_lag + 1;
@@ -282,44 +399,78 @@ pub fn run_worker<S: Service>(
     Ok(summary)
 }
 
-/// Parses a `--start` value: `fresh`, `latest` or `after:V`.
-pub fn parse_start(s: &str) -> Option<Start> {
-    match s {
-        "fresh" => Some(Start::Fresh),
-        "latest" => Some(Start::Latest),
-        _ => s
-            .strip_prefix("after:")
-            .and_then(|v| v.parse().ok())
-            .map(Start::AfterVersion),
-    }
-}
-
 /// Worker mode of a process (`sim-worker --run ID --worker K ...`): reads the
 /// config, runs [`run_worker`] over `ipc::Service` and reports on stderr.
-pub fn run_process(
-    run: &str,
-    worker: u32,
-    config: &Path,
-    state_dir: Option<PathBuf>,
-    start: &str,
-    acked: Option<u64>,
-) -> Result<WorkerSummary, String> {
-    let start = parse_start(start)
-        .ok_or_else(|| format!("--start {start}: expected fresh, latest or after:V"))?;
-    let config = EnvConfig::from_file(config).map_err(|e| e.to_string())?;
+pub fn run_process(args: &WorkerArgs) -> Result<WorkerSummary, WorkerError> {
     let opts = WorkerOptions {
-        run: run.into(),
-        worker,
-        config,
-        state_dir,
-        start,
-        acked,
+        run: args.run.clone(),
+        worker: args.worker,
+        workers: args.workers,
+        config: RunConfig::from_file(&args.config)?,
+        state_dir: args.state_dir.clone(),
+        start: args.start,
+        acked: args.acked,
     };
-    let summary = run_worker::<crate::transport::ipc::Service>(&opts, &AtomicBool::new(false))
-        .map_err(|e| format!("sim worker {worker} of run {run}: {e}"))?;
+    let summary = run_worker::<crate::transport::ipc::Service>(&opts, &AtomicBool::new(false))?;
     eprintln!(
-        "sim worker {worker}: {} rollouts published ({} not delivered)",
-        summary.rollouts, summary.undelivered
+        "sim worker {}: {} rollouts published ({} not delivered)",
+        args.worker, summary.rollouts, summary.undelivered
     );
     Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: WorkerArgs,
+    }
+
+    fn round_trip(a: &WorkerArgs) -> WorkerArgs {
+        let mut words = vec![OsString::from("worker")];
+        words.extend(a.to_args());
+        Cli::try_parse_from(words).unwrap().args
+    }
+
+    /// args -> command line -> parsed args is the identity, with and without
+    /// the optional flags, for each kind of start.
+    #[test]
+    fn worker_args_round_trip() {
+        let full = WorkerArgs {
+            run: "1a2b-3c-0".into(),
+            worker: 3,
+            workers: 4,
+            config: PathBuf::from("/runs/a b/config.toml"),
+            state_dir: Some(PathBuf::from("/runs/a b/workers")),
+            start: Start::AfterVersion(17),
+            acked: Some(42),
+        };
+        assert_eq!(round_trip(&full), full);
+        for start in [Start::Fresh, Start::Latest, Start::AfterVersion(0)] {
+            let bare = WorkerArgs {
+                state_dir: None,
+                acked: None,
+                start,
+                ..full.clone()
+            };
+            assert_eq!(round_trip(&bare), bare);
+        }
+        assert!("after:x".parse::<Start>().is_err());
+    }
+
+    /// The split covers every environment once, in order; a worker count that
+    /// does not divide the environments is an error naming both.
+    #[test]
+    fn env_range_splits_evenly() {
+        let parts: Vec<_> = (0..4).map(|k| env_range(8, 4, k).unwrap()).collect();
+        assert_eq!(parts, vec![0..2, 2..4, 4..6, 6..8]);
+        assert_eq!(env_range(8, 1, 0).unwrap(), 0..8);
+        let e = env_range(8, 3, 0).unwrap_err().to_string();
+        assert!(e.contains("ppo.envs = 8") && e.contains("3 workers") && e.contains("1, 2, 4, 8"), "{e}");
+        assert!(env_range(8, 2, 2).is_err());
+    }
 }

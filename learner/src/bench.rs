@@ -7,25 +7,20 @@ use crate::ppo::{Batch, Ppo};
 use burn::module::Module;
 use burn::prelude::*;
 use rand::SeedableRng;
-use rfsr_common::env::{PpoSection, ACTION_DIM, PAPER_OBS_DIM};
+use rfsr_common::config::RunConfig;
+use rfsr_common::env::{ACTION_DIM, PAPER_OBS_DIM};
 use rfsr_common::policy::NetworkSpec;
 use std::time::Instant;
 
 /// Runs both measurements for about `seconds` with minibatches of `minibatch`
 /// samples and returns `(learner_samples_per_s, inference_us_per_batch)`.
 pub fn run(seconds: f64, minibatch: usize) -> (f64, f64) {
-    let mut config = PpoSection {
-        epochs: 1,
-        target_kl: 1e9,
-        ..PpoSection::default()
-    };
-    config.minibatch = minibatch;
-    let spec = NetworkSpec {
-        obs_dim: PAPER_OBS_DIM,
-        act_dim: ACTION_DIM,
-        hidden: config.hidden.clone(),
-        log_std_init: 0.0,
-    };
+    let mut run = RunConfig::paper();
+    run.ppo.epochs = 1;
+    run.ppo.target_kl = 1e9;
+    run.ppo.minibatch = minibatch;
+    let config = run.ppo.clone();
+    let spec = NetworkSpec::of(&run);
     let mut ppo = Ppo::new(spec, config.clone());
     let n = 4096;
     let mut x = 0.1f32;
@@ -50,7 +45,7 @@ pub fn run(seconds: f64, minibatch: usize) -> (f64, f64) {
     }
     let samples_per_s = samples as f64 / start.elapsed().as_secs_f64();
     let actor = ppo.model.actor.valid();
-    let envs = config.envs_per_worker;
+    let envs = config.envs;
     let obs: Vec<f32> = batch.obs[..envs * PAPER_OBS_DIM].to_vec();
     let start = Instant::now();
     let mut calls = 0usize;

@@ -1,14 +1,31 @@
-//! Checkpoints: the policy as a worker or `learner eval` needs it (network shape,
-//! flat actor and critic parameters, observation normalizer, progress counters),
-//! written atomically (write to a temporary file in the same folder, then rename),
-//! so a crash never leaves a half-written checkpoint behind.
+//! The run's state and its checkpoint.
+//!
+//! [`RunState`] owns everything a training run carries from one update to the
+//! next (networks and Adam, normalizer, shuffling stream, episode window,
+//! counters, history) and is the one place that saves and restores it:
+//! [`RunState::save`] writes the optimizer files, then `checkpoint.json` that
+//! names them (durably, through [`rfsr_common::fsio`]), so a crash never leaves a
+//! half-written checkpoint; [`RunState::resume`] continues bit for bit;
+//! [`RunState::fine_tune_from`] starts a new run from a trained policy.
+//!
+//! [`Checkpoint`] is the file: the policy as a worker or `learner eval` needs it
+//! (network shape, flat actor and critic parameters, normalizer, progress) and,
+//! in a training run's checkpoint, the [`TrainState`] `--resume` needs.
 
+use crate::metrics::{read_history, Episode, EpisodeWindow, UpdateRecord};
+use crate::ppo::Ppo;
+use crate::storage::Counters;
 use anyhow::Context;
+use burn::module::Module;
 use burn::prelude::*;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rfsr_common::config::RunConfig;
 use rfsr_common::policy::{flat_parameters, load_flat_parameters, Actor, ActorCritic, NetworkSpec};
 use rfsr_common::rl::RunningNormalizer;
+use rfsr_common::worker::Start;
 use serde::{Deserialize, Serialize};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// What a checkpoint file holds.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -29,7 +46,7 @@ pub struct Checkpoint {
     pub obs_var: Vec<f64>,
     /// Normalizer sample count.
     pub obs_count: f64,
-    /// Normalizer clip.
+    /// Normalizer clip [std devs].
     pub obs_clip: f64,
     /// Updates done when written.
     pub updates: usize,
@@ -48,49 +65,22 @@ pub struct TrainState {
     /// burnpack, same folder).
     pub optimizer: String,
     /// The minibatch-shuffling stream.
-    pub rng: rand_chacha::ChaCha8Rng,
+    pub rng: ChaCha8Rng,
     /// The last (up to) 100 finished episodes: (return, length, success).
-    pub window: Vec<(f64, f64, f64)>,
+    pub window: Vec<Episode>,
     /// Episodes finished so far.
     pub episodes: u64,
     /// Last accepted rollout sequence number per worker.
     pub last_sequence: Vec<u64>,
     /// Pipeline counters so far.
-    pub counters: crate::train::Counters,
+    pub counters: Counters,
 }
 
 impl Checkpoint {
-    /// Captures `model` and `norm`.
-    pub fn capture(
-        model: &ActorCritic,
-        spec: &NetworkSpec,
-        norm: &RunningNormalizer,
-        updates: usize,
-        env_steps: u64,
-    ) -> Checkpoint {
-        Checkpoint {
-            obs_dim: spec.obs_dim,
-            act_dim: spec.act_dim,
-            hidden: spec.hidden.clone(),
-            actor: flat_parameters(&model.actor),
-            critic: flat_parameters(&model.critic),
-            obs_mean: norm.mean.clone(),
-            obs_var: norm.var.clone(),
-            obs_count: norm.count,
-            obs_clip: norm.clip,
-            updates,
-            env_steps,
-            train: None,
-        }
-    }
-
-    /// Writes atomically to `path`.
+    /// Writes atomically and durably to `path`.
     pub fn save(&self, path: &Path) -> anyhow::Result<()> {
-        let tmp = path.with_extension("json.tmp");
         let text = serde_json::to_string(self).context("unable to serialize the checkpoint")?;
-        std::fs::write(&tmp, text).with_context(|| format!("unable to write {}", tmp.display()))?;
-        std::fs::rename(&tmp, path)
-            .with_context(|| format!("unable to move the checkpoint to {}", path.display()))?;
+        rfsr_common::fsio::write_atomic(path, text.as_bytes())?;
         Ok(())
     }
 
@@ -100,8 +90,7 @@ impl Checkpoint {
             .with_context(|| format!("unable to read the checkpoint {}", path.display()))?;
         let c: Checkpoint = serde_json::from_str(&text)
             .with_context(|| format!("{} is not an rfsr checkpoint", path.display()))?;
-        let spec = c.spec();
-        let expected = Actor::new(&spec, &Device::flex()).num_params();
+        let expected = Actor::new(&c.spec(), &Device::flex()).num_params();
         anyhow::ensure!(
             c.actor.len() == expected && c.obs_mean.len() == c.obs_dim && c.obs_var.len() == c.obs_dim,
             "{} is inconsistent: {} actor parameters for a {}-{:?}-{} network (expected {expected})",
@@ -138,6 +127,190 @@ impl Checkpoint {
             clip: self.obs_clip,
         }
     }
+
+    /// The policy without its training state (what `learner export` writes).
+    pub fn policy_only(mut self) -> Checkpoint {
+        self.train = None;
+        self
+    }
 }
 
-use burn::module::Module;
+/// Everything a training run carries from one update to the next.
+pub struct RunState {
+    /// Networks and optimizers.
+    pub ppo: Ppo,
+    /// The observation normalizer the workers act with.
+    pub norm: RunningNormalizer,
+    /// The minibatch-shuffling stream.
+    pub rng: ChaCha8Rng,
+    /// The last finished episodes.
+    pub window: EpisodeWindow,
+    /// Environment steps so far (all environments, all sessions).
+    pub env_steps: u64,
+    /// Episodes finished so far.
+    pub episodes: u64,
+    /// Updates done (= the policy version the workers act with).
+    pub update: usize,
+    /// Last accepted rollout sequence number per worker.
+    pub last_sequence: Vec<u64>,
+    /// Pipeline counters.
+    pub counters: Counters,
+    /// One record per update so far.
+    pub history: Vec<UpdateRecord>,
+}
+
+impl std::fmt::Debug for RunState {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RunState")
+            .field("update", &self.update)
+            .field("env_steps", &self.env_steps)
+            .finish_non_exhaustive()
+    }
+}
+
+impl RunState {
+    /// A new run of `config` with `workers` workers: networks drawn from the
+    /// seed, identity normalizer, nothing seen yet.
+    pub fn fresh(config: &RunConfig, workers: usize) -> RunState {
+        let spec = NetworkSpec::of(config);
+        let p = &config.ppo;
+        RunState {
+            norm: RunningNormalizer::new(spec.obs_dim, p.obs_clip),
+            ppo: Ppo::new(spec, p.clone()),
+            rng: ChaCha8Rng::seed_from_u64(p.seed ^ 0x5851_f42d_4c95_7f2d),
+            window: EpisodeWindow::default(),
+            env_steps: 0,
+            episodes: 0,
+            update: 0,
+            last_sequence: vec![0; workers],
+            counters: Counters::default(),
+            history: Vec::new(),
+        }
+    }
+
+    /// Starts from the networks, normalizer and (where the checkpoint has its
+    /// training state) Adam's state of the checkpoint at `path`: fine-tuning,
+    /// e.g. to tighter thresholds. Counters and metrics stay fresh.
+    pub fn fine_tune_from(&mut self, path: &Path) -> anyhow::Result<()> {
+        let ckpt = Checkpoint::load(path)?;
+        let spec = self.ppo.spec().clone();
+        anyhow::ensure!(
+            ckpt.obs_dim == spec.obs_dim && ckpt.act_dim == spec.act_dim && ckpt.hidden == spec.hidden,
+            "unable to start from {}: its networks are {}-{:?}-{}, this config's {}-{:?}-{}",
+            path.display(),
+            ckpt.obs_dim,
+            ckpt.hidden,
+            ckpt.act_dim,
+            spec.obs_dim,
+            spec.hidden,
+            spec.act_dim
+        );
+        // Adam's moments come along where the checkpoint has them, so the
+        // fine-tune continues the optimizer instead of restarting its
+        // bias-corrected first steps (each about the learning rate per parameter).
+        match &ckpt.train {
+            Some(t) => {
+                let dir = path.parent().unwrap_or(Path::new("."));
+                self.ppo.restore(&ckpt.actor, &ckpt.critic, dir, &t.optimizer)?;
+            }
+            None => self.ppo.set_parameters(&ckpt.actor, &ckpt.critic),
+        }
+        self.norm = ckpt.normalizer();
+        Ok(())
+    }
+
+    /// The run in `dir` where its checkpoint left it. `config` must be the
+    /// run's own (`dir/config.toml`) up to `ppo.total_steps` and `ppo.workers`;
+    /// the worker count must be the run's (each worker continues from its
+    /// snapshots).
+    pub fn resume(dir: &Path, config: &RunConfig, workers: usize) -> anyhow::Result<RunState> {
+        let used = dir.join("config.toml");
+        let old = RunConfig::from_file(&used)?;
+        let mut same = config.clone();
+        same.ppo.total_steps = old.ppo.total_steps;
+        same.ppo.workers = old.ppo.workers;
+        anyhow::ensure!(
+            same == old,
+            "unable to resume: the config differs from the run's {} (only ppo.total_steps and ppo.workers may change)",
+            used.display()
+        );
+        let ckpt = Checkpoint::load(&dir.join("checkpoint.json"))?;
+        let t = ckpt
+            .train
+            .clone()
+            .context("unable to resume: the checkpoint holds no training state")?;
+        anyhow::ensure!(
+            t.last_sequence.len() == workers,
+            "unable to resume: the run had {} workers, this one {workers} (the worker snapshots are per worker; resume with --workers {})",
+            t.last_sequence.len(),
+            t.last_sequence.len()
+        );
+        let mut s = RunState::fresh(config, workers);
+        s.ppo.restore(&ckpt.actor, &ckpt.critic, dir, &t.optimizer)?;
+        s.norm = ckpt.normalizer();
+        s.rng = t.rng;
+        s.window = EpisodeWindow::from_episodes(t.window);
+        s.episodes = t.episodes;
+        s.last_sequence = t.last_sequence;
+        s.counters = t.counters;
+        s.update = ckpt.updates;
+        s.env_steps = ckpt.env_steps;
+        s.history = read_history(dir, s.update)?;
+        Ok(s)
+    }
+
+    /// Where the workers start: fresh, or (resumed) from the snapshot each
+    /// took after its rollout of the last trained version.
+    pub fn worker_start(&self) -> Start {
+        match self.update {
+            0 => Start::Fresh,
+            u => Start::AfterVersion(u as u64 - 1),
+        }
+    }
+
+    /// The policy of this state as a checkpoint (without training state).
+    pub fn policy(&self) -> Checkpoint {
+        let model: &ActorCritic = &self.ppo.model;
+        let spec = self.ppo.spec();
+        Checkpoint {
+            obs_dim: spec.obs_dim,
+            act_dim: spec.act_dim,
+            hidden: spec.hidden.clone(),
+            actor: flat_parameters(&model.actor),
+            critic: flat_parameters(&model.critic),
+            obs_mean: self.norm.mean.clone(),
+            obs_var: self.norm.var.clone(),
+            obs_count: self.norm.count,
+            obs_clip: self.norm.clip,
+            updates: self.update,
+            env_steps: self.env_steps,
+            train: None,
+        }
+    }
+
+    /// Writes Adam's state, then `dir/checkpoint.json` naming it, then removes
+    /// older optimizer files. Returns the checkpoint's path.
+    pub fn save(&self, dir: &Path) -> anyhow::Result<PathBuf> {
+        let optimizer = format!("optimizer-{}", self.update);
+        self.ppo.save_optimizer(dir, &optimizer)?;
+        let mut c = self.policy();
+        c.train = Some(TrainState {
+            optimizer: optimizer.clone(),
+            rng: self.rng.clone(),
+            window: self.window.to_vec(),
+            episodes: self.episodes,
+            last_sequence: self.last_sequence.clone(),
+            counters: self.counters,
+        });
+        let path = dir.join("checkpoint.json");
+        c.save(&path)?;
+        for entry in std::fs::read_dir(dir)?.flatten() {
+            let name = entry.file_name().to_string_lossy().into_owned();
+            let ours = name.starts_with(&format!("{optimizer}-"));
+            if name.starts_with("optimizer-") && name.ends_with(".bpk") && !ours {
+                let _ = std::fs::remove_file(entry.path());
+            }
+        }
+        Ok(path)
+    }
+}

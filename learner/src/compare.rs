@@ -6,9 +6,9 @@
 //! per run with the milestones a user asks for: env steps and wall-clock to the
 //! first success and to a stable > 90 % success rate.
 
-use crate::train::{read_history, UpdateRecord};
+use crate::metrics::{read_history, UpdateRecord};
 use anyhow::Context;
-use rfsr_common::env::EnvConfig;
+use rfsr_common::env::RunConfig;
 use std::path::{Path, PathBuf};
 
 /// One run to compare: its folder and, optionally, a label (its group).
@@ -92,7 +92,7 @@ pub fn compare(runs: &[RunSpec], out: &Path) -> anyhow::Result<Vec<RunRow>> {
     let mut rows = Vec::new();
     let mut histories = Vec::new();
     for run in runs {
-        let cfg = EnvConfig::from_file(run.dir.join("config.toml"))
+        let cfg = RunConfig::from_file(run.dir.join("config.toml"))
             .with_context(|| format!("{}: not a run folder", run.dir.display()))?;
         let history = read_history(&run.dir, usize::MAX)?;
         anyhow::ensure!(!history.is_empty(), "{}: no metrics yet", run.dir.display());

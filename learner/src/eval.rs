@@ -5,7 +5,7 @@
 use crate::checkpoint::Checkpoint;
 use anyhow::Context;
 use burn::prelude::*;
-use rfsr_common::env::{BaselineController, BaselineGains, Env, EnvConfig, ACTION_DIM};
+use rfsr_common::env::{BaselineController, BaselineGains, Env, RunConfig, ACTION_DIM};
 use rfsr_common::policy::Actor;
 use rfsr_common::rl::RunningNormalizer;
 use std::io::Write;
@@ -19,7 +19,35 @@ pub enum Controller {
     Baseline,
 }
 
+/// The starts `learner eval` runs: with `randomize`, the config's `[reset]`
+/// ranges (or, for a config without any, arm joints ±0.2 rad and the base
+/// attitude up to 0.1 rad); without, the paper's fixed start.
+pub fn starts(config: RunConfig, randomize: bool) -> RunConfig {
+    match (randomize, config.randomized()) {
+        (true, true) => config,
+        (true, false) => {
+            let mut c = config;
+            c.reset.joint_noise = 0.2;
+            c.reset.base_attitude_noise = 0.1;
+            c
+        }
+        (false, _) => config.fixed_start(),
+    }
+}
+
 impl Controller {
+    /// A policy from a checkpoint file (`learner eval --checkpoint`), or the
+    /// baseline (`--controller baseline`).
+    pub fn named(checkpoint: Option<&Path>, controller: Option<&str>) -> anyhow::Result<Controller> {
+        match (checkpoint, controller) {
+            (Some(path), _) => Controller::from_checkpoint(path),
+            (None, Some("baseline")) => Ok(Controller::Baseline),
+            (None, other) => {
+                anyhow::bail!("unknown --controller {other:?} (expected \"baseline\")")
+            }
+        }
+    }
+
     /// A policy from a checkpoint file.
     pub fn from_checkpoint(path: &Path) -> anyhow::Result<Controller> {
         let c = Checkpoint::load(path)?;
@@ -69,9 +97,7 @@ impl Figures {
         let tool = env.tool_pose();
         let (target, target_rot) = env.target();
         let q = &env.state().q;
-        let base = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
-            q[6], q[3], q[4], q[5],
-        ));
+        let base = rfsr_common::dynamics::base_rotation(q.as_slice());
         let tool_rot = rfsr_common::spatial::quaternion_of(&tool.rot);
         let mut row = [0.0; 34];
         row[0] = t;
@@ -172,7 +198,7 @@ impl Figures {
 /// controller); with `out`, writes `episode_<k>.csv` there and the paper's figures
 /// 4-9 (`fig4_ee_position.png` ... `fig9_joint_commands.png`) for the first episode.
 pub fn evaluate(
-    config: &EnvConfig,
+    config: &RunConfig,
     controller: &Controller,
     episodes: usize,
     seed: u64,

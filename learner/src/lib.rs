@@ -1,11 +1,20 @@
-//! The learner as a library: the PPO update ([`ppo`]), training ([`train`]),
-//! checkpoints ([`checkpoint`]), evaluation ([`eval`]) and run comparison ([`compare`]). The `learner` binary parses flags and calls in here.
+//! The learner as a library, one file per role (after rsl_rl's split):
+//! [`runner`] (the training loop: gather → assemble batch → update → record →
+//! checkpoint → publish), [`ppo`] (the algorithm), [`storage`] (rollout
+//! validation, slots, batch assembly with GAE), [`metrics`] (records, episode
+//! window, metrics files), [`supervisor`] (starting, restarting and stopping
+//! the workers), [`checkpoint`] (the run state, saved and restored), and the
+//! tools around training: [`eval`], [`compare`], [`plot`], [`staging`],
+//! [`bench`]. The `learner` binary parses flags and calls in here.
 
 pub mod bench;
 pub mod checkpoint;
 pub mod compare;
 pub mod eval;
+pub mod metrics;
 pub mod plot;
 pub mod ppo;
+pub mod runner;
 pub mod staging;
-pub mod train;
+pub mod storage;
+pub mod supervisor;

@@ -2,7 +2,10 @@
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use rfsr_common::env::EnvConfig;
+use learner::runner::TrainOptions;
+use learner::supervisor::Launch;
+use rfsr_common::config::RunConfig;
+use rfsr_common::worker::WorkerArgs;
 use std::path::PathBuf;
 
 /// rfsr learner: trains the PPO controller of the rotation-floating space robot.
@@ -21,7 +24,7 @@ enum Command {
     /// Worker mode, as `sim-worker --run ID --worker K` (used when no sim-worker
     /// executable lies next to the learner).
     #[command(hide = true)]
-    Worker(sim_worker::work::WorkerArgs),
+    Worker(WorkerArgs),
     /// Time the learner (PPO samples per second) and batched actor inference.
     Bench {
         /// Wall-clock budget [s].
@@ -84,7 +87,13 @@ enum Command {
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
-        Command::Worker(args) => sim_worker::work::run(&args),
+        Command::Worker(args) => {
+            // Ctrl-C reaches the whole process group; the learner decides when
+            // the workers stop (it publishes stop), so a worker ignores it.
+            let _ = ctrlc::set_handler(|| {});
+            rfsr_common::worker::run_process(&args)?;
+            Ok(())
+        }
         Command::Bench { seconds, minibatch } => {
             anyhow::ensure!(seconds > 0.0, "unable to bench since --seconds must be > 0");
             anyhow::ensure!(
@@ -104,8 +113,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Train(args) => train(args),
         Command::Export { checkpoint, out } => {
-            let mut c = learner::checkpoint::Checkpoint::load(&checkpoint)?;
-            c.train = None;
+            let c = learner::checkpoint::Checkpoint::load(&checkpoint)?.policy_only();
             c.save(&out)?;
             eprintln!(
                 "wrote {} ({} updates, {} env steps)",
@@ -137,23 +145,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             randomize,
             out,
         } => {
-            let mut cfg = EnvConfig::from_file(&config)?;
-            if randomize && !cfg.randomized() {
-                cfg.reset.joint_noise = 0.2;
-                cfg.reset.base_attitude_noise = 0.1;
-            } else if !randomize {
-                cfg.reset.joint_noise = 0.0;
-                cfg.reset.base_attitude_noise = 0.0;
-                cfg.reset.target_position_noise = 0.0;
-                cfg.reset.target_orientation_noise = 0.0;
-            }
-            let who = match (checkpoint, controller.as_deref()) {
-                (Some(path), _) => learner::eval::Controller::from_checkpoint(&path)?,
-                (None, Some("baseline")) => learner::eval::Controller::Baseline,
-                (None, other) => {
-                    anyhow::bail!("unknown --controller {other:?} (expected \"baseline\")")
-                }
-            };
+            let cfg = learner::eval::starts(RunConfig::from_file(&config)?, randomize);
+            let who = learner::eval::Controller::named(checkpoint.as_deref(), controller.as_deref())?;
             let summary = learner::eval::evaluate(&cfg, &who, episodes, seed, out.as_deref())?;
             println!("{}", serde_json::to_string(&summary)?);
             Ok(())
@@ -213,19 +206,13 @@ fn default_worker_bin() -> anyhow::Result<(PathBuf, Vec<String>)> {
 }
 
 fn train(a: TrainArgs) -> anyhow::Result<()> {
-    let mut cfg = EnvConfig::from_file(&a.config)?;
+    let mut cfg = RunConfig::from_file(&a.config)?;
     if let Some(s) = a.seed {
         cfg.ppo.seed = s;
     }
-    let run_dir = a.run_dir.unwrap_or_else(|| {
-        let stamp = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_secs());
-        PathBuf::from(format!("runs/{stamp}"))
-    });
     let launch = if a.single_process {
         anyhow::ensure!(a.threads >= 1, "--threads must be >= 1");
-        learner::train::Launch::Threads(a.threads)
+        Launch::Threads(a.threads)
     } else {
         let workers = a.workers.unwrap_or(cfg.ppo.workers);
         anyhow::ensure!(workers >= 1, "--workers must be >= 1");
@@ -238,62 +225,24 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
             "no sim-worker executable at {} (build it with `cargo build --release -p sim-worker`, or use --single-process)",
             bin.display()
         );
-        learner::train::Launch::Processes {
+        Launch::Processes {
             workers,
             bin,
             prefix,
         }
     };
-    let total = a.steps.unwrap_or(cfg.ppo.total_steps);
-    learner::train::stop_on_signal()?;
-    let opts = learner::train::TrainOptions {
-        total_steps: total,
-        run_dir: Some(run_dir),
+    learner::runner::stop_on_signal()?;
+    let opts = TrainOptions {
+        total_steps: a.steps.unwrap_or(cfg.ppo.total_steps),
+        run_dir: Some(a.run_dir.unwrap_or_else(learner::runner::default_run_dir)),
         progress: true,
         launch,
         resume: a.resume,
         init: a.init,
     };
-    let out = learner::train::train(&cfg, &opts).context("training failed")?;
-    let last = out
-        .history
-        .iter()
-        .rev()
-        .find(|r| r.success_rate.is_finite());
-    eprintln!(
-        "pipeline: {} rollouts accepted, {} trained, dropped {} invalid / {} stale / {} duplicate, {} worker restarts, max policy lag {}; time: wait {:.1} s, receive {:.2} s, prepare {:.1} s, learn {:.1} s, other {:.1} s",
-        out.counters.accepted,
-        out.counters.trained,
-        out.counters.invalid,
-        out.counters.stale,
-        out.counters.duplicate,
-        out.counters.restarts,
-        out.counters.max_lag,
-        out.timing.wait_s,
-        out.timing.receive_s,
-        out.timing.prepare_s,
-        out.timing.learn_s,
-        out.timing.other_s,
-    );
-    println!(
-        "{}",
-        serde_json::json!({
-            "env_steps": out.env_steps,
-            "updates": out.updates,
-            "wall_s": out.wall_s,
-            "env_steps_per_s": out.session_steps as f64 / out.wall_s,
-            "episodes": out.episodes,
-            "success_rate": last.map_or(0.0, |r| r.success_rate),
-            "checkpoint": out.checkpoint.as_ref().map(|p| p.display().to_string()),
-            "rollouts_accepted": out.counters.accepted,
-            "rollouts_trained": out.counters.trained,
-            "rollouts_dropped": out.counters.invalid + out.counters.stale + out.counters.duplicate,
-            "worker_restarts": out.counters.restarts,
-            "max_policy_lag": out.counters.max_lag,
-            "timing": out.timing,
-            "run": out.run,
-        })
-    );
+    let out = learner::runner::train(&cfg, &opts).context("training failed")?;
+    eprintln!("{}", out.pipeline_line());
+    println!("{}", out.summary());
     Ok(())
 }
 

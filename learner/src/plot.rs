@@ -179,8 +179,8 @@ pub fn line_plot(
 }
 
 /// The three training curves from the metrics of a run into `dir`.
-pub fn training_curves(dir: &Path, history: &[crate::train::UpdateRecord]) -> anyhow::Result<()> {
-    let series = |f: fn(&crate::train::UpdateRecord) -> f64| -> Vec<(f64, f64)> {
+pub fn training_curves(dir: &Path, history: &[crate::metrics::UpdateRecord]) -> anyhow::Result<()> {
+    let series = |f: fn(&crate::metrics::UpdateRecord) -> f64| -> Vec<(f64, f64)> {
         history.iter().map(|r| (r.env_steps as f64, f(r))).collect()
     };
     line_plot(

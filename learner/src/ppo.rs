@@ -16,11 +16,12 @@ use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 use rand::seq::SliceRandom;
 use rand::Rng;
-use rfsr_common::env::PpoSection;
+use rfsr_common::config::PpoSection;
 use rfsr_common::policy::{load_flat_parameters, renumber_parameters, ActorCritic, NetworkSpec};
 use std::path::Path;
 
-/// One rollout flattened into training samples (`N` rows).
+/// The update's training samples (`N` rows: every environment's steps of the
+/// rollouts trained on, in the storage's canonical order).
 #[derive(Clone, Debug, Default)]
 pub struct Batch {
     /// Normalized observations, `[N, obs_dim]`.
@@ -35,21 +36,30 @@ pub struct Batch {
     pub returns: Vec<f32>,
 }
 
-/// What one update did (cleanrl's names in the metrics).
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+/// What one update did, under cleanrl's names (the metrics record carries it
+/// as it is).
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct UpdateStats {
-    /// `losses/policy_loss`.
+    /// Clipped surrogate loss, mean over the applied minibatches.
+    #[serde(rename = "losses/policy_loss")]
     pub policy_loss: f32,
-    /// `losses/value_loss`.
+    /// Value loss, mean over the applied minibatches.
+    #[serde(rename = "losses/value_loss")]
     pub value_loss: f32,
-    /// `losses/entropy`.
+    /// Policy entropy [nats], mean over the applied minibatches.
+    #[serde(rename = "losses/entropy")]
     pub entropy: f32,
-    /// `losses/approx_kl` of the last minibatch.
+    /// Approximate KL of the last minibatch.
+    #[serde(rename = "losses/approx_kl")]
     pub approx_kl: f32,
-    /// `losses/clipfrac`.
+    /// Fraction of clipped ratios, mean over the applied minibatches.
+    #[serde(rename = "losses/clipfrac")]
     pub clip_fraction: f32,
     /// Epochs completed before the KL stop.
     pub epochs: usize,
+    /// Minibatches applied (finite loss and gradients).
+    #[serde(default)]
+    pub applied: usize,
     /// Minibatches skipped for non-finite values.
     pub skipped: usize,
 }
@@ -194,6 +204,10 @@ impl Ppo {
                     path.display()
                 )
             })?;
+            // On disk before the checkpoint that names it.
+            std::fs::File::open(&path)
+                .and_then(|f| f.sync_all())
+                .map_err(|e| anyhow::anyhow!("unable to flush {}: {e}", path.display()))?;
         }
         Ok(())
     }
@@ -361,6 +375,7 @@ impl Ppo {
                 sums[2] += f64::from(a.entropy);
                 sums[3] += f64::from(a.clipped);
                 count += 1;
+                stats.applied += 1;
                 stats.approx_kl = a.kl;
                 if f64::from(a.kl) > 1.5 * self.config.target_kl {
                     stats.epochs = epoch;

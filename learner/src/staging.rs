@@ -11,7 +11,7 @@ use anyhow::Context;
 use nalgebra::Vector3;
 use plotters::prelude::*;
 use rfsr_common::dynamics::{forward_kinematics, frame_placement};
-use rfsr_common::env::EnvConfig;
+use rfsr_common::env::RunConfig;
 use rfsr_common::model::JointKind;
 use rfsr_common::{Data, Model};
 use std::path::Path;
@@ -51,7 +51,7 @@ fn pt(v: &Vector3<f64>) -> (f64, f64, f64) {
 
 impl Staging {
     /// Reads the geometry for `config`'s robot.
-    pub fn new(config: &EnvConfig) -> anyhow::Result<Staging> {
+    pub fn new(config: &RunConfig) -> anyhow::Result<Staging> {
         let path = &config.physics.urdf;
         let model = Model::from_urdf_file(path)?;
         let robot = urdf_rs::read_file(path)
@@ -257,7 +257,7 @@ mod tests {
 
     #[test]
     fn shapes_match_the_urdf_geometry() {
-        let config = EnvConfig::paper();
+        let config = RunConfig::paper();
         let mut s = Staging::new(&config).unwrap();
         let mut env = Env::new(&config, 0, 0).unwrap();
         let mut state = env.state().clone();

@@ -4,14 +4,15 @@
 //! lag is reported; accepted rollouts are trained except those still in flight
 //! when the budget ends.
 
-use learner::train::{train, Launch, TrainOptions};
-use rfsr_common::env::EnvConfig;
+use learner::runner::{train, TrainOptions};
+use learner::supervisor::Launch;
+use rfsr_common::env::RunConfig;
 
 #[test]
 fn async_mode_trains_within_the_lag() {
-    let mut c = EnvConfig::paper();
+    let mut c = RunConfig::paper();
     c.ppo.n_steps = 64;
-    c.ppo.envs_per_worker = 4;
+    c.ppo.envs = 8;
     c.ppo.epochs = 4;
     c.ppo.max_policy_lag = 1;
     c.validate().unwrap();

@@ -3,10 +3,10 @@
 //! 64-step episodes — the success rate goes from below 10 % (the untrained
 //! policy) to at least 80 % within a fixed step budget.
 
-use rfsr_common::env::{Env, EnvConfig, RewardKind};
+use rfsr_common::env::{Env, RunConfig, RewardKind};
 
-fn small_task() -> EnvConfig {
-    let mut c = EnvConfig::paper();
+fn small_task() -> RunConfig {
+    let mut c = RunConfig::paper();
     // The pose this task was sized at (the first default home pose).
     c.reset.home_joints = [0.0, -1.2, 2.0, -0.8, 0.0, 0.0];
     let start = Env::new(&c, 0, 0).unwrap().tool_pose().trans;
@@ -22,7 +22,7 @@ fn small_task() -> EnvConfig {
     c.reward.penalty_scale = 0.0;
     c.reward.success_bonus = 10.0;
     c.ppo.n_steps = 64;
-    c.ppo.envs_per_worker = 8;
+    c.ppo.envs = 8;
     c.ppo.learning_rate = 1e-3;
     c.ppo.log_std_init = -0.5;
     c.ppo.seed = 3;
@@ -33,7 +33,7 @@ fn small_task() -> EnvConfig {
 #[test]
 fn ppo_learns_a_small_reaching_task() {
     let c = small_task();
-    let out = learner::train::train(&c, &learner::train::TrainOptions::single(160 * 512)).unwrap();
+    let out = learner::runner::train(&c, &learner::runner::TrainOptions::single(160 * 512)).unwrap();
     let first = &out.history[0];
     let tail = &out.history[out.history.len() - 5..];
     let late: f64 = tail.iter().map(|r| r.success_rate).sum::<f64>() / tail.len() as f64;

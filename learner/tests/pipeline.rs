@@ -8,7 +8,7 @@
 //! bit for bit (no rollout lost or used twice).
 
 use learner::checkpoint::Checkpoint;
-use rfsr_common::env::EnvConfig;
+use rfsr_common::env::RunConfig;
 use rfsr_common::transport::{ipc, resources_of_run};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -33,10 +33,10 @@ fn worker_bin() -> PathBuf {
 }
 
 fn small_config(dir: &Path) -> PathBuf {
-    let mut c = EnvConfig::paper();
+    let mut c = RunConfig::paper();
     c.task.max_steps = 100;
     c.ppo.n_steps = 64;
-    c.ppo.envs_per_worker = 4;
+    c.ppo.envs = 8;
     c.ppo.epochs = 2;
     c.ppo.seed = 5;
     c.validate().unwrap();

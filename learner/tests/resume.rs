@@ -4,15 +4,16 @@
 //! environments continue from their snapshot).
 
 use learner::checkpoint::Checkpoint;
-use learner::train::{train, Launch, TrainOptions};
-use rfsr_common::env::EnvConfig;
+use learner::runner::{train, TrainOptions};
+use learner::supervisor::Launch;
+use rfsr_common::env::RunConfig;
 use std::path::Path;
 
-fn small() -> EnvConfig {
-    let mut c = EnvConfig::paper();
+fn small() -> RunConfig {
+    let mut c = RunConfig::paper();
     c.task.max_steps = 100; // episodes end inside the rollouts
     c.ppo.n_steps = 64;
-    c.ppo.envs_per_worker = 4;
+    c.ppo.envs = 4;
     c.ppo.epochs = 2;
     c.ppo.checkpoint_every = 100; // only at the end of each session
     c.ppo.seed = 11;
@@ -20,7 +21,7 @@ fn small() -> EnvConfig {
     c
 }
 
-fn run(c: &EnvConfig, dir: &Path, steps: u64, resume: bool) -> learner::train::Outcome {
+fn run(c: &RunConfig, dir: &Path, steps: u64, resume: bool) -> learner::runner::Outcome {
     train(c, &options(dir, steps, resume, None)).unwrap()
 }
 
@@ -105,7 +106,7 @@ fn resumed_run_equals_the_straight_run() {
         (&ta.rng, &ta.window, ta.episodes),
         (&tb.rng, &tb.window, tb.episodes)
     );
-    let losses = |o: &learner::train::Outcome| {
+    let losses = |o: &learner::runner::Outcome| {
         o.history
             .iter()
             .map(|r| {

@@ -4,7 +4,7 @@
 //! the physics, the environment or the network code that breaks them fails here.
 
 use learner::eval::{evaluate, Controller};
-use rfsr_common::env::EnvConfig;
+use rfsr_common::env::RunConfig;
 use std::path::Path;
 
 fn root() -> &'static Path {
@@ -13,7 +13,7 @@ fn root() -> &'static Path {
 
 #[test]
 fn paper_policy_reaches_the_goal_from_the_papers_start() {
-    let cfg = EnvConfig::from_file(root().join("configs/paper.toml")).unwrap();
+    let cfg = RunConfig::from_file(root().join("configs/paper.toml")).unwrap();
     let policy = Controller::from_checkpoint(&root().join("assets/policies/paper.json")).unwrap();
     let s = evaluate(&cfg, &policy, 1, 0, None).unwrap();
     assert_eq!(s.success_rate, 1.0);
@@ -27,7 +27,7 @@ fn paper_policy_reaches_the_goal_from_the_papers_start() {
 
 #[test]
 fn precision_policy_reaches_1_cm_from_the_papers_start() {
-    let cfg = EnvConfig::from_file(root().join("configs/precision.toml")).unwrap();
+    let cfg = RunConfig::from_file(root().join("configs/precision.toml")).unwrap();
     assert_eq!(
         (cfg.task.success_position, cfg.task.success_orientation),
         (0.01, 0.02)
@@ -41,7 +41,7 @@ fn precision_policy_reaches_1_cm_from_the_papers_start() {
 
 #[test]
 fn robust_policy_succeeds_from_most_randomized_starts() {
-    let cfg = EnvConfig::from_file(root().join("configs/robust.toml")).unwrap();
+    let cfg = RunConfig::from_file(root().join("configs/robust.toml")).unwrap();
     assert!(cfg.randomized());
     let policy = Controller::from_checkpoint(&root().join("assets/policies/robust.json")).unwrap();
     // docs/RESULTS.md: 91 of the 100 starts with seeds 1000-1099; here the first 20.

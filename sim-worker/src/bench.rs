@@ -7,7 +7,7 @@ use crate::load_model;
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt;
 use rfsr_common::dynamics::{aba, crba, rnea};
-use rfsr_common::env::{Env, EnvConfig, ACTION_DIM};
+use rfsr_common::env::{Env, RunConfig, ACTION_DIM};
 use rfsr_common::{Data, Integrator, Model, PhysicsConfig, Simulator, State};
 use std::hint::black_box;
 use std::path::Path;
@@ -84,7 +84,7 @@ fn step_ns(model: &Model, config: PhysicsConfig, budget: Duration) -> f64 {
 /// reward, resets included.
 fn env_step_ns(budget: Duration) -> anyhow::Result<f64> {
     use rand::{Rng, SeedableRng};
-    let mut env = Env::new(&EnvConfig::paper(), 0, 0)?;
+    let mut env = Env::new(&RunConfig::paper(), 0, 0)?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
     let actions: Vec<f32> = (0..4096 * ACTION_DIM)
         .map(|_| rng.random_range(-1.0..1.0))

@@ -12,8 +12,9 @@ use std::process::ExitCode;
 struct Cli {
     #[command(subcommand)]
     command: Option<Command>,
+    /// Worker mode (started by `learner train`).
     #[command(flatten)]
-    worker: sim_worker::work::WorkerArgs,
+    worker: Option<rfsr_common::worker::WorkerArgs>,
 }
 
 #[derive(Subcommand)]
@@ -70,7 +71,19 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
-        None => sim_worker::work::run(&cli.worker),
+        None => match &cli.worker {
+            Some(args) => {
+                // Ctrl-C reaches the whole process group; the learner decides
+                // when the workers stop (it publishes stop), so ignore it.
+                let _ = ctrlc::set_handler(|| {});
+                rfsr_common::worker::run_process(args)
+                    .map(|_| ())
+                    .map_err(anyhow::Error::new)
+            }
+            None => Err(anyhow::anyhow!(
+                "nothing to do: give a subcommand (see --help) or --run ID --worker K"
+            )),
+        },
         Some(Command::BenchIpc { seconds }) => sim_worker::bench_ipc::run(seconds),
         Some(Command::BenchIpcPublisher { run, envs }) => {
             sim_worker::bench_ipc::publisher(&run, envs)

@@ -3,7 +3,7 @@
 //! simulators and for debugging policies action by action.
 
 use anyhow::{bail, Context};
-use rfsr_common::env::{Env, EnvConfig, ACTION_DIM};
+use rfsr_common::env::{Env, RunConfig, ACTION_DIM};
 use serde::Deserialize;
 use std::io::{BufRead, Write};
 use std::path::Path;
@@ -19,7 +19,7 @@ struct ActionLine {
 /// `config` (seeded with `seed`), writing one JSON line per step to `output` until
 /// the episode ends or the actions run out. A bad line stops with an error naming it.
 pub fn run(config: &Path, actions: &Path, seed: u64, mut output: impl Write) -> anyhow::Result<()> {
-    let config = EnvConfig::from_file(config)?;
+    let config = RunConfig::from_file(config)?;
     let mut env = Env::new(&config, seed, 0).context("unable to build the environment")?;
     let file = std::fs::File::open(actions)
         .with_context(|| format!("unable to read the actions file {}", actions.display()))?;

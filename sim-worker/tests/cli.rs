@@ -178,7 +178,7 @@ fn replay_prints_one_json_line_per_step() {
     assert_eq!(last["truncated"], false);
     // The shoulder pan joint (q[10]) moved at 0.5 x the config's joint speed for
     // 25 steps of 1/240 s.
-    let speed = rfsr_common::env::EnvConfig::from_file(paper_config())
+    let speed = rfsr_common::env::RunConfig::from_file(paper_config())
         .unwrap()
         .action
         .joint_speed;
@@ -224,4 +224,56 @@ fn replay_rejects_bad_actions_with_the_line() {
     );
     assert_ne!(code, 0);
     assert!(err.contains("/missing.toml"), "{err}");
+}
+
+/// A config given as a bare file name, from its own folder, works (it once
+/// failed with "cannot make an empty path absolute"), and gives the same
+/// replay as the full path.
+#[test]
+fn replay_takes_a_config_by_bare_file_name() {
+    let path = write_actions("bare", &[serde_json::json!({ "action": vec![0.1; 9] }).to_string()]);
+    let configs = format!("{}/../configs", env!("CARGO_MANIFEST_DIR"));
+    let out = Command::new(env!("CARGO_BIN_EXE_sim-worker"))
+        .current_dir(&configs)
+        .args(["replay", "--config", "paper.toml", "--actions"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let (code, full, _) = replay(&path);
+    assert_eq!(code, 0);
+    assert_eq!(String::from_utf8_lossy(&out.stdout), full);
+}
+
+/// Each cause of an error chain is printed once: a robot with a non-finite
+/// inertial, named by a config, reports the file and the link once each.
+#[test]
+fn error_causes_are_printed_once() {
+    let dir = std::env::temp_dir().join(format!("rfsr-chain-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let urdf = std::fs::read_to_string(format!("{}/../assets/rfsr.urdf", env!("CARGO_MANIFEST_DIR")))
+        .unwrap();
+    let at = urdf.find("<mass value=\"").expect("a mass") + "<mass value=\"".len();
+    let end = at + urdf[at..].find('"').unwrap();
+    let bad = format!("{}nan{}", &urdf[..at], &urdf[end..]);
+    std::fs::write(dir.join("bad.urdf"), bad).unwrap();
+    std::fs::write(dir.join("bad.toml"), "[physics]\nurdf = \"bad.urdf\"\n").unwrap();
+    let path = write_actions("chain", &[serde_json::json!({ "action": vec![0.0; 9] }).to_string()]);
+    let config = dir.join("bad.toml");
+    let (code, _, err) = sim_worker(
+        &["replay", "--config", config.to_str().unwrap(), "--actions", path.to_str().unwrap()],
+        "",
+    );
+    assert_ne!(code, 0);
+    assert_eq!(err.matches("non-finite").count(), 1, "{err}");
+    assert_eq!(err.matches("bad.urdf").count(), 1, "{err}");
+    // A missing config: its path and the OS reason, once each.
+    let (_, _, err) = sim_worker(
+        &["replay", "--config", "/no/such.toml", "--actions", path.to_str().unwrap()],
+        "",
+    );
+    assert_eq!(err.matches("/no/such.toml").count(), 1, "{err}");
+    assert_eq!(err.matches("No such file").count(), 1, "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
 }

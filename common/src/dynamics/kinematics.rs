@@ -15,11 +15,17 @@ pub enum ReferenceFrame {
     LocalWorldAligned,
 }
 
+/// Base orientation (world frame) from `q[3..7]`, the quaternion stored
+/// (x, y, z, w) as Pinocchio stores it; normalized.
+#[inline]
+pub fn base_rotation(q: &[f64]) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_quaternion(Quaternion::new(q[6], q[3], q[4], q[5]))
+}
+
 /// Base placement `o_m_0` from `q[0..7]` (position [m], quaternion x, y, z, w).
 #[inline]
 pub fn base_placement(q: &[f64]) -> Se3 {
-    let quat = UnitQuaternion::from_quaternion(Quaternion::new(q[6], q[3], q[4], q[5]));
-    Se3::from_quaternion(&quat, Vector3::new(q[0], q[1], q[2]))
+    Se3::from_quaternion(&base_rotation(q), Vector3::new(q[0], q[1], q[2]))
 }
 
 /// The motion subspace `S` of a 1-DOF body (unit rate), in the body's own frame.
@@ -201,8 +207,7 @@ fn integrate_base(q: &[f64], v: &[f64], dt: f64) -> [f64; BASE_NQ] {
         Vector3::new(v[3], v[4], v[5]),
     ) * dt;
     let trans = base_placement(q).act_point(&Se3::exp(&xi).trans);
-    let quat = UnitQuaternion::from_quaternion(Quaternion::new(q[6], q[3], q[4], q[5]))
-        * UnitQuaternion::from_scaled_axis(xi.ang);
+    let quat = base_rotation(q) * UnitQuaternion::from_scaled_axis(xi.ang);
     let c = quat.into_inner().coords; // (x, y, z, w), unit
     [trans.x, trans.y, trans.z, c.x, c.y, c.z, c.w]
 }

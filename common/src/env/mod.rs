@@ -1,17 +1,16 @@
-//! The RFSR environment (SPEC §4): config, task, rewards, vectorized stepping,
+//! The RFSR environment (SPEC §4): task, rewards, vectorized stepping,
 //! inverse kinematics and the model-based baseline controller.
 
 mod baseline;
-mod config;
 mod ik;
 mod reward;
 mod task;
 mod vec;
 
 pub use baseline::{BaselineController, BaselineGains};
-pub use config::{
-    ActionSection, ConfigError, EnvConfig, ObservationKind, ObservationSection, PhysicsSection,
-    PpoSection, ResetSection, RewardKind, RewardSection, TaskSection, DEFAULT_HOME,
+pub use crate::config::{
+    ActionSection, ConfigError, ObservationKind, ObservationSection, PhysicsSection, PpoSection,
+    ResetSection, RewardKind, RewardSection, RunConfig, TaskSection, DEFAULT_HOME,
 };
 pub use ik::{solve_ik, IkResult};
 pub use reward::{penalty, reward, scheduled, Errors};

@@ -1,7 +1,7 @@
 //! Rewards (SPEC §4, paper §4.2): the scheduled table, eq. 10's penalty, the
 //! success bonus, and the standard norm (eq. 11) and log (eq. 12) rewards.
 
-use super::config::{RewardKind, RewardSection};
+use crate::config::{RewardKind, RewardSection};
 
 /// The task errors of one state.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]

@@ -6,7 +6,7 @@
 //! (step cap) kept apart. A step reads: check action → scale → physics →
 //! kinematics → errors → reward → done flags.
 
-use super::config::{EnvConfig, ObservationKind};
+use crate::config::{RunConfig, ObservationKind};
 use super::reward::{reward, Errors};
 use crate::dynamics::{forward_kinematics_velocity, frame_placement};
 use crate::physics::{PhysicsError, Simulator, State};
@@ -144,7 +144,7 @@ fn canonical(q: &UnitQuaternion<f64>) -> [f64; 4] {
 /// One environment.
 #[derive(Debug)]
 pub struct Env {
-    config: EnvConfig,
+    config: RunConfig,
     sim: Simulator,
     state: State,
     tool: usize,
@@ -166,14 +166,14 @@ pub struct Env {
 impl Env {
     /// An environment for `config` with its own random stream `(seed, stream)`,
     /// reset to its first episode.
-    pub fn new(config: &EnvConfig, seed: u64, stream: u64) -> Result<Env, EnvError> {
+    pub fn new(config: &RunConfig, seed: u64, stream: u64) -> Result<Env, EnvError> {
         let model = Model::from_urdf_file(&config.physics.urdf)?;
         Env::with_model(config, model, seed, stream)
     }
 
     /// As [`Env::new`] with an already loaded model.
     pub fn with_model(
-        config: &EnvConfig,
+        config: &RunConfig,
         model: Model,
         seed: u64,
         stream: u64,
@@ -343,8 +343,7 @@ impl Env {
             out[k] = x as f32;
             k += 1;
         };
-        let base =
-            UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[6], q[3], q[4], q[5]));
+        let base = crate::dynamics::base_rotation(q.as_slice());
         canonical(&base).into_iter().for_each(&mut put);
         for j in 3..ACTION_DIM {
             put(q[model.bodies[self.action_joint[j] + 1].idx_q]);
@@ -453,7 +452,7 @@ impl Env {
     }
 
     /// The config.
-    pub fn config(&self) -> &EnvConfig {
+    pub fn config(&self) -> &RunConfig {
         &self.config
     }
 
@@ -469,7 +468,7 @@ impl Env {
 }
 
 /// Observation length for `config`.
-pub fn obs_dim(config: &EnvConfig) -> usize {
+pub fn obs_dim(config: &RunConfig) -> usize {
     let o = &config.observation;
     match o.kind {
         ObservationKind::Paper => PAPER_OBS_DIM,

@@ -2,10 +2,12 @@
 //! rewards and flags in flat buffers the learner (or a rollout message) reads
 //! directly. Episodes end and reset automatically; the observation that ended an
 //! episode is kept in `final_obs` for bootstrapping truncated episodes. Each
-//! environment has its own ChaCha8 stream of one seed: same seed, same trajectories,
-//! bit for bit. Stepping allocates nothing.
+//! environment has its own ChaCha8 stream of one seed, keyed by its global index
+//! in the run (a worker steps a contiguous range of the run's environments):
+//! same seed and index, same trajectory, bit for bit, whoever steps it.
+//! Stepping allocates nothing.
 
-use super::config::EnvConfig;
+use crate::config::RunConfig;
 use super::task::{obs_dim, Env, EnvError, EnvSnapshot, ACTION_DIM};
 use crate::Model;
 
@@ -56,11 +58,17 @@ pub struct VecEnv {
 }
 
 impl VecEnv {
-    /// `k` environments of `config`, environment `i` on stream `i` of `seed`.
-    pub fn new(config: &EnvConfig, k: usize, seed: u64) -> Result<VecEnv, EnvError> {
+    /// The environments `range` of a run of `config` (global indices),
+    /// environment `g` on stream `g` of `seed`.
+    pub fn new(
+        config: &RunConfig,
+        range: std::ops::Range<usize>,
+        seed: u64,
+    ) -> Result<VecEnv, EnvError> {
         let model = Model::from_urdf_file(&config.physics.urdf)?;
-        let envs = (0..k)
-            .map(|i| Env::with_model(config, model.clone(), seed, i as u64))
+        let k = range.len();
+        let envs = range
+            .map(|g| Env::with_model(config, model.clone(), seed, g as u64))
             .collect::<Result<Vec<_>, _>>()?;
         let d = obs_dim(config);
         let mut v = VecEnv {

@@ -1,0 +1,753 @@
+//! The run config (`configs/*.toml`): physics, task, action scaling, reward,
+//! resets, observation and the learner (`[ppo]`), in one [`RunConfig`].
+//!
+//! Every parameter is declared once, in a [`section!`] table below: its name,
+//! type, default, unit, valid range and doc. From that one declaration come the
+//! struct field (with its doc), `Default`, the range check of
+//! [`RunConfig::validate`], the per-file patch that `extends` merges, and the
+//! reference table [`RunConfig::reference`] (`docs/CONFIG.md`, checked by a test).
+//!
+//! A file is parsed once, into a patch (every key optional, unknown keys and
+//! wrong types are errors naming the file, key and line); `extends` chains are
+//! applied base first; the merged config is validated once.
+
+use crate::physics::{Integrator, PhysicsConfig};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Why a config could not be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("unable to read the config {path}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The reason.
+        source: std::io::Error,
+    },
+    /// Not valid TOML, an unknown key or a wrong type (the parser names the key
+    /// and the line).
+    #[error("unable to parse the config{} since {message}", path.as_ref().map(|p| format!(" {}", p.display())).unwrap_or_default())]
+    Parse {
+        /// The file, if read from one.
+        path: Option<PathBuf>,
+        /// The parser's message (with line and column).
+        message: String,
+    },
+    /// A value outside its allowed range.
+    #[error("config key `{key}` = {value} is out of range: {expected}")]
+    OutOfRange {
+        /// Dotted key, e.g. `reward.threshold`.
+        key: &'static str,
+        /// The value as written.
+        value: String,
+        /// What is allowed.
+        expected: &'static str,
+    },
+    /// A key of an older rfsr that was replaced.
+    #[error("unable to use the config{} since `{old}` is no longer a key: {instead}", path.as_ref().map(|p| format!(" {}", p.display())).unwrap_or_default())]
+    Replaced {
+        /// The file, if read from one.
+        path: Option<PathBuf>,
+        /// The old dotted key.
+        old: &'static str,
+        /// What to write instead.
+        instead: &'static str,
+    },
+}
+
+/// One parameter as the reference documents it.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ParamDoc {
+    /// Dotted key, e.g. `ppo.envs`.
+    pub key: &'static str,
+    /// Unit, `-` where there is none.
+    pub unit: &'static str,
+    /// The default, as TOML.
+    pub default: String,
+    /// What is allowed.
+    pub valid: &'static str,
+    /// What it means and where the value comes from (paper, SB3, assumption).
+    pub doc: String,
+}
+
+/// Checks one value; the error names the key.
+fn check(
+    ok: bool,
+    key: &'static str,
+    value: impl std::fmt::Debug,
+    expected: &'static str,
+) -> Result<(), ConfigError> {
+    if ok {
+        Ok(())
+    } else {
+        Err(ConfigError::OutOfRange {
+            key,
+            value: format!("{value:?}"),
+            expected,
+        })
+    }
+}
+
+fn positive(x: f64) -> bool {
+    x.is_finite() && x > 0.0
+}
+
+fn non_negative(x: f64) -> bool {
+    x.is_finite() && x >= 0.0
+}
+
+fn angle_up_to_pi(x: f64) -> bool {
+    non_negative(x) && x <= std::f64::consts::PI
+}
+
+/// The default of a parameter as TOML text.
+fn toml_text<T: Serialize>(value: &T) -> String {
+    // A bare value is not a TOML document: serialize it as `v = ...`.
+    #[derive(Serialize)]
+    struct One<'a, T: Serialize> {
+        v: &'a T,
+    }
+    toml::to_string(&One { v: value })
+        .map(|s| s.trim_start_matches("v = ").trim().to_string())
+        .unwrap_or_else(|_| "?".into())
+}
+
+/// Declares one config section: the struct, its `Default`, its patch (every
+/// key optional, for `extends`), its range checks and its reference rows, all
+/// from one line per parameter:
+///
+/// ```text
+/// /// doc
+/// name: Type = default, "unit", |x| valid(x), "what is valid";
+/// ```
+macro_rules! section {
+    (
+        $(#[doc = $sdoc:literal])*
+        $table:literal $name:ident / $patch:ident {
+            $(
+                $(#[doc = $doc:literal])*
+                $field:ident : $ty:ty = $default:expr, $unit:literal, $valid:expr, $expected:literal;
+            )*
+        }
+    ) => {
+        $(#[doc = $sdoc])*
+        #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+        #[serde(deny_unknown_fields, default)]
+        pub struct $name {
+            $(
+                $(#[doc = $doc])*
+                #[doc = concat!("\n\nUnit: ", $unit, ". Valid: ", $expected, ".")]
+                pub $field: $ty,
+            )*
+        }
+
+        impl Default for $name {
+            fn default() -> Self {
+                Self { $($field: $default,)* }
+            }
+        }
+
+        /// The keys one file sets in this section.
+        #[derive(Clone, Debug, Default, Deserialize)]
+        #[serde(deny_unknown_fields)]
+        struct $patch {
+            $($field: Option<$ty>,)*
+        }
+
+        impl $name {
+            /// The section's TOML table name.
+            pub const TABLE: &'static str = $table;
+
+            /// Overrides the keys `patch` sets.
+            fn apply(&mut self, patch: $patch) {
+                $(if let Some(v) = patch.$field {
+                    self.$field = v;
+                })*
+            }
+
+            /// Checks each parameter's range; the first violation is the error.
+            fn check_ranges(&self) -> Result<(), ConfigError> {
+                $({
+                    let valid: fn(&$ty) -> bool = $valid;
+                    check(
+                        valid(&self.$field),
+                        concat!($table, ".", stringify!($field)),
+                        &self.$field,
+                        $expected,
+                    )?;
+                })*
+                Ok(())
+            }
+
+            /// The reference rows of this section.
+            fn params() -> Vec<ParamDoc> {
+                let d = Self::default();
+                vec![$(ParamDoc {
+                    key: concat!($table, ".", stringify!($field)),
+                    unit: $unit,
+                    default: toml_text(&d.$field),
+                    valid: $expected,
+                    doc: [$($doc),*].iter().map(|l| l.trim()).collect::<Vec<_>>().join(" "),
+                },)*]
+            }
+        }
+    };
+}
+
+/// Which reward the environment pays.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RewardKind {
+    /// The paper's scheduled reward (§4.2 table + eq. 10 + success bonus).
+    Scheduled,
+    /// Eq. 11: `-a e_p - b e_ee - c e_B` (+ eq. 10 penalty and bonus).
+    Norm,
+    /// Eq. 12: `-log(a e_p) - log(b e_ee) - log(c e_B)`, guarded against log 0.
+    Log,
+}
+
+/// What the policy observes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ObservationKind {
+    /// The paper's 20-D vector (SPEC §4).
+    Paper,
+    /// The 20 paper entries, then the target position (3) and quaternion (4), then
+    /// optionally joint rates (6) and wheel speeds (3).
+    Extended,
+}
+
+/// The default folded arm pose [rad] (see [`ResetSection::home_joints`]).
+pub const DEFAULT_HOME: [f64; 6] = [0.0, -1.2, -2.4, -2.4, 0.0, 0.0];
+
+section! {
+    /// `[physics]`: the physics step.
+    "physics" PhysicsSection / PhysicsPatch {
+        /// Physics step. Default 1/240 s: PyBullet's default, which the paper used.
+        dt: f64 = 1.0 / 240.0, "s", |x| positive(*x) && *x <= 0.1, "in (0, 0.1]";
+        /// `"semi_implicit_euler"` (PyBullet's and MuJoCo's scheme) or `"rk4"`
+        /// (motor torques held over the step). Assumption.
+        integrator: Integrator = Integrator::SemiImplicitEuler, "-", |_| true, "\"semi_implicit_euler\" or \"rk4\"";
+        /// Correct the base twist after each step so that the total momentum is
+        /// conserved exactly (plus gravity's impulse). Assumption.
+        conserve_momentum: bool = true, "-", |_| true, "true or false";
+        /// Robot description, relative to the folder of the config file that
+        /// names it (absolute once read).
+        urdf: PathBuf = PathBuf::from("../assets/rfsr.urdf"), "path", |_| true, "a URDF file";
+    }
+}
+
+section! {
+    /// `[task]`: target, success and episode length.
+    "task" TaskSection / TaskPatch {
+        /// Target position in the world frame. Paper: (-0.25, 0.6, 1.25).
+        target_position: [f64; 3] = [-0.25, 0.6, 1.25], "m, world", |x| x.iter().all(|v| v.is_finite()), "finite";
+        /// Rotation of the tool about its approach axis at the target. The
+        /// approach axis (ee_link x) points along world +z: grasp from below
+        /// (paper); at roll 0 the tool's y axis is world +x. Assumption.
+        target_roll: f64 = 0.0, "rad", |x| x.is_finite(), "finite";
+        /// Success needs the tool position error below this. Paper: 0.15.
+        success_position: f64 = 0.15, "m", |x| positive(*x), "> 0";
+        /// ... and the tool orientation error below this. Paper: 0.15.
+        success_orientation: f64 = 0.15, "rad", |x| positive(*x), "> 0";
+        /// ... and the base attitude error below this. Paper: 0.15.
+        success_base: f64 = 0.15, "rad", |x| positive(*x), "> 0";
+        /// Episode cap; reaching it truncates (not terminates). Paper: 5000.
+        max_steps: u32 = 5000, "steps", |x| *x >= 1, ">= 1";
+        /// The URDF frame that is the tool.
+        tool_frame: String = "ee_link".into(), "-", |x| !x.is_empty(), "a frame of the robot";
+        /// The reaction-wheel joints, in action order (wheels come first).
+        wheel_joints: [String; 3] = ["rw_x_joint", "rw_y_joint", "rw_z_joint"].map(String::from), "-", |_| true, "joints of the robot";
+        /// The arm joints, in action and observation order.
+        arm_joints: [String; 6] = [
+            "shoulder_pan_joint",
+            "shoulder_lift_joint",
+            "elbow_joint",
+            "wrist_1_joint",
+            "wrist_2_joint",
+            "wrist_3_joint",
+        ]
+        .map(String::from), "-", |_| true, "joints of the robot";
+    }
+}
+
+section! {
+    /// `[action]`: scaling of the policy's [-1, 1] outputs to motor rate targets.
+    "action" ActionSection / ActionPatch {
+        /// Wheel rate target at action +-1 (600 rad/s is the wheels' limit).
+        /// Assumption; configs/paper.toml sets 60 (docs/RESULTS.md §1).
+        wheel_speed: f64 = 600.0, "rad/s", |x| positive(*x), "> 0";
+        /// Arm joint rate target at action +-1. Assumption; configs/paper.toml
+        /// sets 2 (docs/RESULTS.md §1).
+        joint_speed: f64 = 1.0, "rad/s", |x| positive(*x), "> 0";
+    }
+}
+
+section! {
+    /// `[reward]`.
+    "reward" RewardSection / RewardPatch {
+        /// `"scheduled"` (paper §4.2 table + eq. 10 + bonus), `"norm"` (eq. 11)
+        /// or `"log"` (eq. 12).
+        kind: RewardKind = RewardKind::Scheduled, "-", |_| true, "\"scheduled\", \"norm\" or \"log\"";
+        /// Error level between the scheduled table's "small" and "large"
+        /// branches. Paper: 0.3.
+        threshold: f64 = 0.3, "m or rad", |x| positive(*x), "> 0";
+        /// Eq. 10 overall penalty factor: r -= penalty_scale (base_rate_weight
+        /// |w_B| + action_change_weight |a_t - a_t-1|). Paper: 0.25.
+        penalty_scale: f64 = 0.25, "-", |x| non_negative(*x), ">= 0";
+        /// Eq. 10 weight of the base angular rate |w_B|. Paper: 0.1.
+        base_rate_weight: f64 = 0.1, "1/(rad/s)", |x| non_negative(*x), ">= 0";
+        /// Eq. 10 weight of the action change (normalized action units). Paper: 0.1.
+        action_change_weight: f64 = 0.1, "-", |x| non_negative(*x), ">= 0";
+        /// Paid once, on the successful step. Assumption.
+        success_bonus: f64 = 100.0, "-", |x| x.is_finite(), "finite";
+        /// Eq. 11/12 weight `a` of the position error. Assumption (paper: a constant).
+        a: f64 = 1.0, "1/m", |x| positive(*x), "> 0";
+        /// Eq. 11/12 weight `b` of the tool orientation error. Assumption.
+        b: f64 = 1.0, "1/rad", |x| positive(*x), "> 0";
+        /// Eq. 11/12 weight `c` of the base attitude error. Assumption.
+        c: f64 = 1.0, "1/rad", |x| positive(*x), "> 0";
+        /// Eq. 12 guard: each log's argument is at least this. Assumption.
+        log_floor: f64 = 1e-3, "-", |x| positive(*x), "> 0";
+    }
+}
+
+section! {
+    /// `[reset]`: the start state of each episode.
+    "reset" ResetSection / ResetPatch {
+        /// Arm joint angles at reset, arm_joints order: folded elbow-up, the tool
+        /// 0.50 m from the target and 1.59 rad from its orientation. Assumption
+        /// (the paper gives none; from the first choice, (0, -1.2, 2.0, -0.8, 0,
+        /// 0) at 0.90 m, PPO did not learn: docs/RESULTS.md §1).
+        home_joints: [f64; 6] = DEFAULT_HOME, "rad", |x| x.iter().all(|v| v.is_finite()), "finite";
+        /// Uniform noise on each arm joint at reset, +-. 0: the paper's fixed start.
+        joint_noise: f64 = 0.0, "rad", |x| non_negative(*x), ">= 0";
+        /// Random base attitude at reset: a rotation up to this angle about a
+        /// random axis.
+        base_attitude_noise: f64 = 0.0, "rad", |x| angle_up_to_pi(*x), "in [0, pi]";
+        /// Uniform noise on each target coordinate, +-.
+        target_position_noise: f64 = 0.0, "m", |x| non_negative(*x), ">= 0";
+        /// Random target orientation: a rotation up to this angle about a random axis.
+        target_orientation_noise: f64 = 0.0, "rad", |x| angle_up_to_pi(*x), "in [0, pi]";
+    }
+}
+
+section! {
+    /// `[observation]`.
+    "observation" ObservationSection / ObservationPatch {
+        /// `"paper"` (20-D) or `"extended"` (the paper's entries, then the target
+        /// position and quaternion; required when the target is randomized).
+        kind: ObservationKind = ObservationKind::Paper, "-", |_| true, "\"paper\" or \"extended\"";
+        /// Extended only: append the 6 arm joint rates.
+        joint_rates: bool = false, "-", |_| true, "true or false";
+        /// Extended only: append the 3 wheel speeds.
+        wheel_speeds: bool = false, "-", |_| true, "true or false";
+    }
+}
+
+section! {
+    /// `[ppo]`: the learner (paper §4.3 where it speaks, stable-baselines3's
+    /// defaults where it is silent; SPEC §5).
+    "ppo" PpoSection / PpoPatch {
+        /// Steps per environment per update (the paper's "buffer size"). Paper: 512.
+        n_steps: usize = 512, "steps", |x| *x >= 1, ">= 1";
+        /// Environments per update, all workers together (a learning parameter:
+        /// the workers split them; the worker count changes speed, never
+        /// results). Assumption.
+        envs: usize = 8, "environments", |x| (1..=4096).contains(x), "1 to 4096";
+        /// Discount. Paper silent; SB3.
+        gamma: f64 = 0.99, "-", |x| *x > 0.0 && *x <= 1.0, "in (0, 1]";
+        /// GAE lambda. SB3.
+        gae_lambda: f64 = 0.95, "-", |x| (0.0..=1.0).contains(x), "in [0, 1]";
+        /// PPO clip range. Paper: 0.2.
+        clip: f64 = 0.2, "-", |x| positive(*x), "> 0";
+        /// Adam learning rate. Paper: 3e-4.
+        learning_rate: f64 = 3e-4, "-", |x| positive(*x), "> 0";
+        /// Adam epsilon. SB3.
+        adam_eps: f64 = 1e-5, "-", |x| positive(*x), "> 0";
+        /// Passes over each batch. SB3.
+        epochs: usize = 10, "-", |x| *x >= 1, ">= 1";
+        /// Minibatch size. SB3: 64.
+        minibatch: usize = 64, "samples", |x| *x >= 1, ">= 1";
+        /// Value-loss coefficient. SB3.
+        vf_coef: f64 = 0.5, "-", |x| non_negative(*x), ">= 0";
+        /// Entropy coefficient. SB3.
+        ent_coef: f64 = 0.0, "-", |x| non_negative(*x), ">= 0";
+        /// Global gradient-norm clip (actor and critic together). SB3.
+        max_grad_norm: f64 = 0.5, "-", |x| positive(*x), "> 0";
+        /// Epochs stop once the approximate KL of a minibatch exceeds 1.5 x
+        /// this (SB3's rule). Paper: "max KL 0.075".
+        target_kl: f64 = 0.075, "-", |x| positive(*x), "> 0";
+        /// Initial log-std of the Gaussian policy. SB3.
+        log_std_init: f64 = 0.0, "ln(action units)", |x| x.is_finite(), "finite";
+        /// Hidden layer widths of actor and critic (tanh). Paper: 128-64-64.
+        hidden: Vec<usize> = vec![128, 64, 64], "units", |x| !x.is_empty() && x.iter().all(|&h| h > 0), "one or more widths >= 1";
+        /// Normalized observations are clipped to +-this. SB3.
+        obs_clip: f64 = 10.0, "std devs", |x| positive(*x), "> 0";
+        /// Training budget, all environments together (`--steps` overrides).
+        total_steps: u64 = 5_000_000, "env steps", |x| *x >= 1, ">= 1";
+        /// A checkpoint every this many updates (and at the end).
+        checkpoint_every: usize = 10, "updates", |x| *x >= 1, ">= 1";
+        /// Seed of the run (`--seed` overrides).
+        seed: u64 = 0, "-", |_| true, "any";
+        /// Sim worker processes `learner train` starts unless `--workers` or
+        /// `--single-process` says otherwise: a resource (one per core here), not
+        /// a learning parameter. They must divide `ppo.envs`.
+        workers: usize = 2, "processes", |x| (1..=64).contains(x), "1 to 64";
+        /// Policy versions a rollout may lag behind the learner. 0: synchronous
+        /// PPO, as the paper; k > 0: each worker may publish up to k + 1
+        /// rollouts on one version while the learner trains (asynchronous).
+        max_policy_lag: usize = 0, "versions", |x| *x <= 16, "0 to 16";
+    }
+}
+
+/// A whole run config: the environment's sections and the learner's.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// The physics step.
+    pub physics: PhysicsSection,
+    /// Target and success.
+    pub task: TaskSection,
+    /// Action scaling.
+    pub action: ActionSection,
+    /// Reward.
+    pub reward: RewardSection,
+    /// Resets.
+    pub reset: ResetSection,
+    /// Observation.
+    pub observation: ObservationSection,
+    /// Learner.
+    pub ppo: PpoSection,
+}
+
+/// What one file says: the file it `extends` (relative to its folder) and the
+/// keys it sets.
+#[derive(Clone, Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FilePatch {
+    extends: Option<PathBuf>,
+    physics: Option<PhysicsPatch>,
+    task: Option<TaskPatch>,
+    action: Option<ActionPatch>,
+    reward: Option<RewardPatch>,
+    reset: Option<ResetPatch>,
+    observation: Option<ObservationPatch>,
+    ppo: Option<PpoPatch>,
+}
+
+/// Keys of older rfsr versions and what replaced them: (section, key, dotted
+/// key, advice).
+const REPLACED: &[(&str, &str, &str, &str)] = &[(
+    "ppo",
+    "envs_per_worker",
+    "ppo.envs_per_worker",
+    "write `ppo.envs` (environments per update, all workers together; the workers split them)",
+)];
+
+/// Parses one file's text into its patch.
+fn parse_patch(text: &str, path: Option<&Path>) -> Result<FilePatch, ConfigError> {
+    toml::from_str(text).map_err(|e| {
+        let message = e.to_string();
+        for &(_, key, old, instead) in REPLACED {
+            if message.contains(&format!("unknown field `{key}`")) {
+                return ConfigError::Replaced {
+                    path: path.map(Path::to_path_buf),
+                    old,
+                    instead,
+                };
+            }
+        }
+        ConfigError::Parse {
+            path: path.map(Path::to_path_buf),
+            message,
+        }
+    })
+}
+
+impl RunConfig {
+    /// Parses TOML text (no `extends`) and validates it.
+    pub fn from_toml_str(text: &str) -> Result<RunConfig, ConfigError> {
+        let patch = parse_patch(text, None)?;
+        if patch.extends.is_some() {
+            return Err(ConfigError::Parse {
+                path: None,
+                message: "`extends` needs a config file (its path is relative to the file)".into(),
+            });
+        }
+        let mut config = RunConfig::default();
+        config.apply(patch, Path::new("."));
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Reads a config file: `extends = "other.toml"` starts from another file
+    /// (relative to this one's folder, up to 8 deep); `physics.urdf` is resolved
+    /// against the folder of the file that names it (the default against this
+    /// file's) and made absolute, so that a copy of the config (a run folder's
+    /// `config.toml`) names the same robot wherever it lies.
+    pub fn from_file(path: impl AsRef<Path>) -> Result<RunConfig, ConfigError> {
+        let path = path.as_ref();
+        let mut chain = Vec::new();
+        let mut next = Some(path.to_path_buf());
+        while let Some(file) = next.take() {
+            if chain.len() > 8 {
+                return Err(ConfigError::Parse {
+                    path: Some(path.to_path_buf()),
+                    message: format!(
+                        "`extends` goes more than 8 files deep (a cycle?) at {}",
+                        file.display()
+                    ),
+                });
+            }
+            let text = std::fs::read_to_string(&file).map_err(|source| ConfigError::Io {
+                path: file.clone(),
+                source,
+            })?;
+            let patch = parse_patch(&text, Some(&file))?;
+            let dir = folder_of(&file);
+            next = patch.extends.as_ref().map(|base| dir.join(base));
+            chain.push((patch, dir));
+        }
+        let mut config = RunConfig::default();
+        config.physics.urdf = chain[0].1.join(&config.physics.urdf);
+        for (patch, dir) in chain.into_iter().rev() {
+            config.apply(patch, &dir);
+        }
+        config.validate()?;
+        if let Ok(full) = std::fs::canonicalize(&config.physics.urdf) {
+            config.physics.urdf = full;
+        }
+        Ok(config)
+    }
+
+    /// Overrides what `patch` sets; a relative `physics.urdf` is taken relative
+    /// to `dir` (the folder of the patch's file).
+    fn apply(&mut self, patch: FilePatch, dir: &Path) {
+        if let Some(mut p) = patch.physics {
+            if let Some(urdf) = p.urdf.take() {
+                self.physics.urdf = if urdf.is_relative() {
+                    dir.join(urdf)
+                } else {
+                    urdf
+                };
+            }
+            self.physics.apply(p);
+        }
+        macro_rules! apply {
+            ($($s:ident),*) => {$(if let Some(p) = patch.$s {
+                self.$s.apply(p);
+            })*};
+        }
+        apply!(task, action, reward, reset, observation, ppo);
+    }
+
+    /// The paper's setup with the repository's robot (for tests and tools).
+    pub fn paper() -> RunConfig {
+        let mut c = RunConfig::default();
+        c.physics.urdf = crate::model::default_urdf_path();
+        c
+    }
+
+    /// Checks every range, then the rules between keys; the first violation is
+    /// the error.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        self.physics.check_ranges()?;
+        self.task.check_ranges()?;
+        self.action.check_ranges()?;
+        self.reward.check_ranges()?;
+        self.reset.check_ranges()?;
+        self.observation.check_ranges()?;
+        self.ppo.check_ranges()?;
+        let o = &self.observation;
+        let extras = o.joint_rates || o.wheel_speeds;
+        check(
+            o.kind == ObservationKind::Extended || !extras,
+            "observation.joint_rates",
+            extras,
+            "only with observation.kind = \"extended\"",
+        )?;
+        let s = &self.reset;
+        let randomized_target = s.target_position_noise > 0.0 || s.target_orientation_noise > 0.0;
+        check(
+            o.kind == ObservationKind::Extended || !randomized_target,
+            "observation.kind",
+            "paper",
+            "\"extended\" when the target is randomized (the policy must see it)",
+        )?;
+        Ok(())
+    }
+
+    /// Every parameter, section by section, in declaration order.
+    pub fn params() -> Vec<ParamDoc> {
+        [
+            PhysicsSection::params(),
+            TaskSection::params(),
+            ActionSection::params(),
+            RewardSection::params(),
+            ResetSection::params(),
+            ObservationSection::params(),
+            PpoSection::params(),
+        ]
+        .concat()
+    }
+
+    /// The reference of every parameter as Markdown (`docs/CONFIG.md`).
+    pub fn reference() -> String {
+        let mut out = String::from(
+            "# Run config reference\n\n\
+             Generated from the declarations in `common/src/config.rs` (one per \
+             parameter); `cargo test` checks that this file is current \
+             (`RFSR_BLESS=1 cargo test -p rfsr-common config_reference` rewrites it). \
+             Unknown keys, wrong types and out-of-range values are errors naming the \
+             key (and file and line); omitted keys take these defaults. A file may \
+             start from another with `extends = \"other.toml\"`.\n",
+        );
+        let mut table = "";
+        for p in Self::params() {
+            let section = p.key.split('.').next().unwrap_or("");
+            if section != table {
+                table = section;
+                out.push_str(&format!(
+                    "\n## `[{section}]`\n\n| key | default | unit | valid | meaning |\n|---|---|---|---|---|\n"
+                ));
+            }
+            let key = p.key.split_once('.').map_or(p.key, |(_, k)| k);
+            out.push_str(&format!(
+                "| `{key}` | `{}` | {} | {} | {} |\n",
+                p.default.replace('|', "\\|"),
+                p.unit,
+                p.valid.replace('|', "\\|"),
+                p.doc.replace('|', "\\|")
+            ));
+        }
+        out
+    }
+
+    /// The physics settings as the simulator takes them.
+    pub fn physics_config(&self) -> PhysicsConfig {
+        PhysicsConfig {
+            dt: self.physics.dt,
+            integrator: self.physics.integrator,
+            conserve_momentum: self.physics.conserve_momentum,
+        }
+    }
+
+    /// Whether resets are randomized at all.
+    pub fn randomized(&self) -> bool {
+        let s = &self.reset;
+        s.joint_noise > 0.0
+            || s.base_attitude_noise > 0.0
+            || s.target_position_noise > 0.0
+            || s.target_orientation_noise > 0.0
+    }
+
+    /// The same config with the paper's fixed start (no randomization at reset).
+    pub fn fixed_start(mut self) -> RunConfig {
+        let s = &mut self.reset;
+        s.joint_noise = 0.0;
+        s.base_attitude_noise = 0.0;
+        s.target_position_noise = 0.0;
+        s.target_orientation_noise = 0.0;
+        self
+    }
+}
+
+/// The folder of a config file, for the paths it names (`""` for a bare file
+/// name is the current folder).
+fn folder_of(file: &Path) -> PathBuf {
+    match file.parent() {
+        Some(dir) if !dir.as_os_str().is_empty() => dir.to_path_buf(),
+        _ => PathBuf::from("."),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `docs/CONFIG.md` is what the declarations say (regenerate with
+    /// `RFSR_BLESS=1`).
+    #[test]
+    fn config_reference_is_current() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/CONFIG.md");
+        let now = RunConfig::reference();
+        if std::env::var_os("RFSR_BLESS").is_some() {
+            std::fs::write(&path, &now).unwrap();
+        }
+        let file = std::fs::read_to_string(&path).unwrap_or_default();
+        assert!(
+            file == now,
+            "docs/CONFIG.md is stale: run `RFSR_BLESS=1 cargo test -p rfsr-common config_reference`"
+        );
+    }
+
+    /// Every declared key appears in configs/paper.toml under its section, with
+    /// a comment in the lines above it (the file documents each key).
+    #[test]
+    fn paper_toml_documents_every_key() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/paper.toml");
+        let text = std::fs::read_to_string(path).unwrap();
+        let mut section = String::new();
+        let mut commented = false;
+        let mut found = Vec::new();
+        for line in text.lines().map(str::trim) {
+            if let Some(s) = line.strip_prefix('[') {
+                section = s.trim_end_matches(']').to_string();
+                commented = false;
+            } else if line.starts_with('#') {
+                commented = true;
+            } else if let Some((key, _)) = line.split_once('=') {
+                found.push((format!("{section}.{}", key.trim()), commented));
+            } else if line.is_empty() {
+                commented = false;
+            }
+        }
+        for p in RunConfig::params() {
+            let hit = found.iter().find(|(k, _)| k == p.key);
+            assert!(hit.is_some(), "configs/paper.toml lacks `{}`", p.key);
+            assert!(
+                hit.unwrap().1,
+                "configs/paper.toml: `{}` has no comment above it",
+                p.key
+            );
+        }
+        let declared: Vec<_> = RunConfig::params().iter().map(|p| p.key).collect();
+        for (k, _) in &found {
+            assert!(declared.contains(&k.as_str()), "configs/paper.toml sets undeclared `{k}`");
+        }
+    }
+
+    /// `Default` and the validation come from the same declarations: the
+    /// defaults are valid, and each check fires on its key.
+    #[test]
+    fn defaults_are_valid_and_checks_name_their_key() {
+        RunConfig::paper().validate().unwrap();
+        let mut c = RunConfig::paper();
+        c.ppo.envs = 0;
+        let e = c.validate().unwrap_err();
+        assert!(matches!(e, ConfigError::OutOfRange { key: "ppo.envs", .. }), "{e}");
+        let mut c = RunConfig::paper();
+        c.physics.dt = f64::NAN;
+        let e = c.validate().unwrap_err();
+        assert!(matches!(e, ConfigError::OutOfRange { key: "physics.dt", .. }), "{e}");
+    }
+
+    /// An old config's `ppo.envs_per_worker` is an error that names `ppo.envs`.
+    #[test]
+    fn envs_per_worker_names_its_replacement() {
+        let e = RunConfig::from_toml_str("[ppo]\nenvs_per_worker = 4\n").unwrap_err();
+        assert!(matches!(e, ConfigError::Replaced { .. }), "{e}");
+        assert!(e.to_string().contains("`ppo.envs`"), "{e}");
+    }
+
+    /// A config given as a bare file name (no folder) reads, its URDF resolved
+    /// against the current folder (the bug: "cannot make an empty path absolute").
+    #[test]
+    fn folder_of_a_bare_file_name_is_the_current_folder() {
+        assert_eq!(folder_of(Path::new("paper.toml")), PathBuf::from("."));
+        assert_eq!(folder_of(Path::new("configs/paper.toml")), PathBuf::from("configs"));
+    }
+}

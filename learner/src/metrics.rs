@@ -1,0 +1,282 @@
+//! What a run records: one [`UpdateRecord`] per update, written to
+//! `metrics.jsonl` and `metrics.csv` from the same serde type (the CSV's columns
+//! are the JSON keys, in declaration order), the window of the last 100
+//! finished episodes the means run over ([`EpisodeWindow`]), and the progress
+//! line. Read back by `--resume`, `learner compare` and the plots.
+
+use crate::ppo::UpdateStats;
+use anyhow::Context;
+use std::collections::VecDeque;
+use std::io::Write;
+use std::path::Path;
+
+/// Episodes the reported means run over (stable-baselines3 also uses 100).
+pub const WINDOW: usize = 100;
+
+/// One line of the metrics files.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct UpdateRecord {
+    /// Update index (1-based).
+    pub update: usize,
+    /// Environment steps so far (all environments).
+    pub env_steps: u64,
+    /// Episodes finished so far.
+    pub episodes: u64,
+    /// Mean return of the last (up to) 100 finished episodes (NaN, written as
+    /// null, before the first).
+    #[serde(deserialize_with = "nan_if_null")]
+    pub mean_return: f64,
+    /// Mean length of those episodes [steps].
+    #[serde(deserialize_with = "nan_if_null")]
+    pub mean_length: f64,
+    /// Fraction of them that ended in success.
+    #[serde(deserialize_with = "nan_if_null")]
+    pub success_rate: f64,
+    /// Losses and diagnostics of the update.
+    #[serde(flatten)]
+    pub losses: UpdateStats,
+    /// 1 - Var(returns - values) / Var(returns) over the batch.
+    #[serde(deserialize_with = "nan_if_null")]
+    pub explained_variance: f64,
+    /// Largest policy lag [versions] among the update's rollouts.
+    pub policy_lag: u64,
+    /// Rollouts dropped so far (invalid, stale or duplicate).
+    pub rollouts_dropped: u64,
+    /// Environment steps per second so far (this session).
+    pub steps_per_s: f64,
+    /// Wall-clock seconds since the run started, summed over its sessions
+    /// (`--resume` continues the count).
+    #[serde(default)]
+    pub wall_s: f64,
+}
+
+/// JSON has no NaN (serde_json writes null): reads null back as NaN.
+fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(<Option<f64> as serde::Deserialize>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
+/// A finished episode as the window keeps it: (return, length [steps],
+/// success 0/1).
+pub type Episode = (f64, f64, f64);
+
+/// The last (up to) [`WINDOW`] finished episodes, oldest first.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct EpisodeWindow {
+    episodes: VecDeque<Episode>,
+}
+
+impl EpisodeWindow {
+    /// A window holding `episodes` (the last [`WINDOW`] of them).
+    pub fn from_episodes(episodes: impl IntoIterator<Item = Episode>) -> EpisodeWindow {
+        let mut w = EpisodeWindow::default();
+        episodes.into_iter().for_each(|e| w.push(e));
+        w
+    }
+
+    /// Adds a finished episode, dropping the oldest beyond [`WINDOW`].
+    pub fn push(&mut self, e: Episode) {
+        if self.episodes.len() == WINDOW {
+            self.episodes.pop_front();
+        }
+        self.episodes.push_back(e);
+    }
+
+    /// The episodes, oldest first.
+    pub fn to_vec(&self) -> Vec<Episode> {
+        self.episodes.iter().copied().collect()
+    }
+
+    /// How many it holds.
+    pub fn len(&self) -> usize {
+        self.episodes.len()
+    }
+
+    /// Whether no episode finished yet.
+    pub fn is_empty(&self) -> bool {
+        self.episodes.is_empty()
+    }
+
+    fn mean(&self, f: fn(&Episode) -> f64) -> f64 {
+        if self.episodes.is_empty() {
+            f64::NAN
+        } else {
+            self.episodes.iter().map(f).sum::<f64>() / self.episodes.len() as f64
+        }
+    }
+
+    /// Mean return (NaN when empty).
+    pub fn mean_return(&self) -> f64 {
+        self.mean(|e| e.0)
+    }
+
+    /// Mean length [steps] (NaN when empty).
+    pub fn mean_length(&self) -> f64 {
+        self.mean(|e| e.1)
+    }
+
+    /// Success rate (NaN when empty).
+    pub fn success_rate(&self) -> f64 {
+        self.mean(|e| e.2)
+    }
+}
+
+/// The metrics files of a run folder, appended one record per update.
+#[derive(Debug)]
+pub struct MetricsWriter {
+    jsonl: std::fs::File,
+    csv: std::fs::File,
+    columns: Option<Vec<String>>,
+}
+
+impl MetricsWriter {
+    /// Creates `metrics.jsonl` and `metrics.csv` in `dir`, holding `history`
+    /// (what a resumed run keeps).
+    pub fn create(dir: &Path, history: &[UpdateRecord]) -> anyhow::Result<MetricsWriter> {
+        let open = |name: &str| {
+            let path = dir.join(name);
+            std::fs::File::create(&path)
+                .with_context(|| format!("unable to create {}", path.display()))
+        };
+        let mut m = MetricsWriter {
+            jsonl: open("metrics.jsonl")?,
+            csv: open("metrics.csv")?,
+            columns: None,
+        };
+        for r in history {
+            m.write(r)?;
+        }
+        Ok(m)
+    }
+
+    /// Appends one record to both files (the CSV header before the first).
+    pub fn write(&mut self, r: &UpdateRecord) -> anyhow::Result<()> {
+        let value = serde_json::to_value(r)?;
+        writeln!(self.jsonl, "{value}")?;
+        let serde_json::Value::Object(fields) = value else {
+            anyhow::bail!("a metrics record is a JSON object");
+        };
+        if self.columns.is_none() {
+            let names: Vec<String> = fields.keys().map(|k| csv_name(k)).collect();
+            writeln!(self.csv, "{}", names.join(","))?;
+            self.columns = Some(fields.keys().cloned().collect());
+        }
+        let cells: Vec<String> = fields
+            .values()
+            .map(|v| match v {
+                serde_json::Value::Null => "NaN".to_string(),
+                v => v.to_string(),
+            })
+            .collect();
+        writeln!(self.csv, "{}", cells.join(","))?;
+        Ok(())
+    }
+}
+
+/// A CSV column name: the JSON key without its `losses/` group.
+fn csv_name(key: &str) -> String {
+    key.rsplit('/').next().unwrap_or(key).to_string()
+}
+
+/// The run's history up to update `updates` from its metrics.jsonl.
+pub fn read_history(dir: &Path, updates: usize) -> anyhow::Result<Vec<UpdateRecord>> {
+    let path = dir.join("metrics.jsonl");
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("unable to read {}", path.display()))?;
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let r: UpdateRecord = serde_json::from_str(line)
+            .with_context(|| format!("{} line {}: not a metrics record", path.display(), i + 1))?;
+        if r.update <= updates {
+            out.push(r);
+        }
+    }
+    Ok(out)
+}
+
+/// A number for the progress line: rounded, `-` where not known yet (NaN).
+fn known(x: f64, decimals: usize) -> String {
+    if x.is_finite() {
+        format!("{x:.decimals$}")
+    } else {
+        "-".into()
+    }
+}
+
+/// The progress bar's message after an update.
+pub fn progress_message(r: &UpdateRecord) -> String {
+    format!(
+        "{:.0} steps/s | update {}, return {}, success {}, kl {:.4}",
+        r.steps_per_s,
+        r.update,
+        known(r.mean_return, 1),
+        known(r.success_rate, 2),
+        r.losses.approx_kl
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn record(update: usize, success: f64) -> UpdateRecord {
+        UpdateRecord {
+            update,
+            env_steps: 4096 * update as u64,
+            episodes: 0,
+            mean_return: f64::NAN,
+            mean_length: f64::NAN,
+            success_rate: success,
+            losses: UpdateStats {
+                approx_kl: 0.0123,
+                applied: 3,
+                ..UpdateStats::default()
+            },
+            explained_variance: 0.5,
+            policy_lag: 0,
+            rollouts_dropped: 0,
+            steps_per_s: 6108.2897,
+            wall_s: 1.5,
+        }
+    }
+
+    /// JSON lines and CSV hold the same fields, NaN read back as NaN; the CSV
+    /// header names every JSON key once.
+    #[test]
+    fn both_files_come_from_one_record() {
+        let dir = std::env::temp_dir().join(format!("rfsr-metrics-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut m = MetricsWriter::create(&dir, &[record(1, f64::NAN)]).unwrap();
+        m.write(&record(2, 0.75)).unwrap();
+        drop(m);
+        let back = read_history(&dir, 10).unwrap();
+        assert_eq!(back.len(), 2);
+        assert!(back[0].success_rate.is_nan() && back[1].success_rate == 0.75);
+        assert_eq!(back[1].losses.applied, 3);
+        let csv = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
+        let lines: Vec<&str> = csv.lines().collect();
+        assert_eq!(lines.len(), 3);
+        let header: Vec<&str> = lines[0].split(',').collect();
+        let json: serde_json::Value = serde_json::to_value(record(1, 0.0)).unwrap();
+        assert_eq!(header.len(), json.as_object().unwrap().len());
+        assert!(header.contains(&"approx_kl") && header.contains(&"applied"));
+        assert_eq!(lines[2].split(',').count(), header.len());
+        assert!(lines[1].contains("NaN"));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// The progress line rounds the rate and shows "-" for what is not known.
+    #[test]
+    fn progress_message_rounds_and_marks_unknowns() {
+        let m = progress_message(&record(3, f64::NAN));
+        assert_eq!(m, "6108 steps/s | update 3, return -, success -, kl 0.0123");
+    }
+
+    /// The window keeps the last 100 episodes.
+    #[test]
+    fn window_keeps_the_last_hundred() {
+        let w = EpisodeWindow::from_episodes((0..150).map(|i| (f64::from(i), 1.0, 0.0)));
+        assert_eq!(w.len(), WINDOW);
+        assert_eq!(w.mean_return(), (50..150).sum::<i32>() as f64 / 100.0);
+        assert!(EpisodeWindow::default().success_rate().is_nan());
+    }
+}

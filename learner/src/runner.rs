@@ -1,0 +1,521 @@
+//! The training loop (SPEC §5, §6), the same for worker threads and worker
+//! processes: per update it gathers the workers' rollouts, assembles the batch,
+//! runs the PPO update, publishes the new weights, records the metrics and
+//! checkpoints when due. Each stage is a method of [`Runner`]; the state they
+//! work on is the [`RunState`] of `checkpoint`; the workers are the
+//! [`Supervisor`]'s; the rollouts live in the [`RolloutStore`].
+//!
+//! Run folder: `config.toml` (the merged config), `run.json`, `metrics.jsonl`
+//! and `metrics.csv`, `checkpoint.json` with `optimizer-<update>-*.bpk`,
+//! `workers/` (worker snapshots), training-curve PNGs. `--resume` continues bit
+//! for bit where the checkpoint was.
+
+use crate::checkpoint::RunState;
+use crate::metrics::{progress_message, MetricsWriter, UpdateRecord};
+use crate::ppo::{Batch, UpdateStats};
+use crate::storage::{Counters, RolloutStore};
+use crate::supervisor::{new_run_id, write_run_info, Launch, Supervisor};
+use anyhow::Context;
+use burn::module::Module;
+use rfsr_common::config::RunConfig;
+use rfsr_common::env::{obs_dim, ACTION_DIM};
+use rfsr_common::policy::flat_parameters;
+use rfsr_common::rollout::RolloutLayout;
+use rfsr_common::transport::{clean_stale_resources, ipc, local, weights_len, LearnerPort, Service, Sizing};
+use rfsr_common::worker::env_range;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// What to train.
+#[derive(Clone, Debug)]
+pub struct TrainOptions {
+    /// Environment steps to reach (all environments; counted from the run's start).
+    pub total_steps: u64,
+    /// Run folder (required for processes and for `resume`).
+    pub run_dir: Option<PathBuf>,
+    /// Progress bar on stderr.
+    pub progress: bool,
+    /// Worker threads or processes.
+    pub launch: Launch,
+    /// Continue the run in `run_dir` from its checkpoint.
+    pub resume: bool,
+    /// Start a new run from this checkpoint's networks, observation normalizer
+    /// and (where the checkpoint has its training state) Adam's state:
+    /// fine-tuning, e.g. to tighter thresholds. Counters and metrics start fresh.
+    pub init: Option<PathBuf>,
+}
+
+impl TrainOptions {
+    /// Single-process mode with one worker thread, no run folder.
+    pub fn single(total_steps: u64) -> TrainOptions {
+        TrainOptions {
+            total_steps,
+            run_dir: None,
+            progress: false,
+            launch: Launch::Threads(1),
+            resume: false,
+            init: None,
+        }
+    }
+}
+
+/// Where the learner's time went [s].
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct Timing {
+    /// Waiting for rollouts (the workers simulate and infer meanwhile).
+    pub wait_s: f64,
+    /// Validating and copying received samples.
+    pub receive_s: f64,
+    /// Batch assembly: normalization, values, GAE.
+    pub prepare_s: f64,
+    /// The PPO update.
+    pub learn_s: f64,
+    /// Publishing weights, metrics, checkpoints.
+    pub other_s: f64,
+}
+
+/// The result of a training run.
+#[derive(Clone, Debug)]
+pub struct Outcome {
+    /// Environment steps taken (including those before a resume).
+    pub env_steps: u64,
+    /// Updates done.
+    pub updates: usize,
+    /// Wall-clock seconds of this session.
+    pub wall_s: f64,
+    /// Environment steps of this session.
+    pub session_steps: u64,
+    /// Episodes finished.
+    pub episodes: u64,
+    /// Per-update records.
+    pub history: Vec<UpdateRecord>,
+    /// Pipeline counters.
+    pub counters: Counters,
+    /// The last checkpoint written (with a run folder).
+    pub checkpoint: Option<PathBuf>,
+    /// Time split of this session [s].
+    pub timing: Timing,
+    /// The run id (names the iceoryx2 services of this session).
+    pub run: String,
+}
+
+impl Outcome {
+    /// The one JSON line `learner train` prints at the end.
+    pub fn summary(&self) -> serde_json::Value {
+        let last = self.history.iter().rev().find(|r| r.success_rate.is_finite());
+        let c = &self.counters;
+        serde_json::json!({
+            "env_steps": self.env_steps,
+            "updates": self.updates,
+            "wall_s": self.wall_s,
+            "env_steps_per_s": self.session_steps as f64 / self.wall_s,
+            "episodes": self.episodes,
+            "success_rate": last.map_or(0.0, |r| r.success_rate),
+            "checkpoint": self.checkpoint.as_ref().map(|p| p.display().to_string()),
+            "rollouts_accepted": c.accepted,
+            "rollouts_trained": c.trained,
+            "rollouts_dropped": c.dropped(),
+            "worker_restarts": c.restarts,
+            "max_policy_lag": c.max_lag,
+            "timing": self.timing,
+            "run": self.run,
+        })
+    }
+
+    /// One human line on the pipeline and the time split.
+    pub fn pipeline_line(&self) -> String {
+        let (c, t) = (&self.counters, &self.timing);
+        format!(
+            "pipeline: {} rollouts accepted, {} trained, dropped {} invalid / {} stale / {} duplicate, {} worker restarts, max policy lag {}; time: wait {:.1} s, receive {:.2} s, prepare {:.1} s, learn {:.1} s, other {:.1} s",
+            c.accepted, c.trained, c.invalid, c.stale, c.duplicate, c.restarts, c.max_lag,
+            t.wait_s, t.receive_s, t.prepare_s, t.learn_s, t.other_s,
+        )
+    }
+}
+
+/// How long the learner sleeps on the rollout event before checking its workers.
+const WAKE: Duration = Duration::from_millis(200);
+
+/// Set by Ctrl-C / SIGTERM (see [`stop_on_signal`]): training ends after the
+/// current update with a checkpoint.
+static STOP: AtomicBool = AtomicBool::new(false);
+
+/// Installs the Ctrl-C / SIGTERM handler that asks [`train`] to stop cleanly.
+pub fn stop_on_signal() -> anyhow::Result<()> {
+    ctrlc::set_handler(|| STOP.store(true, Ordering::SeqCst))
+        .context("unable to install the Ctrl-C handler")
+}
+
+fn stopping() -> bool {
+    STOP.load(Ordering::SeqCst)
+}
+
+/// Stops a run whose updates apply nothing: three updates in a row in which
+/// every minibatch had a non-finite loss or gradient.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct NonFiniteGuard {
+    in_a_row: usize,
+}
+
+impl NonFiniteGuard {
+    /// Updates in a row with no applied minibatch that stop the run.
+    pub const LIMIT: usize = 3;
+
+    /// Notes an update; an error on the [`Self::LIMIT`]th in a row.
+    pub fn check(&mut self, update: usize, stats: &UpdateStats) -> anyhow::Result<()> {
+        if stats.applied > 0 {
+            self.in_a_row = 0;
+            return Ok(());
+        }
+        self.in_a_row += 1;
+        anyhow::ensure!(
+            self.in_a_row < Self::LIMIT,
+            "stopping at update {update}: {} updates in a row applied no minibatch (all {} had non-finite losses or gradients)",
+            self.in_a_row,
+            stats.skipped
+        );
+        Ok(())
+    }
+}
+
+/// Trains PPO on `config` until `opts.total_steps` environment steps; stops early
+/// (with a checkpoint) on Ctrl-C once [`stop_on_signal`] was called.
+pub fn train(config: &RunConfig, opts: &TrainOptions) -> anyhow::Result<Outcome> {
+    match opts.launch {
+        Launch::Threads(_) => train_over::<local::Service>(config, opts),
+        Launch::Processes { .. } => {
+            let cleaned = clean_stale_resources::<ipc::Service>();
+            if cleaned > 0 {
+                eprintln!("cleaned the iceoryx2 resources of {cleaned} dead nodes of earlier runs");
+            }
+            train_over::<ipc::Service>(config, opts)
+        }
+    }
+}
+
+/// The run's state: fresh, fine-tuned from `--init`, or resumed.
+fn start_state(config: &RunConfig, opts: &TrainOptions, workers: usize) -> anyhow::Result<RunState> {
+    if opts.resume {
+        anyhow::ensure!(
+            opts.init.is_none(),
+            "--init starts a new run; it cannot be combined with --resume"
+        );
+        let dir = opts
+            .run_dir
+            .as_deref()
+            .context("--resume needs --run-dir (the run to continue)")?;
+        return RunState::resume(dir, config, workers);
+    }
+    let mut state = RunState::fresh(config, workers);
+    if let Some(path) = &opts.init {
+        state.fine_tune_from(path)?;
+    }
+    Ok(state)
+}
+
+fn train_over<S: Service>(config: &RunConfig, opts: &TrainOptions) -> anyhow::Result<Outcome> {
+    let p = &config.ppo;
+    let workers = opts.launch.workers();
+    anyhow::ensure!(workers >= 1, "at least one worker is needed");
+    let per_worker = env_range(p.envs, workers, 0)?.len();
+    let layout = RolloutLayout {
+        envs: per_worker,
+        steps: p.n_steps,
+        obs_dim: obs_dim(config),
+        act_dim: ACTION_DIM,
+    };
+    // The config as the run folder keeps it (URDF path absolute, as read back).
+    let mut config = config.clone();
+    if let Ok(full) = std::fs::canonicalize(&config.physics.urdf) {
+        config.physics.urdf = full;
+    }
+    let run_dir = opts.run_dir.as_deref();
+    if let Some(dir) = run_dir {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("unable to create the run folder {}", dir.display()))?;
+    }
+    let mut state = start_state(&config, opts, workers)?;
+    let metrics = match run_dir {
+        Some(dir) => {
+            let text = toml::to_string(&config).context("unable to serialize the config")?;
+            rfsr_common::fsio::write_atomic(&dir.join("config.toml"), text.as_bytes())?;
+            Some(MetricsWriter::create(dir, &state.history)?)
+        }
+        None => None,
+    };
+    let run = new_run_id();
+    let sizing = Sizing {
+        workers,
+        rollouts_per_version: p.max_policy_lag + 1,
+        rollout_len: layout.len(),
+        weights_len: weights_len(state.ppo.model.actor.num_params(), layout.obs_dim),
+    };
+    let port = LearnerPort::<S>::create(&run, sizing)?;
+    let supervisor = Supervisor::launch(&opts.launch, &run, &config, run_dir, state.worker_start())?;
+    if let Some(dir) = run_dir {
+        write_run_info(dir, &run, &supervisor.pids())?;
+    }
+    let mut runner = Runner {
+        config: &config,
+        opts,
+        run,
+        port: &port,
+        supervisor,
+        store: RolloutStore::new(layout, workers, p.max_policy_lag),
+        batch: Batch::default(),
+        metrics,
+        bar: progress_bar(opts, state.env_steps),
+        timing: Timing::default(),
+        guard: NonFiniteGuard::default(),
+        checkpoint: None,
+    };
+    let result = runner.run(&mut state);
+    // Tell the workers to stop whatever happened, then wait for them.
+    let _ = runner.publish(&state, true);
+    runner.supervisor.shutdown();
+    result
+}
+
+fn progress_bar(opts: &TrainOptions, at: u64) -> indicatif::ProgressBar {
+    if !opts.progress {
+        return indicatif::ProgressBar::hidden();
+    }
+    let bar = indicatif::ProgressBar::new(opts.total_steps);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:30} {human_pos}/{human_len} env steps, ETA {eta} | {msg}",
+        )
+        .expect("valid template"),
+    );
+    bar.set_position(at);
+    bar.reset_eta();
+    bar
+}
+
+/// The loop's machinery: the port to the workers, the workers, the rollout
+/// store and the outputs.
+struct Runner<'a, S: Service> {
+    config: &'a RunConfig,
+    opts: &'a TrainOptions,
+    run: String,
+    port: &'a LearnerPort<S>,
+    supervisor: Supervisor,
+    store: RolloutStore,
+    batch: Batch,
+    metrics: Option<MetricsWriter>,
+    bar: indicatif::ProgressBar,
+    timing: Timing,
+    guard: NonFiniteGuard,
+    checkpoint: Option<(usize, PathBuf)>,
+}
+
+impl<S: Service> Runner<'_, S> {
+    /// gather → assemble batch → update → record → checkpoint → publish, until
+    /// the budget is spent or a stop is asked for.
+    fn run(&mut self, state: &mut RunState) -> anyhow::Result<Outcome> {
+        let config = self.config;
+        let start = Instant::now();
+        let start_steps = state.env_steps;
+        let wall_before = state.history.last().map_or(0.0, |r| r.wall_s);
+        self.publish(state, false)?;
+        while state.env_steps < self.opts.total_steps && !stopping() {
+            if !self.gather(state)? {
+                break; // asked to stop
+            }
+            let t = Instant::now();
+            let version = state.update as u64;
+            let p = &config.ppo;
+            let assembled = self.store.assemble(
+                &state.ppo,
+                &state.norm,
+                version,
+                p.gamma as f32,
+                p.gae_lambda as f32,
+                &mut self.batch,
+            );
+            self.timing.prepare_s += t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            let stats = state.ppo.update(&self.batch, &mut state.rng);
+            self.timing.learn_s += t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            self.store.release(&mut state.norm);
+            state.update += 1;
+            let rows = assembled.rollouts * self.store_rows();
+            state.env_steps += rows as u64;
+            state.episodes += assembled.episodes.len() as u64;
+            assembled.episodes.iter().for_each(|&e| state.window.push(e));
+            state.counters.trained += assembled.rollouts as u64;
+            state.counters.max_lag = state.counters.max_lag.max(assembled.lag);
+            let elapsed = start.elapsed().as_secs_f64();
+            let record = UpdateRecord {
+                update: state.update,
+                env_steps: state.env_steps,
+                episodes: state.episodes,
+                mean_return: state.window.mean_return(),
+                mean_length: state.window.mean_length(),
+                success_rate: state.window.success_rate(),
+                losses: stats,
+                explained_variance: assembled.explained_variance,
+                policy_lag: assembled.lag,
+                rollouts_dropped: state.counters.dropped(),
+                steps_per_s: (state.env_steps - start_steps) as f64 / elapsed,
+                wall_s: wall_before + elapsed,
+            };
+            self.record(state, record)?;
+            self.guard.check(state.update, &stats)?;
+            let last = state.env_steps >= self.opts.total_steps || stopping();
+            if last || state.update % p.checkpoint_every == 0 {
+                self.save(state)?;
+            }
+            if !last {
+                self.publish(state, false)?;
+            }
+            self.timing.other_s += t.elapsed().as_secs_f64();
+        }
+        // Stopped while gathering: the checkpoint holds the last finished update.
+        if stopping() && self.checkpoint.as_ref().map(|c| c.0) != Some(state.update) {
+            self.save(state)?;
+        }
+        self.bar.finish();
+        Ok(Outcome {
+            env_steps: state.env_steps,
+            updates: state.update,
+            wall_s: start.elapsed().as_secs_f64(),
+            session_steps: state.env_steps - start_steps,
+            episodes: state.episodes,
+            history: state.history.clone(),
+            counters: state.counters,
+            checkpoint: self.checkpoint.as_ref().map(|c| c.1.clone()),
+            timing: self.timing,
+            run: self.run.clone(),
+        })
+    }
+
+    /// Environment steps in one rollout.
+    fn store_rows(&self) -> usize {
+        let p = &self.config.ppo;
+        p.n_steps * p.envs / self.opts.launch.workers()
+    }
+
+    /// Waits until an update's rollouts are in (validated, copied into the
+    /// store), looking after the workers meanwhile. False when asked to stop.
+    fn gather(&mut self, state: &mut RunState) -> anyhow::Result<bool> {
+        let version = state.update as u64;
+        self.store.expire(version, &mut state.counters);
+        let t0 = Instant::now();
+        let mut receive_s = 0.0;
+        while !self.store.ready() && !stopping() {
+            let store = &mut self.store;
+            let wake = self.port.receive(WAKE, |h, data| {
+                let t = Instant::now();
+                store.accept(h, data, version, &mut state.last_sequence, &mut state.counters);
+                receive_s += t.elapsed().as_secs_f64();
+            })?;
+            if wake.rollouts == 0 || wake.dead_worker {
+                let restarted = self.supervisor.check(self.port, &state.last_sequence)?;
+                if restarted > 0 {
+                    state.counters.restarts += restarted;
+                    if let Some(dir) = self.opts.run_dir.as_deref() {
+                        write_run_info(dir, &self.run, &self.supervisor.pids())?;
+                    }
+                }
+            }
+        }
+        self.timing.wait_s += t0.elapsed().as_secs_f64() - receive_s;
+        self.timing.receive_s += receive_s;
+        Ok(self.store.ready())
+    }
+
+    /// Publishes the current policy (version = updates done), or stop.
+    fn publish(&self, state: &RunState, stop: bool) -> anyhow::Result<()> {
+        let actor = flat_parameters(&state.ppo.model.actor.valid());
+        self.port
+            .publish_weights(state.update as u64, &actor, &state.norm, stop)?;
+        Ok(())
+    }
+
+    /// Appends the record to the history, the metrics files and the progress
+    /// bar; warns about skipped minibatches.
+    fn record(&mut self, state: &mut RunState, record: UpdateRecord) -> anyhow::Result<()> {
+        if let Some(m) = self.metrics.as_mut() {
+            m.write(&record)?;
+        }
+        self.bar
+            .set_position(state.env_steps.min(self.opts.total_steps));
+        self.bar.set_message(progress_message(&record));
+        if record.losses.skipped > 0 {
+            self.bar.println(format!(
+                "warning: update {}: {} minibatches skipped (non-finite loss or gradients)",
+                record.update, record.losses.skipped
+            ));
+        }
+        state.history.push(record);
+        Ok(())
+    }
+
+    /// Checkpoints into the run folder (if any) and redraws the curves.
+    fn save(&mut self, state: &RunState) -> anyhow::Result<()> {
+        let Some(dir) = self.opts.run_dir.as_deref() else {
+            return Ok(());
+        };
+        let path = state.save(dir)?;
+        self.checkpoint = Some((state.update, path));
+        // Plots are a convenience: a failure is reported, training goes on.
+        if let Err(e) = crate::plot::training_curves(dir, &state.history) {
+            self.bar.println(format!("warning: no training-curve plots: {e:#}"));
+        }
+        Ok(())
+    }
+}
+
+/// The run folder a run writes to when none is given: `runs/<unix time>`.
+pub fn default_run_dir() -> PathBuf {
+    let stamp = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    Path::new("runs").join(stamp.to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    //! The non-finite guard: an update fed non-finite data applies no
+    //! minibatch, and the third such update in a row stops the run; one good
+    //! update in between resets the count.
+    use super::*;
+    use crate::ppo::Ppo;
+    use rand::SeedableRng;
+    use rfsr_common::policy::NetworkSpec;
+
+    #[test]
+    fn non_finite_batches_stop_the_run_after_three_updates() {
+        let mut c = RunConfig::paper();
+        c.ppo.minibatch = 8;
+        c.ppo.epochs = 2;
+        let spec = NetworkSpec::of(&c);
+        let mut ppo = Ppo::new(spec.clone(), c.ppo.clone());
+        let rows = 32;
+        let mut batch = Batch {
+            obs: vec![0.1; rows * spec.obs_dim],
+            actions: vec![0.0; rows * spec.act_dim],
+            log_probs: vec![-8.0; rows],
+            advantages: (0..rows).map(|i| i as f32 / 7.0 - 2.0).collect(),
+            returns: vec![1.0; rows],
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let good = ppo.update(&batch, &mut rng);
+        assert!(good.applied > 0 && good.skipped == 0, "{good:?}");
+        batch.obs[5] = f32::NAN;
+        batch.returns.iter_mut().for_each(|r| *r = f32::INFINITY);
+        let bad = ppo.update(&batch, &mut rng);
+        assert_eq!((bad.applied, bad.skipped), (0, 2 * rows / 8), "{bad:?}");
+        let mut guard = NonFiniteGuard::default();
+        guard.check(1, &bad).unwrap();
+        guard.check(2, &bad).unwrap();
+        guard.check(3, &good).unwrap(); // resets
+        guard.check(4, &bad).unwrap();
+        guard.check(5, &bad).unwrap();
+        let e = guard.check(6, &bad).unwrap_err().to_string();
+        assert!(e.contains("3 updates in a row applied no minibatch"), "{e}");
+    }
+}

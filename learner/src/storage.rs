@@ -1,0 +1,457 @@
+//! The learner's rollout storage: validation of each received rollout, one
+//! copy of each accepted sample into a slot, and the assembly of an update's
+//! batch (normalized observations, values, GAE) in one canonical order.
+//!
+//! Canonical order: the rollouts of an update sorted by (worker, sequence),
+//! then each rollout's environments in order, then time. Worker k steps the
+//! run's environments `k * K .. (k + 1) * K`, so in synchronous PPO (one rollout
+//! per worker) this is the run's environment index, then time: the same batch,
+//! row for row, whatever the worker count. Values are computed over the whole
+//! batch in one pass, the normalizer learns the whole batch at once, and the
+//! finished episodes enter the window ordered by (step, environment), so
+//! nothing downstream depends on how the environments were split.
+
+use crate::metrics::Episode;
+use crate::ppo::{Batch, Ppo};
+use rfsr_common::rl::{gae, GaeInput, RunningNormalizer};
+use rfsr_common::rollout::{RolloutHeader, RolloutLayout};
+
+/// What the pipeline did with the rollouts it saw.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct Counters {
+    /// Rollouts that passed validation.
+    pub accepted: u64,
+    /// Rollouts trained on.
+    pub trained: u64,
+    /// Dropped: wrong dimensions, non-finite values, bad flags, future version.
+    pub invalid: u64,
+    /// Dropped: collected with a policy older than the allowed lag.
+    pub stale: u64,
+    /// Dropped: a sequence number already seen (a re-collected rollout).
+    pub duplicate: u64,
+    /// Workers restarted after dying.
+    pub restarts: u64,
+    /// Largest policy lag seen in a trained rollout.
+    pub max_lag: u64,
+}
+
+impl Counters {
+    /// Rollouts dropped for any reason.
+    pub fn dropped(&self) -> u64 {
+        self.invalid + self.stale + self.duplicate
+    }
+}
+
+/// Why a received rollout is not trained on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Rejection {
+    /// Wrong shape, non-finite values, bad flags, an unknown worker or a
+    /// version from the future.
+    Invalid,
+    /// Older than the allowed policy lag.
+    Stale,
+    /// A sequence number already accepted.
+    Duplicate,
+}
+
+/// Checks a received rollout against the run's layout, the current version and
+/// the worker's last accepted sequence number.
+pub fn check_rollout(
+    h: &RolloutHeader,
+    data: &[f32],
+    layout: &RolloutLayout,
+    workers: usize,
+    version: u64,
+    max_lag: u64,
+    last_sequence: &[u64],
+) -> Result<(), Rejection> {
+    let fits = h.envs as usize == layout.envs
+        && h.steps as usize == layout.steps
+        && h.obs_dim as usize == layout.obs_dim
+        && h.act_dim as usize == layout.act_dim
+        && data.len() == layout.len()
+        && (h.worker as usize) < workers
+        && h.episodes as usize <= layout.envs * layout.steps
+        && h.policy_version <= version;
+    if !fits {
+        return Err(Rejection::Invalid);
+    }
+    if version - h.policy_version > max_lag {
+        return Err(Rejection::Stale);
+    }
+    if h.sequence <= last_sequence[h.worker as usize] {
+        return Err(Rejection::Duplicate);
+    }
+    let r = layout.split(data);
+    let flag = |x: &f32| *x == 0.0 || *x == 1.0;
+    let ends = r
+        .terminated
+        .iter()
+        .zip(r.truncated)
+        .filter(|(a, b)| **a == 1.0 || **b == 1.0)
+        .count();
+    if !data.iter().all(|x| x.is_finite())
+        || !r.terminated.iter().all(flag)
+        || !r.truncated.iter().all(flag)
+        || ends != h.episodes as usize
+    {
+        return Err(Rejection::Invalid);
+    }
+    Ok(())
+}
+
+/// What the assembly of one update's batch found besides the batch.
+#[derive(Clone, Debug, Default)]
+pub struct Assembled {
+    /// Rollouts in the batch.
+    pub rollouts: usize,
+    /// Largest policy lag among them [versions].
+    pub lag: u64,
+    /// Episodes that finished in them, ordered by (rollout round, step,
+    /// environment).
+    pub episodes: Vec<Episode>,
+    /// 1 - Var(returns - values) / Var(returns) over the batch.
+    pub explained_variance: f64,
+}
+
+/// Slots for the rollouts in flight, the rollouts accepted and not yet
+/// trained, and the scratch of the batch assembly (reused every update).
+#[derive(Debug)]
+pub struct RolloutStore {
+    layout: RolloutLayout,
+    workers: usize,
+    max_lag: u64,
+    slots: Vec<f32>,
+    free: Vec<usize>,
+    /// Accepted, not yet trained: (slot, header), in arrival order.
+    pending: Vec<(usize, RolloutHeader)>,
+    /// Taken by the last assembly, freed by [`RolloutStore::release`].
+    taken: Vec<(usize, RolloutHeader)>,
+    raw_obs: Vec<f32>,
+    rewards: Vec<f32>,
+    terminated: Vec<bool>,
+    truncated: Vec<bool>,
+    final_rows: Vec<usize>,
+    final_obs: Vec<f32>,
+    final_values: Vec<f32>,
+    bootstrap_obs: Vec<f32>,
+}
+
+impl RolloutStore {
+    /// Room for every rollout `workers` workers may have in flight with
+    /// rollouts of `layout` (asynchronous mode carries rollouts beyond the N of
+    /// an update over to the next one).
+    pub fn new(layout: RolloutLayout, workers: usize, max_lag: usize) -> RolloutStore {
+        let capacity = workers * (max_lag + 1) + workers;
+        RolloutStore {
+            layout,
+            workers,
+            max_lag: max_lag as u64,
+            slots: vec![0.0; capacity * layout.len()],
+            free: (0..capacity).rev().collect(),
+            pending: Vec::with_capacity(capacity),
+            taken: Vec::with_capacity(capacity),
+            raw_obs: Vec::new(),
+            rewards: Vec::new(),
+            terminated: Vec::new(),
+            truncated: Vec::new(),
+            final_rows: Vec::new(),
+            final_obs: Vec::new(),
+            final_values: Vec::new(),
+            bootstrap_obs: Vec::new(),
+        }
+    }
+
+    /// Whether an update's rollouts are in: one per worker (synchronous) or
+    /// any `workers` within the lag (asynchronous).
+    pub fn ready(&self) -> bool {
+        self.pending.len() >= self.workers
+    }
+
+    /// Drops pending rollouts that aged past the lag at `version` (counted
+    /// stale).
+    pub fn expire(&mut self, version: u64, counters: &mut Counters) {
+        let (max_lag, free) = (self.max_lag, &mut self.free);
+        self.pending.retain(|(slot, h)| {
+            let fresh = version - h.policy_version <= max_lag;
+            if !fresh {
+                free.push(*slot);
+                counters.stale += 1;
+            }
+            fresh
+        });
+    }
+
+    /// Validates a received sample and, if it passes, copies it into a slot
+    /// (the one copy the learner makes) and records its sequence number.
+    pub fn accept(
+        &mut self,
+        h: &RolloutHeader,
+        data: &[f32],
+        version: u64,
+        last_sequence: &mut [u64],
+        counters: &mut Counters,
+    ) {
+        let verdict = check_rollout(
+            h,
+            data,
+            &self.layout,
+            self.workers,
+            version,
+            self.max_lag,
+            last_sequence,
+        );
+        // Synchronous PPO takes one rollout per worker and update.
+        let again = self.max_lag == 0 && self.pending.iter().any(|(_, x)| x.worker == h.worker);
+        match verdict {
+            Err(Rejection::Invalid) => counters.invalid += 1,
+            Err(Rejection::Stale) => counters.stale += 1,
+            Err(Rejection::Duplicate) => counters.duplicate += 1,
+            Ok(()) if again => counters.duplicate += 1,
+            Ok(()) => match self.free.pop() {
+                Some(slot) => {
+                    let len = self.layout.len();
+                    self.slots[slot * len..(slot + 1) * len].copy_from_slice(data);
+                    last_sequence[h.worker as usize] = h.sequence;
+                    counters.accepted += 1;
+                    self.pending.push((slot, *h));
+                }
+                // More in flight than the lag allows: cannot happen with
+                // well-behaved workers; never trained on.
+                None => counters.invalid += 1,
+            },
+        }
+    }
+
+    /// Assembles every pending rollout into `batch` in the canonical order
+    /// (module doc): observations normalized with `norm` (the statistics the
+    /// workers acted with), the critic's values in one pass, GAE(γ, λ) per
+    /// environment. The rollouts stay in their slots until [`Self::release`].
+    pub fn assemble(
+        &mut self,
+        ppo: &Ppo,
+        norm: &RunningNormalizer,
+        version: u64,
+        gamma: f32,
+        lambda: f32,
+        batch: &mut Batch,
+    ) -> Assembled {
+        let l = self.layout;
+        let (k, steps, od, ad) = (l.envs, l.steps, l.obs_dim, l.act_dim);
+        self.taken.clear();
+        self.taken.append(&mut self.pending);
+        self.taken.sort_by_key(|(_, h)| (h.worker, h.sequence));
+        let rows = self.taken.len() * k * steps;
+        let envs = self.taken.len() * k;
+        batch.obs.resize(rows * od, 0.0);
+        batch.actions.resize(rows * ad, 0.0);
+        batch.log_probs.resize(rows, 0.0);
+        batch.advantages.resize(rows, 0.0);
+        batch.returns.resize(rows, 0.0);
+        self.raw_obs.resize(rows * od, 0.0);
+        self.rewards.resize(rows, 0.0);
+        self.terminated.resize(rows, false);
+        self.truncated.resize(rows, false);
+        self.final_values.clear();
+        self.final_values.resize(rows, 0.0);
+        self.bootstrap_obs.resize(envs * od, 0.0);
+        self.final_rows.clear();
+        self.final_obs.clear();
+        let mut out = Assembled {
+            rollouts: self.taken.len(),
+            ..Assembled::default()
+        };
+        let mut keyed: Vec<((usize, usize, u64), Episode)> = Vec::new();
+        for b in 0..self.taken.len() {
+            let (slot, h) = self.taken[b];
+            out.lag = out.lag.max(version - h.policy_version);
+            let round = self.taken[..b].iter().filter(|(_, x)| x.worker == h.worker).count();
+            let data = &self.slots[slot * l.len()..(slot + 1) * l.len()];
+            let r = l.split(data);
+            for e in 0..k {
+                let env = b * k + e;
+                for t in 0..steps {
+                    let (row, i) = (env * steps + t, t * k + e);
+                    self.raw_obs[row * od..(row + 1) * od]
+                        .copy_from_slice(&r.obs[i * od..(i + 1) * od]);
+                    batch.actions[row * ad..(row + 1) * ad]
+                        .copy_from_slice(&r.actions[i * ad..(i + 1) * ad]);
+                    batch.log_probs[row] = r.log_probs[i];
+                    self.rewards[row] = r.rewards[i];
+                    self.terminated[row] = r.terminated[i] > 0.5;
+                    self.truncated[row] = r.truncated[i] > 0.5;
+                    if self.truncated[row] {
+                        self.final_rows.push(row);
+                        self.final_obs.extend_from_slice(&r.final_obs[i * od..(i + 1) * od]);
+                    }
+                }
+                self.bootstrap_obs[env * od..(env + 1) * od]
+                    .copy_from_slice(&r.bootstrap_obs[e * od..(e + 1) * od]);
+            }
+            // The j-th episode of a rollout ended at its j-th done flag, in
+            // (step, environment) order: that is its place in the window.
+            let global = h.worker as usize * k;
+            let mut j = 0;
+            for t in 0..steps {
+                for e in 0..k {
+                    let i = t * k + e;
+                    if r.terminated[i] > 0.5 || r.truncated[i] > 0.5 {
+                        let ep = &r.episodes[3 * j..3 * j + 3];
+                        let key = (round, t, (global + e) as u64);
+                        keyed.push((key, (f64::from(ep[0]), f64::from(ep[1]), f64::from(ep[2]))));
+                        j += 1;
+                    }
+                }
+            }
+        }
+        keyed.sort_by_key(|(key, _)| *key);
+        out.episodes = keyed.into_iter().map(|(_, e)| e).collect();
+        batch.obs.copy_from_slice(&self.raw_obs);
+        norm.normalize(&mut batch.obs);
+        norm.normalize(&mut self.bootstrap_obs);
+        norm.normalize(&mut self.final_obs);
+        let values = ppo.values(&batch.obs);
+        let bootstrap = ppo.values(&self.bootstrap_obs);
+        for (&row, v) in self.final_rows.iter().zip(ppo.values(&self.final_obs)) {
+            self.final_values[row] = v;
+        }
+        for env in 0..envs {
+            let span = env * steps..(env + 1) * steps;
+            gae(
+                &GaeInput {
+                    rewards: &self.rewards[span.clone()],
+                    values: &values[span.clone()],
+                    terminated: &self.terminated[span.clone()],
+                    truncated: &self.truncated[span.clone()],
+                    final_values: &self.final_values[span.clone()],
+                    bootstrap: &bootstrap[env..env + 1],
+                    envs: 1,
+                },
+                gamma,
+                lambda,
+                &mut batch.advantages[span.clone()],
+                &mut batch.returns[span],
+            );
+        }
+        out.explained_variance = explained_variance(&values, &batch.returns);
+        out
+    }
+
+    /// After the update: the normalizer learns the raw observations of the
+    /// batch (in its canonical order, in one merge) and the slots are freed.
+    pub fn release(&mut self, norm: &mut RunningNormalizer) {
+        norm.update(&self.raw_obs);
+        for (slot, _) in self.taken.drain(..) {
+            self.free.push(slot);
+        }
+    }
+}
+
+/// 1 - Var(returns - values) / Var(returns) (NaN when the returns are constant).
+pub fn explained_variance(values: &[f32], returns: &[f32]) -> f64 {
+    let n = returns.len() as f64;
+    let var = |xs: &mut dyn Iterator<Item = f64>| {
+        let v: Vec<f64> = xs.collect();
+        let m = v.iter().sum::<f64>() / n;
+        v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / n
+    };
+    let vr = var(&mut returns.iter().map(|&r| f64::from(r)));
+    let vd = var(&mut returns.iter().zip(values).map(|(&r, &v)| f64::from(r - v)));
+    if vr == 0.0 {
+        f64::NAN
+    } else {
+        1.0 - vd / vr
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! Validation of received rollouts: each kind of bad rollout is rejected
+    //! with its reason (the loop counts the reasons).
+    use super::*;
+
+    fn layout() -> RolloutLayout {
+        RolloutLayout {
+            envs: 2,
+            steps: 3,
+            obs_dim: 4,
+            act_dim: 9,
+        }
+    }
+
+    fn header() -> RolloutHeader {
+        RolloutHeader {
+            worker: 1,
+            envs: 2,
+            steps: 3,
+            obs_dim: 4,
+            act_dim: 9,
+            episodes: 0,
+            policy_version: 5,
+            sequence: 8,
+        }
+    }
+
+    fn verdict(h: &RolloutHeader, data: &[f32], max_lag: u64) -> &'static str {
+        match check_rollout(h, data, &layout(), 2, 5, max_lag, &[0, 7]) {
+            Ok(()) => "ok",
+            Err(Rejection::Invalid) => "invalid",
+            Err(Rejection::Stale) => "stale",
+            Err(Rejection::Duplicate) => "duplicate",
+        }
+    }
+
+    #[test]
+    fn bad_rollouts_are_rejected_with_their_reason() {
+        let good = vec![0.0f32; layout().len()];
+        assert_eq!(verdict(&header(), &good, 0), "ok");
+        let mut nan = good.clone();
+        nan[3] = f32::NAN;
+        assert_eq!(verdict(&header(), &nan, 0), "invalid");
+        let mut flag = good.clone();
+        let r = layout();
+        let at = r.len() - 3 * 6 - 2 * 4 - 6 * 4 - 6; // first truncated flag
+        flag[at] = 0.5;
+        assert_eq!(verdict(&header(), &flag, 0), "invalid");
+        // A done flag without its episode record (and the record with it).
+        flag[at] = 1.0;
+        assert_eq!(verdict(&header(), &flag, 0), "invalid");
+        let one = RolloutHeader {
+            episodes: 1,
+            ..header()
+        };
+        assert_eq!(verdict(&one, &flag, 0), "ok");
+        assert_eq!(verdict(&header(), &good[1..], 0), "invalid", "short slice");
+        let future = RolloutHeader {
+            policy_version: 6,
+            ..header()
+        };
+        assert_eq!(verdict(&future, &good, 0), "invalid");
+        let stale = RolloutHeader {
+            policy_version: 4,
+            ..header()
+        };
+        assert_eq!(verdict(&stale, &good, 0), "stale");
+        assert_eq!(verdict(&stale, &good, 1), "ok", "within the allowed lag");
+        let repeated = RolloutHeader {
+            sequence: 7,
+            ..header()
+        };
+        assert_eq!(verdict(&repeated, &good, 0), "duplicate");
+        let stranger = RolloutHeader {
+            worker: 2,
+            ..header()
+        };
+        assert_eq!(verdict(&stranger, &good, 0), "invalid");
+        let dims = RolloutHeader {
+            obs_dim: 5,
+            ..header()
+        };
+        assert_eq!(verdict(&dims, &good, 0), "invalid");
+        let episodes = RolloutHeader {
+            episodes: 7,
+            ..header()
+        };
+        assert_eq!(verdict(&episodes, &good, 0), "invalid");
+    }
+}

@@ -1,0 +1,127 @@
+//! The worker count is a resource, never a learning parameter: the same config
+//! and seed train bit for bit the same networks, normalizer, episode window and
+//! metrics with 1, 2 or 4 worker processes and in single-process mode (1 and 4
+//! threads). Each environment's streams are keyed by its global index and the
+//! learner assembles every batch in environment order, so only who steps an
+//! environment changes. Processes run both worker binaries: the learner's own
+//! worker mode and `sim-worker`.
+
+use learner::checkpoint::Checkpoint;
+use learner::runner::{train, Outcome, TrainOptions};
+use learner::supervisor::Launch;
+use rfsr_common::config::RunConfig;
+use std::path::{Path, PathBuf};
+
+fn config() -> RunConfig {
+    let mut c = RunConfig::paper();
+    c.task.max_steps = 40; // episodes end inside the rollouts
+    c.ppo.n_steps = 32;
+    c.ppo.envs = 4;
+    c.ppo.epochs = 2;
+    c.ppo.minibatch = 32;
+    c.ppo.seed = 21;
+    c.validate().unwrap();
+    c
+}
+
+/// The sim-worker next to the learner binary, built if this test run did not.
+fn sim_worker() -> PathBuf {
+    let bin = PathBuf::from(env!("CARGO_BIN_EXE_learner")).with_file_name("sim-worker");
+    if !bin.is_file() {
+        let status = std::process::Command::new(env!("CARGO"))
+            .args(["build", "-p", "sim-worker"])
+            .status()
+            .expect("cargo runs");
+        assert!(status.success(), "building sim-worker");
+    }
+    bin
+}
+
+fn run(launch: Launch, dir: &Path) -> (Outcome, Checkpoint) {
+    let c = config();
+    let steps = 3 * (c.ppo.n_steps * c.ppo.envs) as u64;
+    let out = train(
+        &c,
+        &TrainOptions {
+            run_dir: Some(dir.to_path_buf()),
+            launch,
+            ..TrainOptions::single(steps)
+        },
+    )
+    .unwrap();
+    let ckpt = Checkpoint::load(&dir.join("checkpoint.json")).unwrap();
+    (out, ckpt)
+}
+
+fn fingerprint(out: &Outcome, c: &Checkpoint) -> String {
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    let t = c.train.as_ref().unwrap();
+    let history: Vec<_> = out
+        .history
+        .iter()
+        .map(|r| {
+            (
+                r.env_steps,
+                r.episodes,
+                r.losses.value_loss.to_bits(),
+                r.losses.approx_kl.to_bits(),
+                r.mean_return.to_bits(),
+            )
+        })
+        .collect();
+    format!(
+        "{:?} {:?} {:?} {:?} {:?} {:?} {:?}",
+        bits(&c.actor),
+        bits(&c.critic),
+        c.obs_mean,
+        c.obs_var,
+        t.window,
+        t.rng,
+        history
+    )
+}
+
+#[test]
+fn one_two_four_workers_and_threads_train_the_same() {
+    let base = std::env::temp_dir().join(format!("rfsr-workers-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&base);
+    let learner = PathBuf::from(env!("CARGO_BIN_EXE_learner"));
+    let own = |workers| Launch::Processes {
+        workers,
+        bin: learner.clone(),
+        prefix: vec!["worker".into()],
+    };
+    let (reference, ckpt) = run(Launch::Threads(1), &base.join("threads-1"));
+    assert!(reference.episodes > 0, "episodes finish, so the window matters");
+    let expected = fingerprint(&reference, &ckpt);
+    let launches = [
+        ("threads-4", Launch::Threads(4)),
+        ("processes-1", own(1)),
+        (
+            "processes-2",
+            Launch::Processes {
+                workers: 2,
+                bin: sim_worker(),
+                prefix: Vec::new(),
+            },
+        ),
+        ("processes-4", own(4)),
+    ];
+    for (name, launch) in launches {
+        let (out, ckpt) = run(launch, &base.join(name));
+        assert_eq!(out.updates, reference.updates, "{name}");
+        assert!(fingerprint(&out, &ckpt) == expected, "{name} trained differently");
+    }
+    // A worker count that does not divide ppo.envs is refused, naming both.
+    let err = train(
+        &config(),
+        &TrainOptions {
+            launch: Launch::Threads(3),
+            ..TrainOptions::single(128)
+        },
+    )
+    .unwrap_err();
+    let msg = format!("{err:#}");
+    assert!(msg.contains("ppo.envs = 4") && msg.contains("3 workers"), "{msg}");
+    let _ = std::fs::remove_dir_all(&base);
+}
