@@ -7,8 +7,8 @@
 use nalgebra::{UnitQuaternion, Vector3};
 use rand::Rng;
 use rfsr_common::env::{
-    solve_ik, BaselineController, BaselineGains, ConfigError, Env, RunConfig, EnvError,
-    ObservationKind, VecEnv,
+    solve_ik, BaselineController, BaselineGains, ConfigError, Env, EnvError, ObservationKind,
+    RunConfig, VecEnv,
 };
 use rfsr_common::spatial::Se3;
 use std::path::Path;
@@ -23,12 +23,9 @@ fn paper_config_is_the_default_setup() {
     let c = paper();
     let mut d = RunConfig::paper();
     d.physics.urdf = c.physics.urdf.clone();
-    // What it sets otherwise (tuned, documented): the action scaling and one
-    // worker process.
+    // What it sets otherwise (tuned, documented): the action scaling.
     assert_eq!((c.action.wheel_speed, c.action.joint_speed), (60.0, 2.0));
-    assert_eq!(c.ppo.workers, 1);
     d.action = c.action.clone();
-    d.ppo.workers = c.ppo.workers;
     assert_eq!(c, d, "configs/paper.toml states the documented defaults");
     assert!(
         Env::new(&c, 0, 0).unwrap().errors().position >= 0.5,

@@ -716,7 +716,10 @@ mod tests {
         }
         let declared: Vec<_> = RunConfig::params().iter().map(|p| p.key).collect();
         for (k, _) in &found {
-            assert!(declared.contains(&k.as_str()), "configs/paper.toml sets undeclared `{k}`");
+            assert!(
+                declared.contains(&k.as_str()),
+                "configs/paper.toml sets undeclared `{k}`"
+            );
         }
     }
 
@@ -728,11 +731,29 @@ mod tests {
         let mut c = RunConfig::paper();
         c.ppo.envs = 0;
         let e = c.validate().unwrap_err();
-        assert!(matches!(e, ConfigError::OutOfRange { key: "ppo.envs", .. }), "{e}");
+        assert!(
+            matches!(
+                e,
+                ConfigError::OutOfRange {
+                    key: "ppo.envs",
+                    ..
+                }
+            ),
+            "{e}"
+        );
         let mut c = RunConfig::paper();
         c.physics.dt = f64::NAN;
         let e = c.validate().unwrap_err();
-        assert!(matches!(e, ConfigError::OutOfRange { key: "physics.dt", .. }), "{e}");
+        assert!(
+            matches!(
+                e,
+                ConfigError::OutOfRange {
+                    key: "physics.dt",
+                    ..
+                }
+            ),
+            "{e}"
+        );
     }
 
     /// An old config's `ppo.envs_per_worker` is an error that names `ppo.envs`.
@@ -748,6 +769,9 @@ mod tests {
     #[test]
     fn folder_of_a_bare_file_name_is_the_current_folder() {
         assert_eq!(folder_of(Path::new("paper.toml")), PathBuf::from("."));
-        assert_eq!(folder_of(Path::new("configs/paper.toml")), PathBuf::from("configs"));
+        assert_eq!(
+            folder_of(Path::new("configs/paper.toml")),
+            PathBuf::from("configs")
+        );
     }
 }

@@ -428,7 +428,9 @@ mod tests {
         let spec = NetworkSpec::of(&c);
         let actor = Actor::new(&spec, &Device::flex());
         let d = spec.obs_dim;
-        let obs: Vec<f32> = (0..8 * d).map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0).collect();
+        let obs: Vec<f32> = (0..8 * d)
+            .map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0)
+            .collect();
         let means = |rows: &[f32]| {
             let n = rows.len() / d;
             let t = Tensor::<2>::from_data(TensorData::new(rows.to_vec(), [n, d]), &Device::flex());
@@ -436,7 +438,7 @@ mod tests {
         };
         let whole = means(&obs);
         for per in [1, 2, 4] {
-            let parts: Vec<f32> = obs.chunks(per * d).flat_map(|c| means(c)).collect();
+            let parts: Vec<f32> = obs.chunks(per * d).flat_map(&means).collect();
             let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&parts), bits(&whole), "batches of {per}");
         }

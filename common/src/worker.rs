@@ -270,7 +270,8 @@ fn write_snapshot(dir: &Path, snap: &WorkerSnapshot) -> Result<(), WorkerError> 
         std::fs::rename(&prev_tmp, &prev).map_err(|e| err(&prev, &e))?;
     }
     let text = serde_json::to_string(snap).expect("snapshots serialize");
-    crate::fsio::write_atomic(&latest, text.as_bytes()).map_err(|e| err(&latest, &crate::error_chain(&e)))
+    crate::fsio::write_atomic(&latest, text.as_bytes())
+        .map_err(|e| err(&latest, &crate::error_chain(&e)))
 }
 
 /// Finds the snapshot `start` asks for.
@@ -470,7 +471,10 @@ mod tests {
         assert_eq!(parts, vec![0..2, 2..4, 4..6, 6..8]);
         assert_eq!(env_range(8, 1, 0).unwrap(), 0..8);
         let e = env_range(8, 3, 0).unwrap_err().to_string();
-        assert!(e.contains("ppo.envs = 8") && e.contains("3 workers") && e.contains("1, 2, 4, 8"), "{e}");
+        assert!(
+            e.contains("ppo.envs = 8") && e.contains("3 workers") && e.contains("1, 2, 4, 8"),
+            "{e}"
+        );
         assert!(env_range(8, 2, 2).is_err());
     }
 }

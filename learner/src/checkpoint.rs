@@ -12,9 +12,9 @@
 //! (network shape, flat actor and critic parameters, normalizer, progress) and,
 //! in a training run's checkpoint, the [`TrainState`] `--resume` needs.
 
-use crate::metrics::{read_history, Episode, EpisodeWindow, UpdateRecord};
-use crate::ppo::Ppo;
-use crate::storage::Counters;
+use crate::metrics::{read_history, Clock, Episode, EpisodeWindow, UpdateRecord};
+use crate::ppo::{Ppo, UpdateStats};
+use crate::storage::{Assembled, Counters};
 use anyhow::Context;
 use burn::module::Module;
 use burn::prelude::*;
@@ -195,7 +195,9 @@ impl RunState {
         let ckpt = Checkpoint::load(path)?;
         let spec = self.ppo.spec().clone();
         anyhow::ensure!(
-            ckpt.obs_dim == spec.obs_dim && ckpt.act_dim == spec.act_dim && ckpt.hidden == spec.hidden,
+            ckpt.obs_dim == spec.obs_dim
+                && ckpt.act_dim == spec.act_dim
+                && ckpt.hidden == spec.hidden,
             "unable to start from {}: its networks are {}-{:?}-{}, this config's {}-{:?}-{}",
             path.display(),
             ckpt.obs_dim,
@@ -211,7 +213,8 @@ impl RunState {
         match &ckpt.train {
             Some(t) => {
                 let dir = path.parent().unwrap_or(Path::new("."));
-                self.ppo.restore(&ckpt.actor, &ckpt.critic, dir, &t.optimizer)?;
+                self.ppo
+                    .restore(&ckpt.actor, &ckpt.critic, dir, &t.optimizer)?;
             }
             None => self.ppo.set_parameters(&ckpt.actor, &ckpt.critic),
         }
@@ -246,7 +249,8 @@ impl RunState {
             t.last_sequence.len()
         );
         let mut s = RunState::fresh(config, workers);
-        s.ppo.restore(&ckpt.actor, &ckpt.critic, dir, &t.optimizer)?;
+        s.ppo
+            .restore(&ckpt.actor, &ckpt.critic, dir, &t.optimizer)?;
         s.norm = ckpt.normalizer();
         s.rng = t.rng;
         s.window = EpisodeWindow::from_episodes(t.window);
@@ -257,6 +261,39 @@ impl RunState {
         s.env_steps = ckpt.env_steps;
         s.history = read_history(dir, s.update)?;
         Ok(s)
+    }
+
+    /// Counts an update that trained on `assembled` (rollouts of
+    /// `rollout_steps` env steps each) with result `stats`, and returns its
+    /// record.
+    pub fn finish_update(
+        &mut self,
+        assembled: &Assembled,
+        stats: UpdateStats,
+        rollout_steps: usize,
+        clock: &Clock,
+    ) -> UpdateRecord {
+        self.update += 1;
+        self.env_steps += (assembled.rollouts * rollout_steps) as u64;
+        self.episodes += assembled.episodes.len() as u64;
+        assembled.episodes.iter().for_each(|&e| self.window.push(e));
+        self.counters.trained += assembled.rollouts as u64;
+        self.counters.max_lag = self.counters.max_lag.max(assembled.lag);
+        let elapsed = clock.session_s();
+        UpdateRecord {
+            update: self.update,
+            env_steps: self.env_steps,
+            episodes: self.episodes,
+            mean_return: self.window.mean_return(),
+            mean_length: self.window.mean_length(),
+            success_rate: self.window.success_rate(),
+            losses: stats,
+            explained_variance: assembled.explained_variance,
+            policy_lag: assembled.lag,
+            rollouts_dropped: self.counters.dropped(),
+            steps_per_s: (self.env_steps - clock.steps) as f64 / elapsed,
+            wall_s: clock.before_s + elapsed,
+        }
     }
 
     /// Where the workers start: fresh, or (resumed) from the snapshot each

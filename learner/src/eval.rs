@@ -38,7 +38,10 @@ pub fn starts(config: RunConfig, randomize: bool) -> RunConfig {
 impl Controller {
     /// A policy from a checkpoint file (`learner eval --checkpoint`), or the
     /// baseline (`--controller baseline`).
-    pub fn named(checkpoint: Option<&Path>, controller: Option<&str>) -> anyhow::Result<Controller> {
+    pub fn named(
+        checkpoint: Option<&Path>,
+        controller: Option<&str>,
+    ) -> anyhow::Result<Controller> {
         match (checkpoint, controller) {
             (Some(path), _) => Controller::from_checkpoint(path),
             (None, Some("baseline")) => Ok(Controller::Baseline),

@@ -146,7 +146,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             out,
         } => {
             let cfg = learner::eval::starts(RunConfig::from_file(&config)?, randomize);
-            let who = learner::eval::Controller::named(checkpoint.as_deref(), controller.as_deref())?;
+            let who =
+                learner::eval::Controller::named(checkpoint.as_deref(), controller.as_deref())?;
             let summary = learner::eval::evaluate(&cfg, &who, episodes, seed, out.as_deref())?;
             println!("{}", serde_json::to_string(&summary)?);
             Ok(())

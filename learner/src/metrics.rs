@@ -50,6 +50,33 @@ pub struct UpdateRecord {
     pub wall_s: f64,
 }
 
+/// When a session started: wall clock, env steps and the wall-clock seconds of
+/// the run's earlier sessions (`--resume` continues the count).
+#[derive(Clone, Copy, Debug)]
+pub struct Clock {
+    start: std::time::Instant,
+    /// Env steps when the session started.
+    pub steps: u64,
+    /// Wall-clock seconds of the run's earlier sessions.
+    pub before_s: f64,
+}
+
+impl Clock {
+    /// Starts a session at `steps` env steps, after the sessions of `history`.
+    pub fn start(steps: u64, history: &[UpdateRecord]) -> Clock {
+        Clock {
+            start: std::time::Instant::now(),
+            steps,
+            before_s: history.last().map_or(0.0, |r| r.wall_s),
+        }
+    }
+
+    /// Seconds since the session started.
+    pub fn session_s(&self) -> f64 {
+        self.start.elapsed().as_secs_f64()
+    }
+}
+
 /// JSON has no NaN (serde_json writes null): reads null back as NaN.
 fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     Ok(<Option<f64> as serde::Deserialize>::deserialize(d)?.unwrap_or(f64::NAN))

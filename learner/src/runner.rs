@@ -11,9 +11,9 @@
 //! for bit where the checkpoint was.
 
 use crate::checkpoint::RunState;
-use crate::metrics::{progress_message, MetricsWriter, UpdateRecord};
+use crate::metrics::{progress_message, Clock, MetricsWriter, UpdateRecord};
 use crate::ppo::{Batch, UpdateStats};
-use crate::storage::{Counters, RolloutStore};
+use crate::storage::{Assembled, Counters, RolloutStore};
 use crate::supervisor::{new_run_id, write_run_info, Launch, Supervisor};
 use anyhow::Context;
 use burn::module::Module;
@@ -21,7 +21,9 @@ use rfsr_common::config::RunConfig;
 use rfsr_common::env::{obs_dim, ACTION_DIM};
 use rfsr_common::policy::flat_parameters;
 use rfsr_common::rollout::RolloutLayout;
-use rfsr_common::transport::{clean_stale_resources, ipc, local, weights_len, LearnerPort, Service, Sizing};
+use rfsr_common::transport::{
+    clean_stale_resources, ipc, local, weights_len, LearnerPort, Service, Sizing,
+};
 use rfsr_common::worker::env_range;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -103,7 +105,11 @@ pub struct Outcome {
 impl Outcome {
     /// The one JSON line `learner train` prints at the end.
     pub fn summary(&self) -> serde_json::Value {
-        let last = self.history.iter().rev().find(|r| r.success_rate.is_finite());
+        let last = self
+            .history
+            .iter()
+            .rev()
+            .find(|r| r.success_rate.is_finite());
         let c = &self.counters;
         serde_json::json!({
             "env_steps": self.env_steps,
@@ -195,7 +201,11 @@ pub fn train(config: &RunConfig, opts: &TrainOptions) -> anyhow::Result<Outcome>
 }
 
 /// The run's state: fresh, fine-tuned from `--init`, or resumed.
-fn start_state(config: &RunConfig, opts: &TrainOptions, workers: usize) -> anyhow::Result<RunState> {
+fn start_state(
+    config: &RunConfig,
+    opts: &TrainOptions,
+    workers: usize,
+) -> anyhow::Result<RunState> {
     if opts.resume {
         anyhow::ensure!(
             opts.init.is_none(),
@@ -252,7 +262,8 @@ fn train_over<S: Service>(config: &RunConfig, opts: &TrainOptions) -> anyhow::Re
         weights_len: weights_len(state.ppo.model.actor.num_params(), layout.obs_dim),
     };
     let port = LearnerPort::<S>::create(&run, sizing)?;
-    let supervisor = Supervisor::launch(&opts.launch, &run, &config, run_dir, state.worker_start())?;
+    let supervisor =
+        Supervisor::launch(&opts.launch, &run, &config, run_dir, state.worker_start())?;
     if let Some(dir) = run_dir {
         write_run_info(dir, &run, &supervisor.pids())?;
     }
@@ -314,58 +325,19 @@ impl<S: Service> Runner<'_, S> {
     /// gather → assemble batch → update → record → checkpoint → publish, until
     /// the budget is spent or a stop is asked for.
     fn run(&mut self, state: &mut RunState) -> anyhow::Result<Outcome> {
-        let config = self.config;
-        let start = Instant::now();
-        let start_steps = state.env_steps;
-        let wall_before = state.history.last().map_or(0.0, |r| r.wall_s);
+        let clock = Clock::start(state.env_steps, &state.history);
         self.publish(state, false)?;
         while state.env_steps < self.opts.total_steps && !stopping() {
             if !self.gather(state)? {
                 break; // asked to stop
             }
+            let (assembled, stats) = self.learn(state);
             let t = Instant::now();
-            let version = state.update as u64;
-            let p = &config.ppo;
-            let assembled = self.store.assemble(
-                &state.ppo,
-                &state.norm,
-                version,
-                p.gamma as f32,
-                p.gae_lambda as f32,
-                &mut self.batch,
-            );
-            self.timing.prepare_s += t.elapsed().as_secs_f64();
-            let t = Instant::now();
-            let stats = state.ppo.update(&self.batch, &mut state.rng);
-            self.timing.learn_s += t.elapsed().as_secs_f64();
-            let t = Instant::now();
-            self.store.release(&mut state.norm);
-            state.update += 1;
-            let rows = assembled.rollouts * self.store_rows();
-            state.env_steps += rows as u64;
-            state.episodes += assembled.episodes.len() as u64;
-            assembled.episodes.iter().for_each(|&e| state.window.push(e));
-            state.counters.trained += assembled.rollouts as u64;
-            state.counters.max_lag = state.counters.max_lag.max(assembled.lag);
-            let elapsed = start.elapsed().as_secs_f64();
-            let record = UpdateRecord {
-                update: state.update,
-                env_steps: state.env_steps,
-                episodes: state.episodes,
-                mean_return: state.window.mean_return(),
-                mean_length: state.window.mean_length(),
-                success_rate: state.window.success_rate(),
-                losses: stats,
-                explained_variance: assembled.explained_variance,
-                policy_lag: assembled.lag,
-                rollouts_dropped: state.counters.dropped(),
-                steps_per_s: (state.env_steps - start_steps) as f64 / elapsed,
-                wall_s: wall_before + elapsed,
-            };
+            let record = state.finish_update(&assembled, stats, self.rollout_steps(), &clock);
             self.record(state, record)?;
             self.guard.check(state.update, &stats)?;
             let last = state.env_steps >= self.opts.total_steps || stopping();
-            if last || state.update % p.checkpoint_every == 0 {
+            if last || state.update % self.config.ppo.checkpoint_every == 0 {
                 self.save(state)?;
             }
             if !last {
@@ -381,8 +353,8 @@ impl<S: Service> Runner<'_, S> {
         Ok(Outcome {
             env_steps: state.env_steps,
             updates: state.update,
-            wall_s: start.elapsed().as_secs_f64(),
-            session_steps: state.env_steps - start_steps,
+            wall_s: clock.session_s(),
+            session_steps: state.env_steps - clock.steps,
             episodes: state.episodes,
             history: state.history.clone(),
             counters: state.counters,
@@ -392,8 +364,29 @@ impl<S: Service> Runner<'_, S> {
         })
     }
 
+    /// Assembles the batch of the gathered rollouts (values, GAE), runs the
+    /// PPO update on it, then lets the normalizer learn the batch.
+    fn learn(&mut self, state: &mut RunState) -> (Assembled, UpdateStats) {
+        let p = &self.config.ppo;
+        let t = Instant::now();
+        let assembled = self.store.assemble(
+            &state.ppo,
+            &state.norm,
+            state.update as u64,
+            p.gamma as f32,
+            p.gae_lambda as f32,
+            &mut self.batch,
+        );
+        self.timing.prepare_s += t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let stats = state.ppo.update(&self.batch, &mut state.rng);
+        self.store.release(&mut state.norm);
+        self.timing.learn_s += t.elapsed().as_secs_f64();
+        (assembled, stats)
+    }
+
     /// Environment steps in one rollout.
-    fn store_rows(&self) -> usize {
+    fn rollout_steps(&self) -> usize {
         let p = &self.config.ppo;
         p.n_steps * p.envs / self.opts.launch.workers()
     }
@@ -409,7 +402,13 @@ impl<S: Service> Runner<'_, S> {
             let store = &mut self.store;
             let wake = self.port.receive(WAKE, |h, data| {
                 let t = Instant::now();
-                store.accept(h, data, version, &mut state.last_sequence, &mut state.counters);
+                store.accept(
+                    h,
+                    data,
+                    version,
+                    &mut state.last_sequence,
+                    &mut state.counters,
+                );
                 receive_s += t.elapsed().as_secs_f64();
             })?;
             if wake.rollouts == 0 || wake.dead_worker {
@@ -463,7 +462,8 @@ impl<S: Service> Runner<'_, S> {
         self.checkpoint = Some((state.update, path));
         // Plots are a convenience: a failure is reported, training goes on.
         if let Err(e) = crate::plot::training_curves(dir, &state.history) {
-            self.bar.println(format!("warning: no training-curve plots: {e:#}"));
+            self.bar
+                .println(format!("warning: no training-curve plots: {e:#}"));
         }
         Ok(())
     }

@@ -265,7 +265,10 @@ impl RolloutStore {
         for b in 0..self.taken.len() {
             let (slot, h) = self.taken[b];
             out.lag = out.lag.max(version - h.policy_version);
-            let round = self.taken[..b].iter().filter(|(_, x)| x.worker == h.worker).count();
+            let round = self.taken[..b]
+                .iter()
+                .filter(|(_, x)| x.worker == h.worker)
+                .count();
             let data = &self.slots[slot * l.len()..(slot + 1) * l.len()];
             let r = l.split(data);
             for e in 0..k {
@@ -282,7 +285,8 @@ impl RolloutStore {
                     self.truncated[row] = r.truncated[i] > 0.5;
                     if self.truncated[row] {
                         self.final_rows.push(row);
-                        self.final_obs.extend_from_slice(&r.final_obs[i * od..(i + 1) * od]);
+                        self.final_obs
+                            .extend_from_slice(&r.final_obs[i * od..(i + 1) * od]);
                     }
                 }
                 self.bootstrap_obs[env * od..(env + 1) * od]

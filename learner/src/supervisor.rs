@@ -9,7 +9,9 @@
 use anyhow::Context;
 use rfsr_common::config::RunConfig;
 use rfsr_common::transport::{local, LearnerPort, Service};
-use rfsr_common::worker::{run_worker, Start, WorkerArgs, WorkerError, WorkerOptions, WorkerSummary};
+use rfsr_common::worker::{
+    run_worker, Start, WorkerArgs, WorkerError, WorkerOptions, WorkerSummary,
+};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -206,7 +208,11 @@ impl Supervisor {
     /// from their latest snapshot after iceoryx2 cleaned what they left, told
     /// the last sequence number the learner accepted from them (`acked`).
     /// Returns how many were restarted.
-    pub fn check<S: Service>(&mut self, port: &LearnerPort<S>, acked: &[u64]) -> anyhow::Result<u64> {
+    pub fn check<S: Service>(
+        &mut self,
+        port: &LearnerPort<S>,
+        acked: &[u64],
+    ) -> anyhow::Result<u64> {
         match &mut self.0 {
             Pool::Threads { handles, .. } => {
                 for (k, h) in handles.iter_mut().enumerate() {

@@ -3,7 +3,7 @@
 //! 64-step episodes — the success rate goes from below 10 % (the untrained
 //! policy) to at least 80 % within a fixed step budget.
 
-use rfsr_common::env::{Env, RunConfig, RewardKind};
+use rfsr_common::env::{Env, RewardKind, RunConfig};
 
 fn small_task() -> RunConfig {
     let mut c = RunConfig::paper();
@@ -33,7 +33,8 @@ fn small_task() -> RunConfig {
 #[test]
 fn ppo_learns_a_small_reaching_task() {
     let c = small_task();
-    let out = learner::runner::train(&c, &learner::runner::TrainOptions::single(160 * 512)).unwrap();
+    let out =
+        learner::runner::train(&c, &learner::runner::TrainOptions::single(160 * 512)).unwrap();
     let first = &out.history[0];
     let tail = &out.history[out.history.len() - 5..];
     let late: f64 = tail.iter().map(|r| r.success_rate).sum::<f64>() / tail.len() as f64;

@@ -8,7 +8,6 @@
 //! bit for bit (no rollout lost or used twice).
 
 use learner::checkpoint::Checkpoint;
-use rfsr_common::env::RunConfig;
 use rfsr_common::transport::{ipc, resources_of_run};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -17,29 +16,11 @@ use std::time::{Duration, Instant};
 const UPDATES: u64 = 40;
 const STEPS_PER_UPDATE: u64 = 2 * 64 * 4;
 
-/// The sim-worker next to the learner binary, built if this test run did not.
-fn worker_bin() -> PathBuf {
-    let learner = PathBuf::from(env!("CARGO_BIN_EXE_learner"));
-    let bin = learner.with_file_name("sim-worker");
-    if !bin.is_file() {
-        let status = Command::new(env!("CARGO"))
-            .args(["build", "-p", "sim-worker"])
-            .status()
-            .expect("cargo runs");
-        assert!(status.success(), "building sim-worker");
-    }
-    assert!(bin.is_file(), "no {}", bin.display());
-    bin
-}
+mod support;
+use support::sim_worker as worker_bin;
 
 fn small_config(dir: &Path) -> PathBuf {
-    let mut c = RunConfig::paper();
-    c.task.max_steps = 100;
-    c.ppo.n_steps = 64;
-    c.ppo.envs = 8;
-    c.ppo.epochs = 2;
-    c.ppo.seed = 5;
-    c.validate().unwrap();
+    let c = support::small_config(100, 64, 8, 5);
     std::fs::create_dir_all(dir).unwrap();
     let path = dir.join("small.toml");
     std::fs::write(&path, toml::to_string(&c).unwrap()).unwrap();

@@ -9,15 +9,11 @@ use learner::supervisor::Launch;
 use rfsr_common::env::RunConfig;
 use std::path::Path;
 
+mod support;
+
 fn small() -> RunConfig {
-    let mut c = RunConfig::paper();
-    c.task.max_steps = 100; // episodes end inside the rollouts
-    c.ppo.n_steps = 64;
-    c.ppo.envs = 4;
-    c.ppo.epochs = 2;
+    let mut c = support::small_config(100, 64, 4, 11);
     c.ppo.checkpoint_every = 100; // only at the end of each session
-    c.ppo.seed = 11;
-    c.validate().unwrap();
     c
 }
 

@@ -12,29 +12,13 @@ use learner::supervisor::Launch;
 use rfsr_common::config::RunConfig;
 use std::path::{Path, PathBuf};
 
-fn config() -> RunConfig {
-    let mut c = RunConfig::paper();
-    c.task.max_steps = 40; // episodes end inside the rollouts
-    c.ppo.n_steps = 32;
-    c.ppo.envs = 4;
-    c.ppo.epochs = 2;
-    c.ppo.minibatch = 32;
-    c.ppo.seed = 21;
-    c.validate().unwrap();
-    c
-}
+mod support;
+use support::sim_worker;
 
-/// The sim-worker next to the learner binary, built if this test run did not.
-fn sim_worker() -> PathBuf {
-    let bin = PathBuf::from(env!("CARGO_BIN_EXE_learner")).with_file_name("sim-worker");
-    if !bin.is_file() {
-        let status = std::process::Command::new(env!("CARGO"))
-            .args(["build", "-p", "sim-worker"])
-            .status()
-            .expect("cargo runs");
-        assert!(status.success(), "building sim-worker");
-    }
-    bin
+fn config() -> RunConfig {
+    let mut c = support::small_config(40, 32, 4, 21);
+    c.ppo.minibatch = 32;
+    c
 }
 
 fn run(launch: Launch, dir: &Path) -> (Outcome, Checkpoint) {
@@ -92,7 +76,10 @@ fn one_two_four_workers_and_threads_train_the_same() {
         prefix: vec!["worker".into()],
     };
     let (reference, ckpt) = run(Launch::Threads(1), &base.join("threads-1"));
-    assert!(reference.episodes > 0, "episodes finish, so the window matters");
+    assert!(
+        reference.episodes > 0,
+        "episodes finish, so the window matters"
+    );
     let expected = fingerprint(&reference, &ckpt);
     let launches = [
         ("threads-4", Launch::Threads(4)),
@@ -110,7 +97,10 @@ fn one_two_four_workers_and_threads_train_the_same() {
     for (name, launch) in launches {
         let (out, ckpt) = run(launch, &base.join(name));
         assert_eq!(out.updates, reference.updates, "{name}");
-        assert!(fingerprint(&out, &ckpt) == expected, "{name} trained differently");
+        assert!(
+            fingerprint(&out, &ckpt) == expected,
+            "{name} trained differently"
+        );
     }
     // A worker count that does not divide ppo.envs is refused, naming both.
     let err = train(
@@ -122,6 +112,9 @@ fn one_two_four_workers_and_threads_train_the_same() {
     )
     .unwrap_err();
     let msg = format!("{err:#}");
-    assert!(msg.contains("ppo.envs = 4") && msg.contains("3 workers"), "{msg}");
+    assert!(
+        msg.contains("ppo.envs = 4") && msg.contains("3 workers"),
+        "{msg}"
+    );
     let _ = std::fs::remove_dir_all(&base);
 }

@@ -231,7 +231,10 @@ fn replay_rejects_bad_actions_with_the_line() {
 /// replay as the full path.
 #[test]
 fn replay_takes_a_config_by_bare_file_name() {
-    let path = write_actions("bare", &[serde_json::json!({ "action": vec![0.1; 9] }).to_string()]);
+    let path = write_actions(
+        "bare",
+        &[serde_json::json!({ "action": vec![0.1; 9] }).to_string()],
+    );
     let configs = format!("{}/../configs", env!("CARGO_MANIFEST_DIR"));
     let out = Command::new(env!("CARGO_BIN_EXE_sim-worker"))
         .current_dir(&configs)
@@ -252,17 +255,29 @@ fn replay_takes_a_config_by_bare_file_name() {
 fn error_causes_are_printed_once() {
     let dir = std::env::temp_dir().join(format!("rfsr-chain-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let urdf = std::fs::read_to_string(format!("{}/../assets/rfsr.urdf", env!("CARGO_MANIFEST_DIR")))
-        .unwrap();
+    let urdf = std::fs::read_to_string(format!(
+        "{}/../assets/rfsr.urdf",
+        env!("CARGO_MANIFEST_DIR")
+    ))
+    .unwrap();
     let at = urdf.find("<mass value=\"").expect("a mass") + "<mass value=\"".len();
     let end = at + urdf[at..].find('"').unwrap();
     let bad = format!("{}nan{}", &urdf[..at], &urdf[end..]);
     std::fs::write(dir.join("bad.urdf"), bad).unwrap();
     std::fs::write(dir.join("bad.toml"), "[physics]\nurdf = \"bad.urdf\"\n").unwrap();
-    let path = write_actions("chain", &[serde_json::json!({ "action": vec![0.0; 9] }).to_string()]);
+    let path = write_actions(
+        "chain",
+        &[serde_json::json!({ "action": vec![0.0; 9] }).to_string()],
+    );
     let config = dir.join("bad.toml");
     let (code, _, err) = sim_worker(
-        &["replay", "--config", config.to_str().unwrap(), "--actions", path.to_str().unwrap()],
+        &[
+            "replay",
+            "--config",
+            config.to_str().unwrap(),
+            "--actions",
+            path.to_str().unwrap(),
+        ],
         "",
     );
     assert_ne!(code, 0);
@@ -270,7 +285,13 @@ fn error_causes_are_printed_once() {
     assert_eq!(err.matches("bad.urdf").count(), 1, "{err}");
     // A missing config: its path and the OS reason, once each.
     let (_, _, err) = sim_worker(
-        &["replay", "--config", "/no/such.toml", "--actions", path.to_str().unwrap()],
+        &[
+            "replay",
+            "--config",
+            "/no/such.toml",
+            "--actions",
+            path.to_str().unwrap(),
+        ],
         "",
     );
     assert_eq!(err.matches("/no/such.toml").count(), 1, "{err}");

@@ -7,11 +7,11 @@ mod reward;
 mod task;
 mod vec;
 
-pub use baseline::{BaselineController, BaselineGains};
 pub use crate::config::{
     ActionSection, ConfigError, ObservationKind, ObservationSection, PhysicsSection, PpoSection,
     ResetSection, RewardKind, RewardSection, RunConfig, TaskSection, DEFAULT_HOME,
 };
+pub use baseline::{BaselineController, BaselineGains};
 pub use ik::{solve_ik, IkResult};
 pub use reward::{penalty, reward, scheduled, Errors};
 pub use task::{

@@ -6,8 +6,8 @@
 //! (step cap) kept apart. A step reads: check action → scale → physics →
 //! kinematics → errors → reward → done flags.
 
-use crate::config::{RunConfig, ObservationKind};
 use super::reward::{reward, Errors};
+use crate::config::{ObservationKind, RunConfig};
 use crate::dynamics::{forward_kinematics_velocity, frame_placement};
 use crate::physics::{PhysicsError, Simulator, State};
 use crate::spatial::{quaternion_of, Se3};

@@ -7,8 +7,8 @@
 //! same seed and index, same trajectory, bit for bit, whoever steps it.
 //! Stepping allocates nothing.
 
-use crate::config::RunConfig;
 use super::task::{obs_dim, Env, EnvError, EnvSnapshot, ACTION_DIM};
+use crate::config::RunConfig;
 use crate::Model;
 
 /// A finished episode's statistics.

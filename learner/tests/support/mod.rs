@@ -1,0 +1,33 @@
+//! What the learner's integration tests share: a small, fast run config and
+//! the `sim-worker` executable. (Each test binary uses a part of it.)
+#![allow(dead_code)]
+
+use rfsr_common::config::RunConfig;
+use std::path::PathBuf;
+
+/// The paper's config cut down for tests: episodes of `max_steps` steps end
+/// inside rollouts of `n_steps` steps of `envs` environments, 2 epochs.
+pub fn small_config(max_steps: u32, n_steps: usize, envs: usize, seed: u64) -> RunConfig {
+    let mut c = RunConfig::paper();
+    c.task.max_steps = max_steps;
+    c.ppo.n_steps = n_steps;
+    c.ppo.envs = envs;
+    c.ppo.epochs = 2;
+    c.ppo.seed = seed;
+    c.validate().unwrap();
+    c
+}
+
+/// The sim-worker next to the learner binary, built if this test run did not.
+pub fn sim_worker() -> PathBuf {
+    let bin = PathBuf::from(env!("CARGO_BIN_EXE_learner")).with_file_name("sim-worker");
+    if !bin.is_file() {
+        let status = std::process::Command::new(env!("CARGO"))
+            .args(["build", "-p", "sim-worker"])
+            .status()
+            .expect("cargo runs");
+        assert!(status.success(), "building sim-worker");
+    }
+    assert!(bin.is_file(), "no {}", bin.display());
+    bin
+}
