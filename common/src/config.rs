@@ -723,6 +723,30 @@ mod tests {
         }
     }
 
+    /// Every config the repository ships (configs/ and configs/ablation/)
+    /// reads and validates, `extends` chains included.
+    #[test]
+    fn every_shipped_config_loads() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+        let mut n = 0;
+        for dir in [root.clone(), root.join("ablation")] {
+            for entry in std::fs::read_dir(&dir).unwrap().flatten() {
+                let path = entry.path();
+                if path.extension().is_some_and(|e| e == "toml") {
+                    let c = RunConfig::from_file(&path);
+                    assert!(
+                        c.is_ok(),
+                        "{}: {}",
+                        path.display(),
+                        crate::error_chain(&c.unwrap_err())
+                    );
+                    n += 1;
+                }
+            }
+        }
+        assert!(n >= 10, "{n} configs");
+    }
+
     /// `Default` and the validation come from the same declarations: the
     /// defaults are valid, and each check fires on its key.
     #[test]
