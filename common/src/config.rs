@@ -46,10 +46,12 @@ pub enum ConfigError {
         expected: &'static str,
     },
     /// A key of an older rfsr that was replaced.
-    #[error("unable to use the config{} since `{old}` is no longer a key: {instead}", path.as_ref().map(|p| format!(" {}", p.display())).unwrap_or_default())]
+    #[error("unable to use the config{} since `{old}` (line {line}) is no longer a key: {instead}", path.as_ref().map(|p| format!(" {}", p.display())).unwrap_or_default())]
     Replaced {
         /// The file, if read from one.
         path: Option<PathBuf>,
+        /// Its 1-based line.
+        line: usize,
         /// The old dotted key.
         old: &'static str,
         /// What to write instead.
@@ -367,6 +369,10 @@ section! {
         learning_rate: f64 = 3e-4, "-", |x| positive(*x), "> 0";
         /// Adam epsilon. SB3.
         adam_eps: f64 = 1e-5, "-", |x| positive(*x), "> 0";
+        /// Adam as one fused pass per parameter tensor (learner/src/fused.rs)
+        /// instead of burn's tensor operations: the same arithmetic, bit for
+        /// bit (tested), faster. false: burn's own Adam.
+        fused_adam: bool = true, "-", |_| true, "true or false";
         /// Passes over each batch. SB3.
         epochs: usize = 10, "-", |x| *x >= 1, ">= 1";
         /// Minibatch size. SB3: 64.
@@ -453,8 +459,10 @@ fn parse_patch(text: &str, path: Option<&Path>) -> Result<FilePatch, ConfigError
         let message = e.to_string();
         for &(_, key, old, instead) in REPLACED {
             if message.contains(&format!("unknown field `{key}`")) {
+                let at = e.span().map_or(0, |s| s.start).min(text.len());
                 return ConfigError::Replaced {
                     path: path.map(Path::to_path_buf),
+                    line: text[..at].matches('\n').count() + 1,
                     old,
                     instead,
                 };
@@ -784,7 +792,7 @@ mod tests {
     #[test]
     fn envs_per_worker_names_its_replacement() {
         let e = RunConfig::from_toml_str("[ppo]\nenvs_per_worker = 4\n").unwrap_err();
-        assert!(matches!(e, ConfigError::Replaced { .. }), "{e}");
+        assert!(matches!(e, ConfigError::Replaced { line: 2, .. }), "{e}");
         assert!(e.to_string().contains("`ppo.envs`"), "{e}");
     }
 

@@ -13,12 +13,14 @@ use rfsr_common::policy::NetworkSpec;
 use std::time::Instant;
 
 /// Runs both measurements for about `seconds` with minibatches of `minibatch`
-/// samples and returns `(learner_samples_per_s, inference_us_per_batch)`.
-pub fn run(seconds: f64, minibatch: usize) -> (f64, f64) {
+/// samples (Adam fused or burn's) and returns `(learner_samples_per_s,
+/// inference_us_per_batch)`.
+pub fn run(seconds: f64, minibatch: usize, fused_adam: bool) -> (f64, f64) {
     let mut run = RunConfig::paper();
     run.ppo.epochs = 1;
     run.ppo.target_kl = 1e9;
     run.ppo.minibatch = minibatch;
+    run.ppo.fused_adam = fused_adam;
     let config = run.ppo.clone();
     let spec = NetworkSpec::of(&run);
     let mut ppo = Ppo::new(spec, config.clone());

@@ -1,6 +1,6 @@
 //! The learner as a library, one file per role (after rsl_rl's split):
 //! [`runner`] (the training loop: gather → assemble batch → update → record →
-//! checkpoint → publish), [`ppo`] (the algorithm), [`storage`] (rollout
+//! checkpoint → publish), [`ppo`] (the algorithm; [`fused`]: its fused Adam), [`storage`] (rollout
 //! validation, slots, batch assembly with GAE), [`metrics`] (records, episode
 //! window, metrics files), [`supervisor`] (starting, restarting and stopping
 //! the workers), [`checkpoint`] (the run state, saved and restored), and the
@@ -11,6 +11,7 @@ pub mod bench;
 pub mod checkpoint;
 pub mod compare;
 pub mod eval;
+pub mod fused;
 pub mod metrics;
 pub mod plot;
 pub mod ppo;

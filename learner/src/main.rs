@@ -33,6 +33,9 @@ enum Command {
         /// Minibatch size [samples] (SB3's default 64; configs/robust.toml uses 512).
         #[arg(long, default_value_t = 64)]
         minibatch: usize,
+        /// burn's own Adam instead of the fused one (`ppo.fused_adam = false`).
+        #[arg(long)]
+        burn_adam: bool,
     },
     /// Compare training runs (e.g. rewards x seeds): one figure each of mean episode
     /// length, mean return and success rate; prints a Markdown table of milestones.
@@ -94,16 +97,21 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             rfsr_common::worker::run_process(&args)?;
             Ok(())
         }
-        Command::Bench { seconds, minibatch } => {
+        Command::Bench {
+            seconds,
+            minibatch,
+            burn_adam,
+        } => {
             anyhow::ensure!(seconds > 0.0, "unable to bench since --seconds must be > 0");
             anyhow::ensure!(
                 (1..=4096).contains(&minibatch),
                 "unable to bench since --minibatch must be in 1..=4096"
             );
-            let (samples, inference) = learner::bench::run(seconds, minibatch);
+            let (samples, inference) = learner::bench::run(seconds, minibatch, !burn_adam);
             eprintln!(
-                "bench: {samples:.0} PPO samples/s (forward + backward + Adam, minibatch {minibatch}, both networks); \
-                 actor inference {inference:.1} µs per batch of 8"
+                "bench: {samples:.0} PPO samples/s (forward + backward + {} Adam, minibatch {minibatch}, both networks); \
+                 actor inference {inference:.1} µs per batch of 8",
+                if burn_adam { "burn's" } else { "fused" }
             );
             println!(
                 "{}",

@@ -159,10 +159,15 @@ struct Minibatch {
     adv: Vec<f32>,
 }
 
+/// Adam with the config's epsilon: fused (`ppo.fused_adam`, one pass per
+/// parameter tensor) or burn's own; both keep the same burn record.
 fn adam(config: &PpoSection) -> ModuleOptimizer {
-    AdamConfig::new()
-        .with_epsilon(config.adam_eps as f32)
-        .init()
+    let eps = config.adam_eps as f32;
+    if config.fused_adam {
+        ModuleOptimizer::from(crate::fused::FusedAdam::new(eps))
+    } else {
+        AdamConfig::new().with_epsilon(eps).init()
+    }
 }
 
 fn optimizer_paths(dir: &Path, stem: &str) -> [std::path::PathBuf; 2] {
