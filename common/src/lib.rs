@@ -4,7 +4,11 @@
 //! reach it: spatial algebra ([`spatial`]), the robot model loaded from URDF
 //! ([`model`]), floating-base rigid-body dynamics in Pinocchio's conventions
 //! ([`dynamics`]), the physics step with coupled implicit velocity motors
-//! ([`physics`]) and the RFSR environment ([`env`]). All physical quantities are SI (m, kg, s, rad, N, N m) in f64.
+//! ([`physics`]), the RFSR environment ([`env`]), the run config ([`config`]),
+//! the policy network ([`policy`]), learning numerics ([`rl`]), rollouts
+//! ([`rollout`]), the iceoryx2 pipeline ([`transport`]), the sim worker and its
+//! contract with the learner ([`worker`]) and durable file writes ([`fsio`]).
+//! All physical quantities are SI (m, kg, s, rad, N, N m) in f64.
 
 pub mod config;
 pub mod dynamics;
