@@ -1,7 +1,7 @@
 //! The run config (`configs/*.toml`): physics, task, action scaling, reward,
 //! resets, observation and the learner (`[ppo]`), in one [`RunConfig`].
 //!
-//! Every parameter is declared once, in a [`section!`] table below: its name,
+//! Every parameter is declared once, in a `section!` table below: its name,
 //! type, default, unit, valid range and doc. From that one declaration come the
 //! struct field (with its doc), `Default`, the range check of
 //! [`RunConfig::validate`], the per-file patch that `extends` merges, and the
