@@ -444,10 +444,9 @@ struct FilePatch {
     ppo: Option<PpoPatch>,
 }
 
-/// Keys of older rfsr versions and what replaced them: (section, key, dotted
-/// key, advice).
-const REPLACED: &[(&str, &str, &str, &str)] = &[(
-    "ppo",
+/// Keys of older rfsr versions and what replaced them: (key, dotted key,
+/// advice).
+const REPLACED: &[(&str, &str, &str)] = &[(
     "envs_per_worker",
     "ppo.envs_per_worker",
     "write `ppo.envs` (environments per update, all workers together; the workers split them)",
@@ -457,7 +456,7 @@ const REPLACED: &[(&str, &str, &str, &str)] = &[(
 fn parse_patch(text: &str, path: Option<&Path>) -> Result<FilePatch, ConfigError> {
     toml::from_str(text).map_err(|e| {
         let message = e.to_string();
-        for &(_, key, old, instead) in REPLACED {
+        for &(key, old, instead) in REPLACED {
             if message.contains(&format!("unknown field `{key}`")) {
                 let at = e.span().map_or(0, |s| s.start).min(text.len());
                 return ConfigError::Replaced {

@@ -263,18 +263,16 @@ impl RunState {
         Ok(s)
     }
 
-    /// Counts an update that trained on `assembled` (rollouts of
-    /// `rollout_steps` env steps each) with result `stats`, and returns its
-    /// record.
+    /// Counts an update that trained on `assembled` with result `stats`, and
+    /// returns its record.
     pub fn finish_update(
         &mut self,
         assembled: &Assembled,
         stats: UpdateStats,
-        rollout_steps: usize,
         clock: &Clock,
     ) -> UpdateRecord {
         self.update += 1;
-        self.env_steps += (assembled.rollouts * rollout_steps) as u64;
+        self.env_steps += assembled.env_steps;
         self.episodes += assembled.episodes.len() as u64;
         assembled.episodes.iter().for_each(|&e| self.window.push(e));
         self.counters.trained += assembled.rollouts as u64;

@@ -47,52 +47,74 @@ impl FusedAdam {
     }
 }
 
-/// A contiguous f32 flex tensor's values.
-fn values(t: &FlexTensor) -> Option<&[f32]> {
-    t.as_slice::<f32>()
+/// Whether a flex tensor is f32 laid out contiguously from offset 0 (the fused
+/// loop's input).
+fn contiguous_f32(t: &FlexTensor) -> bool {
+    t.as_slice::<f32>().is_some() && t.layout().contiguous_offsets().is_some_and(|(s, _)| s == 0)
 }
 
-fn flex<const D: usize>(t: Tensor<D>) -> Option<FlexTensor> {
-    t.try_into_primitive::<Flex>().ok()
+/// The flex primitive of `t`, or `t` back where it lives on another backend.
+/// Converts a clone first and drops the original after, so that the primitive
+/// stays uniquely owned (updated in place) when the caller held the only copy.
+// The Err side (another backend) never occurs with rfsr's flex-only build; it
+// hands the tensor back unboxed rather than allocate on every step.
+#[allow(clippy::result_large_err)]
+fn flex<const D: usize>(t: Tensor<D>) -> Result<FlexTensor, Tensor<D>> {
+    match t.clone().try_into_primitive::<Flex>() {
+        Ok(f) => Ok(f),
+        Err(_) => Err(t),
+    }
 }
 
-impl FusedAdam {
-    /// One step in place on flex tensors the caller checked are contiguous f32
-    /// ([`contiguous_f32`]); consumes them so that their storage is updated
-    /// without a copy where this step holds the only reference.
-    fn fused_step<const D: usize>(
+fn tensor<const D: usize>(t: FlexTensor) -> Tensor<D> {
+    Tensor::from_primitive::<Flex>(t)
+}
+
+impl Optimizer for FusedAdam {
+    type State<const D: usize> = AdamState<D>;
+
+    fn step<const D: usize>(
         &self,
         lr: LearningRate,
         param: Tensor<D>,
-        grad: &Tensor<D>,
-        state: Option<AdamState<D>>,
-    ) -> (Tensor<D>, AdamState<D>) {
-        let shape = grad.shape();
-        let g = flex(grad.clone()).expect("checked");
-        let g = values(&g).expect("checked");
-        let n = g.len();
+        grad: Tensor<D>,
+        state: Option<Self::State<D>>,
+    ) -> (Tensor<D>, Option<Self::State<D>>) {
         let first = state.is_none();
-        let (time, mut m, mut v) = match state {
-            Some(s) => {
-                let AdaptiveMomentumState {
-                    time,
-                    moment_1,
-                    moment_2,
-                    ..
-                } = s.momentum;
-                (
-                    time + 1,
-                    flex(moment_1).expect("checked"),
-                    flex(moment_2).expect("checked"),
-                )
-            }
+        let shape = grad.shape();
+        let (time, m, v) = match state {
+            Some(AdamState {
+                momentum:
+                    AdaptiveMomentumState {
+                        time,
+                        moment_1,
+                        moment_2,
+                        max_moment_2: None,
+                    },
+            }) => (time + 1, flex(moment_1), flex(moment_2)),
             None => (
                 1,
-                FlexTensor::zeros(shape.clone(), burn::tensor::DType::F32),
-                FlexTensor::zeros(shape, burn::tensor::DType::F32),
+                Ok(FlexTensor::zeros(shape.clone(), burn::tensor::DType::F32)),
+                Ok(FlexTensor::zeros(shape, burn::tensor::DType::F32)),
             ),
+            // AMSGrad's state: burn's path (rfsr never builds it).
+            Some(s) => return self.reference.step(lr, param, grad, Some(s)),
         };
-        let mut p = flex(param).expect("checked");
+        let (mut p, g, mut m, mut v) = match (flex(param), flex(grad), m, v) {
+            (Ok(p), Ok(g), Ok(m), Ok(v)) if [&p, &g, &m, &v].into_iter().all(contiguous_f32) => {
+                (p, g, m, v)
+            }
+            // Another backend or layout: burn's Adam on the same tensors.
+            (p, g, m, v) => {
+                let back = |x: Result<FlexTensor, Tensor<D>>| x.map_or_else(|t| t, tensor);
+                let state = (!first).then(|| {
+                    AdamState::new(AdaptiveMomentumState::new(time - 1, back(m), back(v)))
+                });
+                return self.reference.step(lr, back(p), back(g), state);
+            }
+        };
+        let g = g.as_slice::<f32>().expect("contiguous f32");
+        let n = g.len();
         let (b1, b2) = (self.beta_1, self.beta_2);
         let (f1, f2) = (1.0 - b1, 1.0 - b2);
         // burn's bias correction, in f32 as there.
@@ -118,45 +140,8 @@ impl FusedAdam {
             vm[i] = vi;
             pm[i] -= ((mi * combined) / (vi.sqrt() + eps)) * lr;
         }
-        let momentum = AdaptiveMomentumState::new(
-            time,
-            Tensor::from_primitive::<Flex>(m),
-            Tensor::from_primitive::<Flex>(v),
-        );
-        (Tensor::from_primitive::<Flex>(p), AdamState::new(momentum))
-    }
-}
-
-/// Whether `t` is a flex f32 tensor laid out contiguously from offset 0 (the
-/// fused loop's input).
-fn contiguous_f32<const D: usize>(t: &Tensor<D>) -> bool {
-    flex(t.clone()).is_some_and(|f| {
-        values(&f).is_some() && f.layout().contiguous_offsets().is_some_and(|(s, _)| s == 0)
-    })
-}
-
-impl Optimizer for FusedAdam {
-    type State<const D: usize> = AdamState<D>;
-
-    fn step<const D: usize>(
-        &self,
-        lr: LearningRate,
-        param: Tensor<D>,
-        grad: Tensor<D>,
-        state: Option<Self::State<D>>,
-    ) -> (Tensor<D>, Option<Self::State<D>>) {
-        let fits = contiguous_f32(&param)
-            && contiguous_f32(&grad)
-            && state.as_ref().is_none_or(|s| {
-                s.momentum.max_moment_2.is_none()
-                    && contiguous_f32(&s.momentum.moment_1)
-                    && contiguous_f32(&s.momentum.moment_2)
-            });
-        if !fits {
-            return self.reference.step(lr, param, grad, state);
-        }
-        let (p, s) = self.fused_step(lr, param, &grad, state);
-        (p, Some(s))
+        let momentum = AdaptiveMomentumState::new(time, tensor(m), tensor(v));
+        (tensor(p), Some(AdamState::new(momentum)))
     }
 
     fn to_device<const D: usize>(mut state: Self::State<D>, device: &Device) -> Self::State<D> {

@@ -152,7 +152,8 @@ impl EpisodeWindow {
 pub struct MetricsWriter {
     jsonl: std::fs::File,
     csv: std::fs::File,
-    columns: Option<Vec<String>>,
+    /// Whether the CSV header is written.
+    header: bool,
 }
 
 impl MetricsWriter {
@@ -167,7 +168,7 @@ impl MetricsWriter {
         let mut m = MetricsWriter {
             jsonl: open("metrics.jsonl")?,
             csv: open("metrics.csv")?,
-            columns: None,
+            header: false,
         };
         for r in history {
             m.write(r)?;
@@ -182,10 +183,10 @@ impl MetricsWriter {
         let serde_json::Value::Object(fields) = value else {
             anyhow::bail!("a metrics record is a JSON object");
         };
-        if self.columns.is_none() {
+        if !self.header {
             let names: Vec<String> = fields.keys().map(|k| csv_name(k)).collect();
             writeln!(self.csv, "{}", names.join(","))?;
-            self.columns = Some(fields.keys().cloned().collect());
+            self.header = true;
         }
         let cells: Vec<String> = fields
             .values()

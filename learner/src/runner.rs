@@ -333,7 +333,7 @@ impl<S: Service> Runner<'_, S> {
             }
             let (assembled, stats) = self.learn(state);
             let t = Instant::now();
-            let record = state.finish_update(&assembled, stats, self.rollout_steps(), &clock);
+            let record = state.finish_update(&assembled, stats, &clock);
             self.record(state, record)?;
             self.guard.check(state.update, &stats)?;
             let last = state.env_steps >= self.opts.total_steps || stopping();
@@ -383,12 +383,6 @@ impl<S: Service> Runner<'_, S> {
         self.store.release(&mut state.norm);
         self.timing.learn_s += t.elapsed().as_secs_f64();
         (assembled, stats)
-    }
-
-    /// Environment steps in one rollout.
-    fn rollout_steps(&self) -> usize {
-        let p = &self.config.ppo;
-        p.n_steps * p.envs / self.opts.launch.workers()
     }
 
     /// Waits until an update's rollouts are in (validated, copied into the

@@ -105,6 +105,8 @@ pub fn check_rollout(
 pub struct Assembled {
     /// Rollouts in the batch.
     pub rollouts: usize,
+    /// Environment steps in the batch (its rows).
+    pub env_steps: u64,
     /// Largest policy lag among them [versions].
     pub lag: u64,
     /// Episodes that finished in them, ordered by (rollout round, step,
@@ -259,6 +261,7 @@ impl RolloutStore {
         self.final_obs.clear();
         let mut out = Assembled {
             rollouts: self.taken.len(),
+            env_steps: rows as u64,
             ..Assembled::default()
         };
         let mut keyed: Vec<((usize, usize, u64), Episode)> = Vec::new();
