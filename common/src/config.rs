@@ -373,6 +373,17 @@ section! {
         /// instead of burn's tensor operations: the same arithmetic, bit for
         /// bit (tested), faster. false: burn's own Adam.
         fused_adam: bool = true, "-", |_| true, "true or false";
+        /// Forward and backward of both networks as fused kernels
+        /// (learner/src/fused: linear + bias + tanh per layer, the PPO losses'
+        /// gradients by hand) instead of burn's autodiff operations: the same
+        /// losses, equal within f32 rounding (tested), faster. false: burn's
+        /// autodiff, for comparison.
+        fused_update: bool = true, "-", |_| true, "true or false";
+        /// Threads of the fused update: each minibatch is cut into two fixed
+        /// halves, run side by side on 2 threads or one after the other on 1,
+        /// the same arithmetic either way (a resource: it changes speed, never
+        /// results).
+        learner_threads: usize = 2, "threads", |x| (1..=2).contains(x), "1 or 2";
         /// Passes over each batch. SB3.
         epochs: usize = 10, "-", |x| *x >= 1, ">= 1";
         /// Minibatch size. SB3: 64.

@@ -12,15 +12,32 @@ use rfsr_common::env::{ACTION_DIM, PAPER_OBS_DIM};
 use rfsr_common::policy::NetworkSpec;
 use std::time::Instant;
 
-/// Runs both measurements for about `seconds` with minibatches of `minibatch`
-/// samples (Adam fused or burn's) and returns `(learner_samples_per_s,
-/// inference_us_per_batch)`.
-pub fn run(seconds: f64, minibatch: usize, fused_adam: bool) -> (f64, f64) {
+/// What `learner bench` measures with.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BenchOptions {
+    /// Wall-clock budget [s].
+    pub seconds: f64,
+    /// Minibatch size [samples].
+    pub minibatch: usize,
+    /// `ppo.fused_adam`.
+    pub fused_adam: bool,
+    /// `ppo.fused_update`.
+    pub fused_update: bool,
+    /// `ppo.learner_threads`.
+    pub threads: usize,
+}
+
+/// Runs both measurements for about `seconds` and returns
+/// `(learner_samples_per_s, inference_us_per_batch)`.
+pub fn run(o: &BenchOptions) -> (f64, f64) {
+    let seconds = o.seconds;
     let mut run = RunConfig::paper();
     run.ppo.epochs = 1;
     run.ppo.target_kl = 1e9;
-    run.ppo.minibatch = minibatch;
-    run.ppo.fused_adam = fused_adam;
+    run.ppo.minibatch = o.minibatch;
+    run.ppo.fused_adam = o.fused_adam;
+    run.ppo.fused_update = o.fused_update;
+    run.ppo.learner_threads = o.threads;
     let config = run.ppo.clone();
     let spec = NetworkSpec::of(&run);
     let mut ppo = Ppo::new(spec, config.clone());

@@ -36,6 +36,13 @@ enum Command {
         /// burn's own Adam instead of the fused one (`ppo.fused_adam = false`).
         #[arg(long)]
         burn_adam: bool,
+        /// burn's autodiff instead of the fused forward and backward
+        /// (`ppo.fused_update = false`).
+        #[arg(long)]
+        burn_update: bool,
+        /// Threads of the fused update (`ppo.learner_threads`: 1 or 2).
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
     },
     /// Compare training runs (e.g. rewards x seeds): one figure each of mean episode
     /// length, mean return and success rate; prints a Markdown table of milestones.
@@ -101,16 +108,30 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             seconds,
             minibatch,
             burn_adam,
+            burn_update,
+            threads,
         } => {
             anyhow::ensure!(seconds > 0.0, "unable to bench since --seconds must be > 0");
             anyhow::ensure!(
                 (1..=4096).contains(&minibatch),
                 "unable to bench since --minibatch must be in 1..=4096"
             );
-            let (samples, inference) = learner::bench::run(seconds, minibatch, !burn_adam);
+            anyhow::ensure!(
+                (1..=2).contains(&threads),
+                "unable to bench since --threads must be 1 or 2"
+            );
+            let (samples, inference) = learner::bench::run(&learner::bench::BenchOptions {
+                seconds,
+                minibatch,
+                fused_adam: !burn_adam,
+                fused_update: !burn_update,
+                threads,
+            });
             eprintln!(
-                "bench: {samples:.0} PPO samples/s (forward + backward + {} Adam, minibatch {minibatch}, both networks); \
+                "bench: {samples:.0} PPO samples/s ({} forward + backward{}, {} Adam, minibatch {minibatch}, both networks); \
                  actor inference {inference:.1} µs per batch of 8",
+                if burn_update { "burn's" } else { "fused" },
+                if burn_update { String::new() } else { format!(" on {threads} thread(s)") },
                 if burn_adam { "burn's" } else { "fused" }
             );
             println!(

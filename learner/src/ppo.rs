@@ -3,17 +3,26 @@
 //! own clipping is per tensor), approximate-KL early stop, Adam. Non-finite
 //! losses or gradients skip the minibatch instead of being applied.
 //!
+//! Two implementations of the same losses: the fused kernels (`ppo.fused_update`,
+//! [`crate::fused`]: forward and backward by hand, each minibatch in two fixed
+//! halves on one or two threads) and burn's autodiff operations; both end in
+//! burn `GradientsParams` and burn's `Optimizer`.
+//!
 //! Actor and critic share no parameters, so the gradient of the PPO loss splits
 //! exactly: the actor's part (surrogate and entropy) and the critic's part
 //! (value loss), each network with its own Adam (Adam is per parameter: the same
 //! as one optimizer over both); the global norm combines both before either
-//! step. Measured: running the halves on two threads was faster in the
-//! opt-level-1 build (+15-20 %) but 25-30 % slower in the release build (thread
-//! hand-off per 1 ms minibatch), so they run one after the other.
+//! step. Measured on the burn path: running actor and critic on two threads was
+//! faster in the opt-level-1 build (+15-20 %) but 25-30 % slower in the release
+//! build (thread hand-off per 1 ms minibatch, burn's autodiff graph behind one
+//! lock), so there they run one after the other.
 
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
+use crate::fused::loss;
+use crate::fused::mlp::{forward, Tape};
+use crate::fused::update::{widths, FusedStep, Minibatch, Params};
 use rand::seq::SliceRandom;
 use rand::Rng;
 use rfsr_common::config::PpoSection;
@@ -101,6 +110,13 @@ pub struct Ppo {
     device: Device,
     config: PpoSection,
     spec: NetworkSpec,
+    /// The fused kernels' scratch (`ppo.fused_update`), else burn's autodiff.
+    fused: Option<FusedStep>,
+    /// Reused minibatch buffers (shared with the fused step's helper thread
+    /// while a minibatch runs).
+    minibatch: std::sync::Arc<Minibatch>,
+    /// A one-unit network that holds `model`'s place while Adam steps it.
+    stand_in: ActorCritic,
 }
 
 impl std::fmt::Debug for Ppo {
@@ -149,15 +165,6 @@ fn scale<M: Module>(module: &M, grads: &mut GradientsParams, factor: f32) {
     module.visit(&mut GradScale { grads, factor });
 }
 
-/// One minibatch's samples, gathered.
-struct Minibatch {
-    rows: usize,
-    obs: Vec<f32>,
-    act: Vec<f32>,
-    old: Vec<f32>,
-    ret: Vec<f32>,
-    adv: Vec<f32>,
-}
 
 /// Adam with the config's epsilon: fused (`ppo.fused_adam`, one pass per
 /// parameter tensor) or burn's own; both keep the same burn record.
@@ -181,6 +188,15 @@ impl Ppo {
     /// Fresh networks for `spec`, trained with `config`.
     pub fn new(spec: NetworkSpec, config: PpoSection) -> Ppo {
         let device = Device::flex().autodiff();
+        // Built before the seeded model (which reseeds burn's generator), so
+        // drawing its weights changes nothing.
+        let tiny = NetworkSpec {
+            obs_dim: 1,
+            act_dim: 1,
+            hidden: vec![1],
+            log_std_init: 0.0,
+        };
+        let stand_in = ActorCritic::new(&tiny, &device);
         // Fixed parameter ids: the saved optimizer state fits a rebuilt model.
         let (model, _) = renumber_parameters(ActorCritic::seeded(&spec, &device, config.seed), 1);
         Ppo {
@@ -188,6 +204,11 @@ impl Ppo {
             actor_optim: adam(&config),
             critic_optim: adam(&config),
             device,
+            fused: config
+                .fused_update
+                .then(|| FusedStep::new(config.learner_threads)),
+            minibatch: std::sync::Arc::default(),
+            stand_in,
             config,
             spec,
         }
@@ -256,49 +277,98 @@ impl Ppo {
         if rows == 0 {
             return Vec::new();
         }
+        if self.fused.is_some() {
+            let critic = Params::of(&self.model.critic);
+            let mut tape = Tape::default();
+            forward(&widths(&critic), &critic.slices(), obs, rows, &mut tape);
+            return tape.output().to_vec();
+        }
         let critic = self.model.critic.valid();
         let device = Device::flex();
         let v = critic.value(tensor2(obs.to_vec(), rows, self.spec.obs_dim, &device));
         v.into_data().try_to_vec::<f32>().expect("f32 values")
     }
 
-    fn gather(&self, batch: &Batch, chunk: &[usize]) -> Minibatch {
-        let (od, ad) = (self.spec.obs_dim, self.spec.act_dim);
+    /// Gathers the rows `chunk` of `batch` into `mb` (its buffers reused),
+    /// advantages normalized over the minibatch.
+    fn gather(spec: &NetworkSpec, batch: &Batch, chunk: &[usize], mb: &mut Minibatch) {
+        let (od, ad) = (spec.obs_dim, spec.act_dim);
         let rows = chunk.len();
-        let obs: Vec<f32> = chunk
-            .iter()
-            .flat_map(|&i| batch.obs[i * od..(i + 1) * od].iter().copied())
-            .collect();
-        let act: Vec<f32> = chunk
-            .iter()
-            .flat_map(|&i| batch.actions[i * ad..(i + 1) * ad].iter().copied())
-            .collect();
-        let old: Vec<f32> = chunk.iter().map(|&i| batch.log_probs[i]).collect();
-        let ret: Vec<f32> = chunk.iter().map(|&i| batch.returns[i]).collect();
-        let mut adv: Vec<f32> = chunk.iter().map(|&i| batch.advantages[i]).collect();
+        mb.obs.clear();
+        mb.actions.clear();
+        mb.old_log_probs.clear();
+        mb.returns.clear();
+        mb.advantages.clear();
+        for &i in chunk {
+            mb.obs.extend_from_slice(&batch.obs[i * od..(i + 1) * od]);
+            mb.actions.extend_from_slice(&batch.actions[i * ad..(i + 1) * ad]);
+            mb.old_log_probs.push(batch.log_probs[i]);
+            mb.returns.push(batch.returns[i]);
+            mb.advantages.push(batch.advantages[i]);
+        }
+        let adv = &mut mb.advantages;
         let mean = adv.iter().sum::<f32>() / rows as f32;
         let std = (adv.iter().map(|a| (a - mean) * (a - mean)).sum::<f32>() / rows as f32).sqrt();
         adv.iter_mut().for_each(|a| *a = (*a - mean) / (std + 1e-8));
-        Minibatch {
-            rows,
-            obs,
-            act,
-            old,
-            ret,
-            adv,
+    }
+
+    /// Both networks' losses and gradients on one minibatch through the fused
+    /// kernels.
+    fn fused_step(&mut self) -> (ActorStep, CriticStep) {
+        let c = &self.config;
+        let actor = std::sync::Arc::new(Params::of(&self.model.actor));
+        let critic = std::sync::Arc::new(Params::of(&self.model.critic));
+        let fused = self.fused.as_mut().expect("fused kernels");
+        let mb = std::sync::Arc::clone(&self.minibatch);
+        let sums = fused.run(actor.clone(), critic.clone(), mb, c.clip, c.vf_coef);
+        let entropy = loss::entropy(actor.slices().last().expect("log-std"));
+        // The entropy bonus -ent_coef · H: d/d log σ_j = -ent_coef, once per minibatch.
+        let act_dim = self.spec.act_dim;
+        let ag = fused.actor_grads();
+        let n = ag.len();
+        for g in &mut ag[n - act_dim..] {
+            *g -= c.ent_coef as f32;
         }
+        let sq = |g: &[f32]| g.iter().map(|&x| f64::from(x) * f64::from(x)).sum::<f64>();
+        let a_norm = sq(ag);
+        let a_grads = actor.gradients(ag);
+        let cg = fused.critic_grads();
+        let c_norm = sq(cg);
+        let c_grads = critic.gradients(cg);
+        let r = sums.rows as f64;
+        let policy_loss = sums.actor.surrogate / r;
+        let kl = sums.actor.kl / r;
+        let value_loss = sums.value_sq / r;
+        let actor_loss = policy_loss - c.ent_coef * entropy;
+        (
+            ActorStep {
+                grads: a_grads,
+                norm_sq: a_norm,
+                policy_loss: policy_loss as f32,
+                entropy: entropy as f32,
+                kl: kl as f32,
+                clipped: (sums.actor.clipped as f64 / r) as f32,
+                finite: actor_loss.is_finite() && kl.is_finite() && a_norm.is_finite(),
+            },
+            CriticStep {
+                grads: c_grads,
+                norm_sq: c_norm,
+                value_loss: value_loss as f32,
+                finite: value_loss.is_finite() && c_norm.is_finite(),
+            },
+        )
     }
 
     /// Surrogate and entropy: loss, diagnostics and the actor's gradients.
     fn actor_step(&self, mb: &Minibatch) -> ActorStep {
         let (c, d) = (&self.config, &self.device);
-        let (od, ad, rows) = (self.spec.obs_dim, self.spec.act_dim, mb.rows);
+        let (od, ad, rows) = (self.spec.obs_dim, self.spec.act_dim, mb.len());
         let actor = &self.model.actor;
         let mean_t = actor.mean(tensor2(mb.obs.clone(), rows, od, d));
-        let logp = actor.log_prob(mean_t, tensor2(mb.act.clone(), rows, ad, d));
-        let log_ratio = logp - tensor1(mb.old.clone(), d);
+        let logp = actor.log_prob(mean_t, tensor2(mb.actions.clone(), rows, ad, d));
+        let log_ratio = logp - tensor1(mb.old_log_probs.clone(), d);
         let ratio = log_ratio.clone().exp();
-        let adv_t = tensor1(mb.adv.clone(), d);
+        let adv_t = tensor1(mb.advantages.clone(), d);
         let surrogate = (ratio.clone() * adv_t.clone())
             .min_pair(ratio.clone().clamp(1.0 - c.clip, 1.0 + c.clip) * adv_t);
         let policy_loss = -surrogate.mean();
@@ -331,8 +401,8 @@ impl Ppo {
     fn critic_step(&self, mb: &Minibatch) -> CriticStep {
         let (c, d) = (&self.config, &self.device);
         let critic = &self.model.critic;
-        let value = critic.value(tensor2(mb.obs.clone(), mb.rows, self.spec.obs_dim, d));
-        let value_loss = (value - tensor1(mb.ret.clone(), d)).square().mean();
+        let value = critic.value(tensor2(mb.obs.clone(), mb.len(), self.spec.obs_dim, d));
+        let value_loss = (value - tensor1(mb.returns.clone(), d)).square().mean();
         let loss = value_loss.clone() * c.vf_coef;
         let loss_value = loss.clone().into_scalar::<f32>();
         let grads = GradientsParams::from_grads(loss.backward(), critic);
@@ -347,6 +417,7 @@ impl Ppo {
 
     /// Runs the epochs over `batch` and returns what happened.
     pub fn update(&mut self, batch: &Batch, rng: &mut impl Rng) -> UpdateStats {
+
         let n = batch.log_probs.len();
         let mb = self.config.minibatch.min(n).max(1);
         let mut order: Vec<usize> = (0..n).collect();
@@ -356,8 +427,14 @@ impl Ppo {
         'epochs: for epoch in 0..self.config.epochs {
             order.shuffle(rng);
             for chunk in order.chunks(mb) {
-                let m = self.gather(batch, chunk);
-                let (mut a, mut c) = (self.actor_step(&m), self.critic_step(&m));
+                // The helper thread has let go of the last minibatch: unique.
+                let m = std::sync::Arc::make_mut(&mut self.minibatch);
+                Ppo::gather(&self.spec, batch, chunk, m);
+                let (mut a, mut c) = if self.fused.is_some() {
+                    self.fused_step()
+                } else {
+                    (self.actor_step(&self.minibatch), self.critic_step(&self.minibatch))
+                };
                 if !a.finite || !c.finite {
                     stats.skipped += 1;
                     continue;
@@ -370,11 +447,16 @@ impl Ppo {
                     scale(&self.model.critic, &mut c.grads, factor);
                 }
                 let lr = self.config.learning_rate;
-                let ActorCritic { actor, critic } = self.model.clone();
-                self.model = ActorCritic {
-                    actor: self.actor_optim.step(lr, actor, a.grads),
-                    critic: self.critic_optim.step(lr, critic, c.grads),
-                };
+                // Moved out (a stand-in holds the place), not cloned: Adam then
+                // holds the only reference to each tensor and updates it in place.
+                let stand_in = self.stand_in.clone();
+                let ActorCritic { actor, critic } = std::mem::replace(&mut self.model, stand_in);
+                let (actor_optim, critic_optim) = (&mut self.actor_optim, &mut self.critic_optim);
+                let (actor, critic) = (
+                    actor_optim.step(lr, actor, a.grads),
+                    critic_optim.step(lr, critic, c.grads),
+                );
+                self.model = ActorCritic { actor, critic };
                 sums[0] += f64::from(a.policy_loss);
                 sums[1] += f64::from(c.value_loss);
                 sums[2] += f64::from(a.entropy);

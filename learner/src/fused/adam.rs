@@ -1,4 +1,4 @@
-//! Fused optimizer steps on burn's flex backend (issue 12, first part).
+//! Fused Adam on burn's flex backend.
 //!
 //! [`FusedAdam`] is burn's Adam (`burn-optim` `adam.rs`: moments, bias
 //! correction, the same f32 operations in the same order) as one pass over each
@@ -49,7 +49,7 @@ impl FusedAdam {
 
 /// Whether a flex tensor is f32 laid out contiguously from offset 0 (the fused
 /// loop's input).
-fn contiguous_f32(t: &FlexTensor) -> bool {
+pub(super) fn contiguous_f32(t: &FlexTensor) -> bool {
     t.as_slice::<f32>().is_some() && t.layout().contiguous_offsets().is_some_and(|(s, _)| s == 0)
 }
 
@@ -152,8 +152,9 @@ impl Optimizer for FusedAdam {
 
 #[cfg(test)]
 mod tests {
-    //! The fused step equals burn's Adam bit for bit: parameters and both
-    //! moments after several steps (first step without state included), on a
+    //! The fused step equals burn's Adam bit for bit (stronger than the 1e-6
+    //! the issue asks): parameters and both
+    //! moments after 100 steps (first step without state included), on a
     //! 2-D and a 1-D tensor with gradients of mixed sign and scale.
     use super::*;
 
@@ -173,7 +174,7 @@ mod tests {
         let mut p = Tensor::<2>::from_data(TensorData::new(data(30, 0.1), shape), &d);
         let mut q = Tensor::<1>::from_data(TensorData::new(data(7, 0.4), [7]), &d);
         let (mut sp, mut sq) = (None, None);
-        for k in 0..5 {
+        for k in 0..100 {
             let g = Tensor::<2>::from_data(TensorData::new(data(30, k as f32), shape), &d);
             let h = Tensor::<1>::from_data(TensorData::new(data(7, 2.0 + k as f32), [7]), &d);
             (p, sp) = o.step(3e-4, p, g, sp);
