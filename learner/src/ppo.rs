@@ -17,12 +17,12 @@
 //! build (thread hand-off per 1 ms minibatch, burn's autodiff graph behind one
 //! lock), so there they run one after the other.
 
-use burn::module::{Module, ModuleVisitor, Param};
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
-use burn::prelude::*;
 use crate::fused::loss;
 use crate::fused::mlp::{forward, Tape};
 use crate::fused::update::{widths, FusedStep, Minibatch, Params};
+use burn::module::{Module, ModuleVisitor, Param};
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::prelude::*;
 use rand::seq::SliceRandom;
 use rand::Rng;
 use rfsr_common::config::PpoSection;
@@ -165,7 +165,6 @@ fn scale<M: Module>(module: &M, grads: &mut GradientsParams, factor: f32) {
     module.visit(&mut GradScale { grads, factor });
 }
 
-
 /// Adam with the config's epsilon: fused (`ppo.fused_adam`, one pass per
 /// parameter tensor) or burn's own; both keep the same burn record.
 fn adam(config: &PpoSection) -> ModuleOptimizer {
@@ -301,7 +300,8 @@ impl Ppo {
         mb.advantages.clear();
         for &i in chunk {
             mb.obs.extend_from_slice(&batch.obs[i * od..(i + 1) * od]);
-            mb.actions.extend_from_slice(&batch.actions[i * ad..(i + 1) * ad]);
+            mb.actions
+                .extend_from_slice(&batch.actions[i * ad..(i + 1) * ad]);
             mb.old_log_probs.push(batch.log_probs[i]);
             mb.returns.push(batch.returns[i]);
             mb.advantages.push(batch.advantages[i]);
@@ -417,7 +417,6 @@ impl Ppo {
 
     /// Runs the epochs over `batch` and returns what happened.
     pub fn update(&mut self, batch: &Batch, rng: &mut impl Rng) -> UpdateStats {
-
         let n = batch.log_probs.len();
         let mb = self.config.minibatch.min(n).max(1);
         let mut order: Vec<usize> = (0..n).collect();
@@ -433,7 +432,10 @@ impl Ppo {
                 let (mut a, mut c) = if self.fused.is_some() {
                     self.fused_step()
                 } else {
-                    (self.actor_step(&self.minibatch), self.critic_step(&self.minibatch))
+                    (
+                        self.actor_step(&self.minibatch),
+                        self.critic_step(&self.minibatch),
+                    )
                 };
                 if !a.finite || !c.finite {
                     stats.skipped += 1;
@@ -479,6 +481,53 @@ impl Ppo {
             stats.clip_fraction = (sums[3] / k) as f32;
         }
         stats
+    }
+}
+
+/// A module's gradients in visit order, flat (tests).
+#[cfg(test)]
+pub(crate) fn flat_grads<M: Module>(module: &M, grads: &GradientsParams) -> Vec<f32> {
+    struct Collect<'a>(&'a GradientsParams, Vec<f32>);
+    impl ModuleVisitor for Collect<'_> {
+        fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+            let g = self
+                .0
+                .get::<D>(p.id)
+                .expect("a gradient for every parameter");
+            self.1.extend(g.into_data().try_to_vec::<f32>().unwrap());
+        }
+    }
+    let mut c = Collect(grads, Vec::new());
+    module.visit(&mut c);
+    c.1
+}
+
+#[cfg(test)]
+impl Ppo {
+    /// The whole of `batch` as one minibatch (fused or burn's path, as
+    /// configured): the actor's and the critic's gradients (flat) and
+    /// `[policy loss, value loss, entropy, approx KL, clip fraction]`.
+    pub(crate) fn minibatch_gradients(&mut self, batch: &Batch) -> (Vec<f32>, Vec<f32>, [f32; 5]) {
+        let chunk: Vec<usize> = (0..batch.log_probs.len()).collect();
+        Ppo::gather(
+            &self.spec,
+            batch,
+            &chunk,
+            std::sync::Arc::make_mut(&mut self.minibatch),
+        );
+        let (a, c) = if self.fused.is_some() {
+            self.fused_step()
+        } else {
+            (
+                self.actor_step(&self.minibatch),
+                self.critic_step(&self.minibatch),
+            )
+        };
+        (
+            flat_grads(&self.model.actor, &a.grads),
+            flat_grads(&self.model.critic, &c.grads),
+            [a.policy_loss, c.value_loss, a.entropy, a.kl, a.clipped],
+        )
     }
 }
 

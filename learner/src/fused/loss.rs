@@ -71,7 +71,10 @@ pub fn actor<T: Real>(
 ) -> ActorSums {
     let n = rows.len();
     let act_dim = *sizes.last().expect("layers");
-    assert!(act_dim <= MAX_ACTIONS, "{act_dim} actions: at most {MAX_ACTIONS}");
+    assert!(
+        act_dim <= MAX_ACTIONS,
+        "{act_dim} actions: at most {MAX_ACTIONS}"
+    );
     let (mlp, log_std) = params.split_at(params.len() - 1);
     let log_std = log_std[0];
     forward(sizes, mlp, rows.obs, n, tape);
@@ -93,7 +96,10 @@ pub fn actor<T: Real>(
         log_norm = log_norm + (l + half_ln_2pi);
     }
     for i in 0..n {
-        let (mu, a) = (&mean[i * act_dim..(i + 1) * act_dim], &rows.actions[i * act_dim..(i + 1) * act_dim]);
+        let (mu, a) = (
+            &mean[i * act_dim..(i + 1) * act_dim],
+            &rows.actions[i * act_dim..(i + 1) * act_dim],
+        );
         // log N(a; μ, σ²) summed over the action entries; z = (a - μ) / σ.
         let mut sq = T::zero();
         for j in 0..act_dim {
@@ -105,7 +111,13 @@ pub fn actor<T: Real>(
         let ratio = num_traits::Float::exp(log_ratio);
         let adv = rows.advantages[i];
         let unclipped = ratio * adv;
-        let clamped = if ratio < lo { lo } else if ratio > hi { hi } else { ratio };
+        let clamped = if ratio < lo {
+            lo
+        } else if ratio > hi {
+            hi
+        } else {
+            ratio
+        };
         let clipped_term = clamped * adv;
         // d(-min(ρA, clip(ρ)A) / total)/dρ: through whichever branch is the
         // minimum; the clipped branch carries no gradient outside the range.
@@ -116,7 +128,11 @@ pub fn actor<T: Real>(
         } else {
             T::zero()
         };
-        let surrogate = if unclipped <= clipped_term { unclipped } else { clipped_term };
+        let surrogate = if unclipped <= clipped_term {
+            unclipped
+        } else {
+            clipped_term
+        };
         sums.surrogate -= num_traits::ToPrimitive::to_f64(&surrogate).unwrap_or(f64::NAN);
         let r = num_traits::ToPrimitive::to_f64(&ratio).unwrap_or(f64::NAN);
         let lr = num_traits::ToPrimitive::to_f64(&log_ratio).unwrap_or(f64::NAN);

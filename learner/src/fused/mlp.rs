@@ -113,7 +113,13 @@ fn col_major_mut<T>(s: &mut [T], nrows: usize, ncols: usize) -> MatMut<'_, T> {
 /// parameters `params` (`[W1, b1, ...]`, burn's layout); tanh after every layer
 /// but the last. The activations stay in `tape`; the output is
 /// [`Tape::output`].
-pub fn forward<T: Real>(sizes: &[usize], params: &[&[T]], x: &[T], rows: usize, tape: &mut Tape<T>) {
+pub fn forward<T: Real>(
+    sizes: &[usize],
+    params: &[&[T]],
+    x: &[T],
+    rows: usize,
+    tape: &mut Tape<T>,
+) {
     let layers = sizes.len() - 1;
     debug_assert_eq!(params.len(), 2 * layers);
     debug_assert_eq!(x.len(), rows * sizes[0]);
@@ -151,7 +157,13 @@ pub fn forward<T: Real>(sizes: &[usize], params: &[&[T]], x: &[T], rows: usize, 
 /// Backward of the last [`forward`] (same `sizes`, `params`, `x`) from the
 /// output gradient in `tape.delta` (`[rows, out]`): writes every parameter's
 /// gradient into `grads` (flat, visit order, [`offsets`]), overwriting it.
-pub fn backward<T: Real>(sizes: &[usize], params: &[&[T]], x: &[T], tape: &mut Tape<T>, grads: &mut [T]) {
+pub fn backward<T: Real>(
+    sizes: &[usize],
+    params: &[&[T]],
+    x: &[T],
+    tape: &mut Tape<T>,
+    grads: &mut [T],
+) {
     let layers = sizes.len() - 1;
     let rows = tape.rows;
     let (offs, total) = offsets(sizes);

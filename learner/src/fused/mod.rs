@@ -22,4 +22,7 @@ pub mod mlp;
 pub mod simd;
 pub mod update;
 
+#[cfg(test)]
+mod tests;
+
 pub use adam::FusedAdam;

@@ -13,12 +13,13 @@
 //!
 //! Accuracy (tested): within 2.5e-7 absolute of `f64::tanh` on [-20, 20]
 //! (the same form as the burn network's tanh, `common/src/policy.rs`), exactly
-//! ±1 beyond ±9, NaN stays NaN.
+//! ±1 beyond ±9.1, NaN stays NaN.
 
 use pulp::{Arch, Simd, WithSimd};
 
-/// |x| beyond which tanh(x) rounds to ±1 in f32 (tanh(9) = 1 - 3e-8).
-const SATURATION: f32 = 9.0;
+/// |x| beyond which tanh(x) rounds to ±1 in f32 (1 - tanh(9.1) = 2.5e-8, under
+/// half the spacing of f32 below 1).
+const SATURATION: f32 = 9.1;
 
 /// tanh of one value (the body every vectorized pass inlines).
 #[inline(always)]
@@ -107,7 +108,15 @@ mod tests {
             assert_eq!(y.to_bits(), tanh(*x).to_bits(), "x = {x}");
         }
         assert!(worst <= 2.5e-7, "max abs error {worst}");
-        for (x, want) in [(9.5f32, 1.0f32), (-30.0, -1.0), (f32::INFINITY, 1.0), (f32::NEG_INFINITY, -1.0), (0.0, 0.0)] {
+        for (x, want) in [
+            (9.2f32, 1.0f32),
+            (-9.2, -1.0),
+            (1e30, 1.0),
+            (-30.0, -1.0),
+            (f32::INFINITY, 1.0),
+            (f32::NEG_INFINITY, -1.0),
+            (0.0, 0.0),
+        ] {
             assert_eq!(tanh(x), want, "tanh({x})");
         }
         assert!(tanh(f32::NAN).is_nan());
@@ -121,7 +130,9 @@ mod tests {
     #[test]
     fn bias_rows_and_backward() {
         let (rows, cols) = (3, 11);
-        let z: Vec<f32> = (0..rows * cols).map(|k| (k as f32 * 0.37).sin() * 3.0).collect();
+        let z: Vec<f32> = (0..rows * cols)
+            .map(|k| (k as f32 * 0.37).sin() * 3.0)
+            .collect();
         let b: Vec<f32> = (0..cols).map(|j| j as f32 * 0.1 - 0.5).collect();
         let mut y = z.clone();
         bias_tanh(&mut y, &b);

@@ -33,7 +33,9 @@ pub struct Params {
 
 impl std::fmt::Debug for Params {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_list().entries(self.entries.iter().map(|(id, s, _)| (id, s))).finish()
+        f.debug_list()
+            .entries(self.entries.iter().map(|(id, s, _)| (id, s)))
+            .finish()
     }
 }
 
@@ -70,7 +72,10 @@ impl Params {
 
     /// Total number of values.
     pub fn len(&self) -> usize {
-        self.entries.iter().map(|(_, s, _)| s.iter().product::<usize>()).sum()
+        self.entries
+            .iter()
+            .map(|(_, s, _)| s.iter().product::<usize>())
+            .sum()
     }
 
     /// Whether there are no parameters.
@@ -181,8 +186,24 @@ impl Job {
         let rows = self.minibatch.rows(shard_range(total, self.shard), od, ad);
         s.actor_grads.resize(self.actor.len(), 0.0);
         s.critic_grads.resize(offsets(&csizes).1, 0.0);
-        s.actor = loss::actor(&asizes, &ap, rows, total, self.clip, &mut s.actor_tape, &mut s.actor_grads);
-        s.value_sq = loss::critic(&csizes, &cp, rows, total, self.vf_coef, &mut s.critic_tape, &mut s.critic_grads);
+        s.actor = loss::actor(
+            &asizes,
+            &ap,
+            rows,
+            total,
+            self.clip,
+            &mut s.actor_tape,
+            &mut s.actor_grads,
+        );
+        s.value_sq = loss::critic(
+            &csizes,
+            &cp,
+            rows,
+            total,
+            self.vf_coef,
+            &mut s.critic_tape,
+            &mut s.critic_grads,
+        );
     }
 }
 
