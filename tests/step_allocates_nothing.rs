@@ -12,18 +12,31 @@ struct Counting;
 
 static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
 
+thread_local! {
+    /// Whether this thread's allocations count: only the test's own thread
+    /// (the test harness's main thread allocates now and then while it waits,
+    /// which made the count flaky, about 1 run in 6 on a loaded machine).
+    static COUNTED: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+fn count() {
+    if COUNTED.try_with(std::cell::Cell::get).unwrap_or(false) {
+        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+    }
+}
+
 // SAFETY-free wrapper: forwards to the system allocator and counts.
 #[allow(unsafe_code)]
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        count();
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        count();
         unsafe { System.realloc(ptr, layout, new_size) }
     }
 }
@@ -34,6 +47,7 @@ static GLOBAL: Counting = Counting;
 /// One test in this binary, so no other test thread allocates meanwhile.
 #[test]
 fn step_and_algorithms_allocate_nothing() {
+    COUNTED.with(|c| c.set(true));
     let model = rfsr_tests::robot();
     let mut data = Data::new(&model);
     let tau = vec![0.5; model.nv];

@@ -168,6 +168,15 @@ impl std::fmt::Debug for RunState {
     }
 }
 
+/// PPO samples trained in the session of `clock` by the updates in `history`.
+pub fn session_samples(history: &[UpdateRecord], clock: &Clock) -> u64 {
+    history
+        .iter()
+        .filter(|r| r.env_steps > clock.steps)
+        .map(|r| r.losses.samples as u64)
+        .sum()
+}
+
 impl RunState {
     /// A new run of `config` with `workers` workers: networks drawn from the
     /// seed, identity normalizer, nothing seen yet.
@@ -278,6 +287,7 @@ impl RunState {
         self.counters.trained += assembled.rollouts as u64;
         self.counters.max_lag = self.counters.max_lag.max(assembled.lag);
         let elapsed = clock.session_s();
+        let samples = session_samples(&self.history, clock) + stats.samples as u64;
         UpdateRecord {
             update: self.update,
             env_steps: self.env_steps,
@@ -290,6 +300,7 @@ impl RunState {
             policy_lag: assembled.lag,
             rollouts_dropped: self.counters.dropped(),
             steps_per_s: (self.env_steps - clock.steps) as f64 / elapsed,
+            samples_per_s: samples as f64 / elapsed,
             wall_s: clock.before_s + elapsed,
         }
     }

@@ -43,6 +43,18 @@ enum Command {
         /// Threads of the fused update (`ppo.learner_threads`: 1 or 2).
         #[arg(long, default_value_t = 2)]
         threads: usize,
+        /// End to end instead: train --config for this many env steps with
+        /// its workers (processes, as `learner train`), every epoch run (the
+        /// KL stop off, so runs compare), no run folder; prints env steps/s,
+        /// samples trained/s and the time split.
+        #[arg(long, value_name = "STEPS")]
+        end_to_end: Option<u64>,
+        /// The config of --end-to-end.
+        #[arg(long, default_value = "configs/paper.toml")]
+        config: PathBuf,
+        /// Sim worker processes of --end-to-end (default: the config's ppo.workers).
+        #[arg(long)]
+        workers: Option<usize>,
     },
     /// Compare training runs (e.g. rewards x seeds): one figure each of mean episode
     /// length, mean return and success rate; prints a Markdown table of milestones.
@@ -110,6 +122,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             burn_adam,
             burn_update,
             threads,
+            end_to_end,
+            config,
+            workers,
         } => {
             anyhow::ensure!(seconds > 0.0, "unable to bench since --seconds must be > 0");
             anyhow::ensure!(
@@ -120,6 +135,35 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 (1..=2).contains(&threads),
                 "unable to bench since --threads must be 1 or 2"
             );
+            if let Some(steps) = end_to_end {
+                let mut cfg = RunConfig::from_file(&config)?;
+                cfg.ppo.target_kl = f64::MAX;
+                cfg.ppo.fused_adam = !burn_adam;
+                cfg.ppo.fused_update = !burn_update;
+                cfg.ppo.learner_threads = threads;
+                let opts = TrainOptions {
+                    total_steps: steps,
+                    run_dir: None,
+                    progress: true,
+                    launch: process_launch(workers.unwrap_or(cfg.ppo.workers), None)?,
+                    resume: false,
+                    init: None,
+                };
+                learner::runner::stop_on_signal()?;
+                let out =
+                    learner::runner::train(&cfg, &opts).context("the end-to-end bench failed")?;
+                let s = out.summary();
+                eprintln!(
+                    "bench end to end ({}, {} env steps, every epoch): {:.0} env steps/s, {:.0} PPO samples trained/s",
+                    config.display(),
+                    out.session_steps,
+                    s["env_steps_per_s"].as_f64().unwrap_or(f64::NAN),
+                    s["samples_trained_per_s"].as_f64().unwrap_or(f64::NAN),
+                );
+                eprintln!("{}", out.pipeline_line());
+                println!("{s}");
+                return Ok(());
+            }
             let (samples, inference) = learner::bench::run(&learner::bench::BenchOptions {
                 seconds,
                 minibatch,
@@ -235,6 +279,26 @@ fn default_worker_bin() -> anyhow::Result<(PathBuf, Vec<String>)> {
     })
 }
 
+/// `workers` sim worker processes of `worker_bin` (default: the one next to
+/// this executable).
+fn process_launch(workers: usize, worker_bin: Option<PathBuf>) -> anyhow::Result<Launch> {
+    anyhow::ensure!(workers >= 1, "--workers must be >= 1");
+    let (bin, prefix) = match worker_bin {
+        Some(b) => (b, Vec::new()),
+        None => default_worker_bin()?,
+    };
+    anyhow::ensure!(
+        bin.is_file(),
+        "no sim-worker executable at {} (build it with `cargo build --release -p sim-worker`, or use --single-process)",
+        bin.display()
+    );
+    Ok(Launch::Processes {
+        workers,
+        bin,
+        prefix,
+    })
+}
+
 fn train(a: TrainArgs) -> anyhow::Result<()> {
     let mut cfg = RunConfig::from_file(&a.config)?;
     if let Some(s) = a.seed {
@@ -244,22 +308,7 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
         anyhow::ensure!(a.threads >= 1, "--threads must be >= 1");
         Launch::Threads(a.threads)
     } else {
-        let workers = a.workers.unwrap_or(cfg.ppo.workers);
-        anyhow::ensure!(workers >= 1, "--workers must be >= 1");
-        let (bin, prefix) = match a.worker_bin {
-            Some(b) => (b, Vec::new()),
-            None => default_worker_bin()?,
-        };
-        anyhow::ensure!(
-            bin.is_file(),
-            "no sim-worker executable at {} (build it with `cargo build --release -p sim-worker`, or use --single-process)",
-            bin.display()
-        );
-        Launch::Processes {
-            workers,
-            bin,
-            prefix,
-        }
+        process_launch(a.workers.unwrap_or(cfg.ppo.workers), a.worker_bin)?
     };
     learner::runner::stop_on_signal()?;
     let opts = TrainOptions {

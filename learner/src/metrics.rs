@@ -44,6 +44,10 @@ pub struct UpdateRecord {
     pub rollouts_dropped: u64,
     /// Environment steps per second so far (this session).
     pub steps_per_s: f64,
+    /// PPO samples trained per second so far (this session): the learner's
+    /// work rate, comparable across runs whatever the KL stop cut.
+    #[serde(default)]
+    pub samples_per_s: f64,
     /// Wall-clock seconds since the run started, summed over its sessions
     /// (`--resume` continues the count).
     #[serde(default)]
@@ -233,8 +237,9 @@ fn known(x: f64, decimals: usize) -> String {
 /// The progress bar's message after an update.
 pub fn progress_message(r: &UpdateRecord) -> String {
     format!(
-        "{:.0} steps/s | update {}, return {}, success {}, kl {:.4}",
+        "{:.0} steps/s, {:.0} samples/s | update {}, return {}, success {}, kl {:.4}",
         r.steps_per_s,
+        r.samples_per_s,
         r.update,
         known(r.mean_return, 1),
         known(r.success_rate, 2),
@@ -263,6 +268,7 @@ mod tests {
             policy_lag: 0,
             rollouts_dropped: 0,
             steps_per_s: 6108.2897,
+            samples_per_s: 61082.897,
             wall_s: 1.5,
         }
     }
@@ -296,7 +302,10 @@ mod tests {
     #[test]
     fn progress_message_rounds_and_marks_unknowns() {
         let m = progress_message(&record(3, f64::NAN));
-        assert_eq!(m, "6108 steps/s | update 3, return -, success -, kl 0.0123");
+        assert_eq!(
+            m,
+            "6108 steps/s, 61083 samples/s | update 3, return -, success -, kl 0.0123"
+        );
     }
 
     /// The window keeps the last 100 episodes.

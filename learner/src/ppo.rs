@@ -71,6 +71,10 @@ pub struct UpdateStats {
     pub applied: usize,
     /// Minibatches skipped for non-finite values.
     pub skipped: usize,
+    /// Samples trained on (rows of the applied minibatches, all epochs): the
+    /// update's work, which the KL stop cuts short.
+    #[serde(default, rename = "samples_trained")]
+    pub samples: usize,
 }
 
 /// Sum of squares of every gradient of `module`'s float parameters.
@@ -465,6 +469,7 @@ impl Ppo {
                 sums[3] += f64::from(a.clipped);
                 count += 1;
                 stats.applied += 1;
+                stats.samples += chunk.len();
                 stats.approx_kl = a.kl;
                 if f64::from(a.kl) > 1.5 * self.config.target_kl {
                     stats.epochs = epoch;

@@ -88,6 +88,10 @@ pub struct Outcome {
     pub wall_s: f64,
     /// Environment steps of this session.
     pub session_steps: u64,
+    /// PPO samples trained in this session (rows of the applied minibatches).
+    pub session_samples: u64,
+    /// Updates of this session.
+    pub session_updates: usize,
     /// Episodes finished.
     pub episodes: u64,
     /// Per-update records.
@@ -116,6 +120,9 @@ impl Outcome {
             "updates": self.updates,
             "wall_s": self.wall_s,
             "env_steps_per_s": self.session_steps as f64 / self.wall_s,
+            "samples_trained": self.session_samples,
+            "samples_trained_per_s": self.session_samples as f64 / self.wall_s,
+            "samples_per_update": self.session_samples as f64 / (self.session_updates.max(1)) as f64,
             "episodes": self.episodes,
             "success_rate": last.map_or(0.0, |r| r.success_rate),
             "checkpoint": self.checkpoint.as_ref().map(|p| p.display().to_string()),
@@ -355,6 +362,12 @@ impl<S: Service> Runner<'_, S> {
             updates: state.update,
             wall_s: clock.session_s(),
             session_steps: state.env_steps - clock.steps,
+            session_samples: crate::checkpoint::session_samples(&state.history, &clock),
+            session_updates: state
+                .history
+                .iter()
+                .filter(|r| r.env_steps > clock.steps)
+                .count(),
             episodes: state.episodes,
             history: state.history.clone(),
             counters: state.counters,
