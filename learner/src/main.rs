@@ -45,7 +45,7 @@ enum Command {
         threads: usize,
         /// End to end instead: train --config for this many env steps with
         /// its workers (processes, as `learner train`), every epoch run (the
-        /// KL stop off, so runs compare), no run folder; prints env steps/s,
+        /// KL stop off, so runs compare), a temporary run folder; prints env steps/s,
         /// samples trained/s and the time split.
         #[arg(long, value_name = "STEPS")]
         end_to_end: Option<u64>,
@@ -141,9 +141,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 cfg.ppo.fused_adam = !burn_adam;
                 cfg.ppo.fused_update = !burn_update;
                 cfg.ppo.learner_threads = threads;
+                // Worker processes keep their snapshots in a run folder: a
+                // temporary one, removed after.
+                let dir = std::env::temp_dir().join(format!("rfsr-bench-{}", std::process::id()));
                 let opts = TrainOptions {
                     total_steps: steps,
-                    run_dir: None,
+                    run_dir: Some(dir.clone()),
                     progress: true,
                     launch: process_launch(workers.unwrap_or(cfg.ppo.workers), None)?,
                     resume: false,
@@ -151,7 +154,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 };
                 learner::runner::stop_on_signal()?;
                 let out =
-                    learner::runner::train(&cfg, &opts).context("the end-to-end bench failed")?;
+                    learner::runner::train(&cfg, &opts).context("the end-to-end bench failed");
+                let _ = std::fs::remove_dir_all(&dir);
+                let out = out?;
                 let s = out.summary();
                 eprintln!(
                     "bench end to end ({}, {} env steps, every epoch): {:.0} env steps/s, {:.0} PPO samples trained/s",
