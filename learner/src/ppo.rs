@@ -19,7 +19,7 @@
 
 use crate::fused::loss;
 use crate::fused::mlp::{forward, Tape};
-use crate::fused::update::{widths, FusedStep, Minibatch, Params};
+use crate::fused::update::{widths, FusedStep, Params};
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
@@ -29,8 +29,9 @@ use rfsr_common::config::PpoSection;
 use rfsr_common::policy::{load_flat_parameters, renumber_parameters, ActorCritic, NetworkSpec};
 use std::path::Path;
 
-/// The update's training samples (`N` rows: every environment's steps of the
-/// rollouts trained on, in the storage's canonical order).
+/// Training samples, row-major: the update's batch (`N` rows: every
+/// environment's steps of the rollouts trained on, in the storage's canonical
+/// order), and each minibatch gathered from it.
 #[derive(Clone, Debug, Default)]
 pub struct Batch {
     /// Normalized observations, `[N, obs_dim]`.
@@ -118,7 +119,7 @@ pub struct Ppo {
     fused: Option<FusedStep>,
     /// Reused minibatch buffers (shared with the fused step's helper thread
     /// while a minibatch runs).
-    minibatch: std::sync::Arc<Minibatch>,
+    minibatch: std::sync::Arc<Batch>,
     /// A one-unit network that holds `model`'s place while Adam steps it.
     stand_in: ActorCritic,
 }
@@ -294,19 +295,19 @@ impl Ppo {
 
     /// Gathers the rows `chunk` of `batch` into `mb` (its buffers reused),
     /// advantages normalized over the minibatch.
-    fn gather(spec: &NetworkSpec, batch: &Batch, chunk: &[usize], mb: &mut Minibatch) {
+    fn gather(spec: &NetworkSpec, batch: &Batch, chunk: &[usize], mb: &mut Batch) {
         let (od, ad) = (spec.obs_dim, spec.act_dim);
         let rows = chunk.len();
         mb.obs.clear();
         mb.actions.clear();
-        mb.old_log_probs.clear();
+        mb.log_probs.clear();
         mb.returns.clear();
         mb.advantages.clear();
         for &i in chunk {
             mb.obs.extend_from_slice(&batch.obs[i * od..(i + 1) * od]);
             mb.actions
                 .extend_from_slice(&batch.actions[i * ad..(i + 1) * ad]);
-            mb.old_log_probs.push(batch.log_probs[i]);
+            mb.log_probs.push(batch.log_probs[i]);
             mb.returns.push(batch.returns[i]);
             mb.advantages.push(batch.advantages[i]);
         }
@@ -364,13 +365,13 @@ impl Ppo {
     }
 
     /// Surrogate and entropy: loss, diagnostics and the actor's gradients.
-    fn actor_step(&self, mb: &Minibatch) -> ActorStep {
+    fn actor_step(&self, mb: &Batch) -> ActorStep {
         let (c, d) = (&self.config, &self.device);
-        let (od, ad, rows) = (self.spec.obs_dim, self.spec.act_dim, mb.len());
+        let (od, ad, rows) = (self.spec.obs_dim, self.spec.act_dim, mb.log_probs.len());
         let actor = &self.model.actor;
         let mean_t = actor.mean(tensor2(mb.obs.clone(), rows, od, d));
         let logp = actor.log_prob(mean_t, tensor2(mb.actions.clone(), rows, ad, d));
-        let log_ratio = logp - tensor1(mb.old_log_probs.clone(), d);
+        let log_ratio = logp - tensor1(mb.log_probs.clone(), d);
         let ratio = log_ratio.clone().exp();
         let adv_t = tensor1(mb.advantages.clone(), d);
         let surrogate = (ratio.clone() * adv_t.clone())
@@ -402,10 +403,11 @@ impl Ppo {
     }
 
     /// Value loss and the critic's gradients.
-    fn critic_step(&self, mb: &Minibatch) -> CriticStep {
+    fn critic_step(&self, mb: &Batch) -> CriticStep {
         let (c, d) = (&self.config, &self.device);
         let critic = &self.model.critic;
-        let value = critic.value(tensor2(mb.obs.clone(), mb.len(), self.spec.obs_dim, d));
+        let rows = mb.log_probs.len();
+        let value = critic.value(tensor2(mb.obs.clone(), rows, self.spec.obs_dim, d));
         let value_loss = (value - tensor1(mb.returns.clone(), d)).square().mean();
         let loss = value_loss.clone() * c.vf_coef;
         let loss_value = loss.clone().into_scalar::<f32>();

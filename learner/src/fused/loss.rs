@@ -93,7 +93,7 @@ pub fn actor<T: Real>(
     let mut log_norm = T::zero();
     for (s, &l) in inv_std.iter_mut().zip(log_std) {
         *s = num_traits::Float::exp(-l);
-        log_norm = log_norm + (l + half_ln_2pi);
+        log_norm += l + half_ln_2pi;
     }
     for i in 0..n {
         let (mu, a) = (
@@ -104,13 +104,15 @@ pub fn actor<T: Real>(
         let mut sq = T::zero();
         for j in 0..act_dim {
             let z = (a[j] - mu[j]) * inv_std[j];
-            sq = sq + z * z;
+            sq += z * z;
         }
         let logp = T::of(-0.5) * sq - log_norm;
         let log_ratio = logp - rows.old_log_probs[i];
         let ratio = num_traits::Float::exp(log_ratio);
         let adv = rows.advantages[i];
         let unclipped = ratio * adv;
+        // NaN stays NaN (the non-finite guard must see it).
+        #[allow(clippy::manual_clamp)]
         let clamped = if ratio < lo {
             lo
         } else if ratio > hi {
@@ -121,13 +123,8 @@ pub fn actor<T: Real>(
         let clipped_term = clamped * adv;
         // d(-min(ρA, clip(ρ)A) / total)/dρ: through whichever branch is the
         // minimum; the clipped branch carries no gradient outside the range.
-        let d_ratio = if unclipped <= clipped_term {
-            scale * adv
-        } else if ratio > lo && ratio < hi {
-            scale * adv
-        } else {
-            T::zero()
-        };
+        let through = unclipped <= clipped_term || (ratio > lo && ratio < hi);
+        let d_ratio = if through { scale * adv } else { T::zero() };
         let surrogate = if unclipped <= clipped_term {
             unclipped
         } else {
@@ -144,7 +141,7 @@ pub fn actor<T: Real>(
         for j in 0..act_dim {
             let z = (a[j] - mu[j]) * inv_std[j];
             row[j] = d_logp * z * inv_std[j];
-            log_std_grad[j] = log_std_grad[j] + d_logp * (z * z - T::one());
+            log_std_grad[j] += d_logp * (z * z - T::one());
         }
     }
     tape.delta = delta;

@@ -24,15 +24,9 @@ const SATURATION: f32 = 9.1;
 /// tanh of one value (the body every vectorized pass inlines).
 #[inline(always)]
 pub fn tanh(x: f32) -> f32 {
-    // Comparisons, not min/max: NaN passes through (the update's non-finite
+    // `clamp`, not min/max: NaN passes through (the update's non-finite
     // guard must see it).
-    let x = if x > SATURATION {
-        SATURATION
-    } else if x < -SATURATION {
-        -SATURATION
-    } else {
-        x
-    };
+    let x = x.clamp(-SATURATION, SATURATION);
     let y = 2.0 * x;
     // n = round(y / ln 2) by the 1.5·2^23 trick (|y / ln 2| < 26): t's low
     // mantissa bits hold n, t - ROUND is n as a float. (No float-to-int

@@ -271,25 +271,7 @@ fn fused_losses_equal_finite_differences() {
         loss::actor(&sizes_actor, &ps, rows_of(), total, 0.2, &mut tape, grads).surrogate
             / total as f64
     };
-    let mut g = vec![0.0; alen + 3];
-    actor_loss(&actor, &mut g);
-    let h = 1e-6;
-    let mut scratch = vec![0.0; alen + 3];
-    let gmax = g.iter().fold(0.0f64, |m, x| m.max(x.abs()));
-    for i in 0..actor.len() {
-        let x = actor[i];
-        actor[i] = x + h;
-        let up = actor_loss(&actor, &mut scratch);
-        actor[i] = x - h;
-        let down = actor_loss(&actor, &mut scratch);
-        actor[i] = x;
-        let fd = (up - down) / (2.0 * h);
-        assert!(
-            (fd - g[i]).abs() <= 1e-5 * g[i].abs().max(1e-3 * gmax),
-            "actor parameter {i}: {} vs fd {fd}",
-            g[i]
-        );
-    }
+    check_gradient("actor", &mut actor, actor_loss);
     let critic_loss = |flat: &[f64], grads: &mut [f64]| -> f64 {
         let p = split(flat, &coff, 0);
         let ps: Vec<&[f64]> = p.iter().map(Vec::as_slice).collect();
@@ -298,21 +280,30 @@ fn fused_losses_equal_finite_differences() {
             / total as f64
     };
     let mut critic = critic;
-    let mut g = vec![0.0; clen];
-    critic_loss(&critic, &mut g);
-    let mut scratch = vec![0.0; clen];
+    check_gradient("critic", &mut critic, critic_loss);
+}
+
+/// `loss(params, grads)` returns the loss and writes its gradient: each entry
+/// equals the central difference (step 1e-6) within 1e-5 relative to
+/// `max(|g|, 1e-3 max|g|)`.
+fn check_gradient(what: &str, params: &mut [f64], loss: impl Fn(&[f64], &mut [f64]) -> f64) {
+    let mut g = vec![0.0; params.len()];
+    loss(params, &mut g);
+    let mut scratch = vec![0.0; params.len()];
     let gmax = g.iter().fold(0.0f64, |m, x| m.max(x.abs()));
-    for i in 0..critic.len() {
-        let x = critic[i];
-        critic[i] = x + h;
-        let up = critic_loss(&critic, &mut scratch);
-        critic[i] = x - h;
-        let down = critic_loss(&critic, &mut scratch);
-        critic[i] = x;
+    assert!(gmax > 0.0, "{what}: zero gradient");
+    let h = 1e-6;
+    for i in 0..params.len() {
+        let x = params[i];
+        params[i] = x + h;
+        let up = loss(params, &mut scratch);
+        params[i] = x - h;
+        let down = loss(params, &mut scratch);
+        params[i] = x;
         let fd = (up - down) / (2.0 * h);
         assert!(
             (fd - g[i]).abs() <= 1e-5 * g[i].abs().max(1e-3 * gmax),
-            "critic parameter {i}: {} vs fd {fd}",
+            "{what} parameter {i}: {} vs fd {fd}",
             g[i]
         );
     }

@@ -13,6 +13,7 @@
 
 use super::loss::{self, ActorSums, Rows};
 use super::mlp::{offsets, Tape};
+use crate::ppo::Batch;
 use burn::backend::flex::FlexTensor;
 use burn::backend::Flex;
 use burn::module::{Module, ModuleVisitor, Param, ParamId};
@@ -117,41 +118,14 @@ pub fn widths(params: &Params) -> Vec<usize> {
     sizes
 }
 
-/// One minibatch's samples, gathered (row-major).
-#[derive(Clone, Debug, Default)]
-pub struct Minibatch {
-    /// Normalized observations, `[rows, obs_dim]`.
-    pub obs: Vec<f32>,
-    /// Actions as sampled, `[rows, act_dim]`.
-    pub actions: Vec<f32>,
-    /// Log-probabilities under the collecting policy, `[rows]`.
-    pub old_log_probs: Vec<f32>,
-    /// Advantages, normalized over the minibatch, `[rows]`.
-    pub advantages: Vec<f32>,
-    /// Value targets, `[rows]`.
-    pub returns: Vec<f32>,
-}
-
-impl Minibatch {
-    /// Rows.
-    pub fn len(&self) -> usize {
-        self.old_log_probs.len()
-    }
-
-    /// Whether it has no rows.
-    pub fn is_empty(&self) -> bool {
-        self.old_log_probs.is_empty()
-    }
-
-    /// The rows `r` (observation width `od`, action width `ad`).
-    fn rows(&self, r: std::ops::Range<usize>, od: usize, ad: usize) -> Rows<'_, f32> {
-        Rows {
-            obs: &self.obs[r.start * od..r.end * od],
-            actions: &self.actions[r.start * ad..r.end * ad],
-            old_log_probs: &self.old_log_probs[r.clone()],
-            advantages: &self.advantages[r.clone()],
-            returns: &self.returns[r],
-        }
+/// The rows `r` of a minibatch (observation width `od`, action width `ad`).
+fn rows_of(mb: &Batch, r: std::ops::Range<usize>, od: usize, ad: usize) -> Rows<'_, f32> {
+    Rows {
+        obs: &mb.obs[r.start * od..r.end * od],
+        actions: &mb.actions[r.start * ad..r.end * ad],
+        old_log_probs: &mb.log_probs[r.clone()],
+        advantages: &mb.advantages[r.clone()],
+        returns: &mb.returns[r],
     }
 }
 
@@ -170,7 +144,7 @@ struct Shard {
 struct Job {
     actor: Arc<Params>,
     critic: Arc<Params>,
-    minibatch: Arc<Minibatch>,
+    minibatch: Arc<Batch>,
     shard: usize,
     clip: f64,
     vf_coef: f64,
@@ -182,8 +156,8 @@ impl Job {
         let (asizes, csizes) = (widths(&self.actor), widths(&self.critic));
         let (od, ad) = (asizes[0], *asizes.last().expect("layers"));
         let (ap, cp) = (self.actor.slices(), self.critic.slices());
-        let total = self.minibatch.len();
-        let rows = self.minibatch.rows(shard_range(total, self.shard), od, ad);
+        let total = self.minibatch.log_probs.len();
+        let rows = rows_of(&self.minibatch, shard_range(total, self.shard), od, ad);
         s.actor_grads.resize(self.actor.len(), 0.0);
         s.critic_grads.resize(offsets(&csizes).1, 0.0);
         s.actor = loss::actor(
@@ -365,18 +339,18 @@ impl FusedStep {
     }
 
     /// Forward and backward of actor (`[W1, b1, ..., log_std]`) and critic over
-    /// `minibatch`; the gradients are left in [`FusedStep::actor_grads`] and
+    /// `minibatch` (advantages already normalized); the gradients are left in [`FusedStep::actor_grads`] and
     /// [`FusedStep::critic_grads`]. Every reference to the parameters taken
     /// here is dropped before it returns.
     pub fn run(
         &mut self,
         actor: Arc<Params>,
         critic: Arc<Params>,
-        minibatch: Arc<Minibatch>,
+        minibatch: Arc<Batch>,
         clip: f64,
         vf_coef: f64,
     ) -> Sums {
-        let total = minibatch.len();
+        let total = minibatch.log_probs.len();
         let job = |shard| Job {
             actor: Arc::clone(&actor),
             critic: Arc::clone(&critic),
