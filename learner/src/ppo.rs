@@ -160,6 +160,13 @@ struct CriticStep {
     finite: bool,
 }
 
+/// The factor that scales gradients of squared global norm `norm_sq` down to
+/// `max` (none when within it).
+fn clip_factor(norm_sq: f64, max: f64) -> Option<f32> {
+    let norm = norm_sq.sqrt();
+    (norm > max).then(|| (max / (norm + 1e-6)) as f32)
+}
+
 fn norm_sq<M: Module>(module: &M, grads: &GradientsParams) -> f64 {
     let mut n = GradNorm { grads, sum: 0.0 };
     module.visit(&mut n);
@@ -317,8 +324,8 @@ impl Ppo {
         adv.iter_mut().for_each(|a| *a = (*a - mean) / (std + 1e-8));
     }
 
-    /// Both networks' losses and gradients on one minibatch through the fused
-    /// kernels.
+    /// Both networks' losses and gradients (clipped) on the gathered
+    /// minibatch through the fused kernels.
     fn fused_step(&mut self) -> (ActorStep, CriticStep) {
         let c = &self.config;
         let actor = std::sync::Arc::new(Params::of(&self.model.actor));
@@ -336,10 +343,14 @@ impl Ppo {
         }
         let sq = |g: &[f32]| g.iter().map(|&x| f64::from(x) * f64::from(x)).sum::<f64>();
         let a_norm = sq(ag);
-        let a_grads = actor.gradients(ag);
-        let cg = fused.critic_grads();
-        let c_norm = sq(cg);
-        let c_grads = critic.gradients(cg);
+        let c_norm = sq(fused.critic_grads());
+        // The global clip on the flat gradients, before they become tensors.
+        if let Some(factor) = clip_factor(a_norm + c_norm, c.max_grad_norm) {
+            fused.actor_grads().iter_mut().for_each(|g| *g *= factor);
+            fused.critic_grads().iter_mut().for_each(|g| *g *= factor);
+        }
+        let a_grads = actor.gradients(fused.actor_grads());
+        let c_grads = critic.gradients(fused.critic_grads());
         let r = sums.rows as f64;
         let policy_loss = sums.actor.surrogate / r;
         let kl = sums.actor.kl / r;
@@ -362,6 +373,20 @@ impl Ppo {
                 finite: value_loss.is_finite() && c_norm.is_finite(),
             },
         )
+    }
+
+    /// Both networks' losses and gradients (clipped) on the gathered minibatch
+    /// through burn's autodiff.
+    fn burn_step(&self) -> (ActorStep, CriticStep) {
+        let (mut a, mut c) = (
+            self.actor_step(&self.minibatch),
+            self.critic_step(&self.minibatch),
+        );
+        if let Some(factor) = clip_factor(a.norm_sq + c.norm_sq, self.config.max_grad_norm) {
+            scale(&self.model.actor, &mut a.grads, factor);
+            scale(&self.model.critic, &mut c.grads, factor);
+        }
+        (a, c)
     }
 
     /// Surrogate and entropy: loss, diagnostics and the actor's gradients.
@@ -435,34 +460,23 @@ impl Ppo {
                 // The helper thread has let go of the last minibatch: unique.
                 let m = std::sync::Arc::make_mut(&mut self.minibatch);
                 Ppo::gather(&self.spec, batch, chunk, m);
-                let (mut a, mut c) = if self.fused.is_some() {
+                let (a, c) = if self.fused.is_some() {
                     self.fused_step()
                 } else {
-                    (
-                        self.actor_step(&self.minibatch),
-                        self.critic_step(&self.minibatch),
-                    )
+                    self.burn_step()
                 };
                 if !a.finite || !c.finite {
                     stats.skipped += 1;
                     continue;
-                }
-                let norm = (a.norm_sq + c.norm_sq).sqrt();
-                let max = self.config.max_grad_norm;
-                if norm > max {
-                    let factor = (max / (norm + 1e-6)) as f32;
-                    scale(&self.model.actor, &mut a.grads, factor);
-                    scale(&self.model.critic, &mut c.grads, factor);
                 }
                 let lr = self.config.learning_rate;
                 // Moved out (a stand-in holds the place), not cloned: Adam then
                 // holds the only reference to each tensor and updates it in place.
                 let stand_in = self.stand_in.clone();
                 let ActorCritic { actor, critic } = std::mem::replace(&mut self.model, stand_in);
-                let (actor_optim, critic_optim) = (&mut self.actor_optim, &mut self.critic_optim);
                 let (actor, critic) = (
-                    actor_optim.step(lr, actor, a.grads),
-                    critic_optim.step(lr, critic, c.grads),
+                    self.actor_optim.step(lr, actor, a.grads),
+                    self.critic_optim.step(lr, critic, c.grads),
                 );
                 self.model = ActorCritic { actor, critic };
                 sums[0] += f64::from(a.policy_loss);
@@ -512,7 +526,7 @@ pub(crate) fn flat_grads<M: Module>(module: &M, grads: &GradientsParams) -> Vec<
 #[cfg(test)]
 impl Ppo {
     /// The whole of `batch` as one minibatch (fused or burn's path, as
-    /// configured): the actor's and the critic's gradients (flat) and
+    /// configured): the actor's and the critic's gradients (flat, clipped) and
     /// `[policy loss, value loss, entropy, approx KL, clip fraction]`.
     pub(crate) fn minibatch_gradients(&mut self, batch: &Batch) -> (Vec<f32>, Vec<f32>, [f32; 5]) {
         let chunk: Vec<usize> = (0..batch.log_probs.len()).collect();
@@ -525,10 +539,7 @@ impl Ppo {
         let (a, c) = if self.fused.is_some() {
             self.fused_step()
         } else {
-            (
-                self.actor_step(&self.minibatch),
-                self.critic_step(&self.minibatch),
-            )
+            self.burn_step()
         };
         (
             flat_grads(&self.model.actor, &a.grads),

@@ -10,6 +10,15 @@
 //! The networks' parameters are read in place from burn's flex tensors
 //! ([`Params::of`]); the summed gradients go back as burn's `GradientsParams`
 //! ([`Params::gradients`]) for burn's `Optimizer` (the fused Adam).
+//!
+//! The second thread is a helper that lives as long as the learner: it spins
+//! for a short while after each half it ran (the next minibatch comes within
+//! ~0.1 ms during an update), then parks, so it costs nothing while the
+//! workers collect. Both sides yield the core now and then while they wait, so
+//! a loaded machine degrades gracefully. Measured and dropped: rayon's `join`
+//! lost more to waking its sleeping threads per ~0.3 ms minibatch than the
+//! second core gained; the critic's Adam step on the helper beside the actor's
+//! was slower too (188 k against 226 k samples/s).
 
 use super::loss::{self, ActorSums, Rows};
 use super::mlp::{offsets, Tape};
@@ -242,8 +251,11 @@ impl Helper {
                     _ => {}
                 }
                 spins += 1;
-                if spins % 64 != 0 || since.elapsed() < SPIN {
+                if spins % 64 != 0 {
                     std::hint::spin_loop();
+                } else if since.elapsed() < SPIN {
+                    // Let a thread that shares this core run (a loaded machine).
+                    std::thread::yield_now();
                 } else {
                     std::thread::park_timeout(Duration::from_millis(5));
                 }
@@ -267,8 +279,15 @@ impl Helper {
     }
 
     fn wait(&self) -> std::sync::MutexGuard<'_, Shard> {
+        let mut spins = 0u32;
         while self.shared.state.load(Ordering::Acquire) != DONE {
-            std::hint::spin_loop();
+            spins += 1;
+            if spins % 64 == 0 {
+                // The helper may be waiting for this core (a loaded machine).
+                std::thread::yield_now();
+            } else {
+                std::hint::spin_loop();
+            }
         }
         self.shared.state.store(IDLE, Ordering::Relaxed);
         lock(&self.shared.shard)
