@@ -413,6 +413,20 @@ section! {
         /// `--single-process` says otherwise: a resource (one per core here), not
         /// a learning parameter. They must divide `ppo.envs`.
         workers: usize = 2, "processes", |x| (1..=64).contains(x), "1 to 64";
+        /// A deterministic evaluation every this many updates (and after the
+        /// last): the policy's mean action on fixed starts drawn from
+        /// `ppo.eval_seed`, never from the training environments' streams;
+        /// logged as `eval/*` in the metrics, the best policy so far kept as
+        /// `best.json` in the run folder (SB3's EvalCallback). 0: off.
+        eval_every: usize = 10, "updates", |_| true, ">= 0 (0: off)";
+        /// Episodes per evaluation on a config with randomized starts (one
+        /// on a fixed start: the episodes would all be the same).
+        eval_episodes: usize = 10, "episodes", |x| *x >= 1, ">= 1";
+        /// Evaluation episode k starts from environment seed `eval_seed + k`
+        /// (training environments use `ppo.seed`, one stream each; the two
+        /// must not meet: a run whose seed is in `eval_seed ..
+        /// eval_seed + eval_episodes` is refused).
+        eval_seed: u64 = 1_000_000, "-", |_| true, "any";
         /// Policy versions a rollout may lag behind the learner. 0: synchronous
         /// PPO, as the paper; k > 0: each worker may publish up to k + 1
         /// rollouts on one version while the learner trains (asynchronous).

@@ -301,6 +301,7 @@ impl RunState {
             rollouts_dropped: self.counters.dropped(),
             steps_per_s: (self.env_steps - clock.steps) as f64 / elapsed,
             samples_per_s: samples as f64 / elapsed,
+            eval: crate::metrics::EvalRecord::default(),
             wall_s: clock.before_s + elapsed,
         }
     }

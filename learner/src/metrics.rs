@@ -52,6 +52,73 @@ pub struct UpdateRecord {
     /// (`--resume` continues the count).
     #[serde(default)]
     pub wall_s: f64,
+    /// The evaluation after this update (NaN, written as null, without one).
+    #[serde(flatten)]
+    pub eval: EvalRecord,
+}
+
+/// A deterministic evaluation during training (`ppo.eval_every`).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EvalRecord {
+    /// Fraction of the evaluation episodes that reached the goal.
+    #[serde(
+        rename = "eval/success_rate",
+        default = "nan",
+        deserialize_with = "nan_if_null"
+    )]
+    pub success_rate: f64,
+    /// Mean steps to the goal of the successful ones (NaN if none).
+    #[serde(
+        rename = "eval/mean_steps",
+        default = "nan",
+        deserialize_with = "nan_if_null"
+    )]
+    pub mean_steps: f64,
+    /// Largest base attitude error at any step of any episode [rad].
+    #[serde(
+        rename = "eval/max_base_angle",
+        default = "nan",
+        deserialize_with = "nan_if_null"
+    )]
+    pub max_base_angle: f64,
+}
+
+impl Default for EvalRecord {
+    /// No evaluation.
+    fn default() -> EvalRecord {
+        EvalRecord {
+            success_rate: f64::NAN,
+            mean_steps: f64::NAN,
+            max_base_angle: f64::NAN,
+        }
+    }
+}
+
+impl EvalRecord {
+    /// Whether an evaluation ran.
+    pub fn ran(&self) -> bool {
+        self.success_rate.is_finite()
+    }
+
+    /// Whether this evaluation beats `other`: a higher success rate, or the
+    /// same with fewer steps to the goal.
+    pub fn beats(&self, other: &EvalRecord) -> bool {
+        let steps = |e: &EvalRecord| {
+            if e.mean_steps.is_finite() {
+                e.mean_steps
+            } else {
+                f64::INFINITY
+            }
+        };
+        self.ran()
+            && (!other.ran()
+                || self.success_rate > other.success_rate
+                || (self.success_rate == other.success_rate && steps(self) < steps(other)))
+    }
+}
+
+fn nan() -> f64 {
+    f64::NAN
 }
 
 /// When a session started: wall clock, env steps and the wall-clock seconds of
@@ -204,9 +271,10 @@ impl MetricsWriter {
     }
 }
 
-/// A CSV column name: the JSON key without its `losses/` group.
+/// A CSV column name: the JSON key without its `losses/` group, other groups
+/// joined with `_` (`eval/success_rate` → `eval_success_rate`).
 fn csv_name(key: &str) -> String {
-    key.rsplit('/').next().unwrap_or(key).to_string()
+    key.strip_prefix("losses/").unwrap_or(key).replace('/', "_")
 }
 
 /// The run's history up to update `updates` from its metrics.jsonl.
@@ -270,6 +338,7 @@ mod tests {
             steps_per_s: 6108.2897,
             samples_per_s: 61082.897,
             wall_s: 1.5,
+            eval: EvalRecord::default(),
         }
     }
 

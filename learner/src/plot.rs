@@ -204,6 +204,23 @@ pub fn training_curves(dir: &Path, history: &[crate::metrics::UpdateRecord]) -> 
         "success",
         &series(|r| r.success_rate),
     )?;
+    let eval: Vec<(f64, f64)> = history
+        .iter()
+        .filter(|r| r.eval.ran())
+        .map(|r| (r.env_steps as f64, r.eval.success_rate))
+        .collect();
+    if !eval.is_empty() {
+        multi_line_plot(
+            &dir.join("eval_success_rate.png"),
+            "Evaluation during training (deterministic, own starts) vs training (last 100)",
+            "env steps",
+            "success",
+            &[
+                ("evaluation".to_string(), eval),
+                ("training".to_string(), series(|r| r.success_rate)),
+            ],
+        )?;
+    }
     Ok(())
 }
 

@@ -11,7 +11,8 @@
 //! for bit where the checkpoint was.
 
 use crate::checkpoint::RunState;
-use crate::metrics::{progress_message, Clock, MetricsWriter, UpdateRecord};
+use crate::eval::Controller;
+use crate::metrics::{progress_message, Clock, EvalRecord, MetricsWriter, UpdateRecord};
 use crate::ppo::{Batch, UpdateStats};
 use crate::storage::{Assembled, Counters, RolloutStore};
 use crate::supervisor::{new_run_id, write_run_info, Launch, Supervisor};
@@ -75,6 +76,8 @@ pub struct Timing {
     pub learn_s: f64,
     /// Publishing weights, metrics, checkpoints.
     pub other_s: f64,
+    /// Evaluations during training (`ppo.eval_every`).
+    pub eval_s: f64,
 }
 
 /// The result of a training run.
@@ -140,9 +143,9 @@ impl Outcome {
     pub fn pipeline_line(&self) -> String {
         let (c, t) = (&self.counters, &self.timing);
         format!(
-            "pipeline: {} rollouts accepted, {} trained, dropped {} invalid / {} stale / {} duplicate, {} worker restarts, max policy lag {}; time: wait {:.1} s, receive {:.2} s, prepare {:.1} s, learn {:.1} s, other {:.1} s",
+            "pipeline: {} rollouts accepted, {} trained, dropped {} invalid / {} stale / {} duplicate, {} worker restarts, max policy lag {}; time: wait {:.1} s, receive {:.2} s, prepare {:.1} s, learn {:.1} s, eval {:.1} s, other {:.1} s",
             c.accepted, c.trained, c.invalid, c.stale, c.duplicate, c.restarts, c.max_lag,
-            t.wait_s, t.receive_s, t.prepare_s, t.learn_s, t.other_s,
+            t.wait_s, t.receive_s, t.prepare_s, t.learn_s, t.eval_s, t.other_s,
         )
     }
 }
@@ -235,6 +238,17 @@ fn train_over<S: Service>(config: &RunConfig, opts: &TrainOptions) -> anyhow::Re
     let p = &config.ppo;
     let workers = opts.launch.workers();
     anyhow::ensure!(workers >= 1, "at least one worker is needed");
+    if p.eval_every > 0 {
+        let (_, episodes) = evaluation(config);
+        let eval = p.eval_seed..p.eval_seed.saturating_add(episodes as u64);
+        anyhow::ensure!(
+            !eval.contains(&p.seed),
+            "ppo.seed = {} is one of the evaluation seeds (ppo.eval_seed = {} .. + {episodes}): \
+             the evaluation would start where training does; choose another ppo.eval_seed",
+            p.seed,
+            p.eval_seed
+        );
+    }
     let per_worker = env_range(p.envs, workers, 0)?.len();
     let layout = RolloutLayout {
         envs: per_worker,
@@ -340,17 +354,25 @@ impl<S: Service> Runner<'_, S> {
             }
             let (assembled, stats) = self.learn(state);
             let t = Instant::now();
-            let record = state.finish_update(&assembled, stats, &clock);
+            let mut record = state.finish_update(&assembled, stats, &clock);
+            let last = state.env_steps >= self.opts.total_steps || stopping();
+            let every = self.config.ppo.eval_every;
+            let mut eval_s = 0.0;
+            if every > 0 && (state.update % every == 0 || last) {
+                let t = Instant::now();
+                record.eval = self.evaluate(state)?;
+                eval_s = t.elapsed().as_secs_f64();
+            }
             self.record(state, record)?;
             self.guard.check(state.update, &stats)?;
-            let last = state.env_steps >= self.opts.total_steps || stopping();
             if last || state.update % self.config.ppo.checkpoint_every == 0 {
                 self.save(state)?;
             }
             if !last {
                 self.publish(state, false)?;
             }
-            self.timing.other_s += t.elapsed().as_secs_f64();
+            self.timing.eval_s += eval_s;
+            self.timing.other_s += t.elapsed().as_secs_f64() - eval_s;
         }
         // Stopped while gathering: the checkpoint holds the last finished update.
         if stopping() && self.checkpoint.as_ref().map(|c| c.0) != Some(state.update) {
@@ -451,13 +473,47 @@ impl<S: Service> Runner<'_, S> {
             .set_position(state.env_steps.min(self.opts.total_steps));
         self.bar.set_message(progress_message(&record));
         if record.losses.skipped > 0 {
-            self.bar.println(format!(
-                "warning: update {}: {} minibatches skipped (non-finite loss or gradients)",
-                record.update, record.losses.skipped
-            ));
+            say(
+                &self.bar,
+                format!(
+                    "warning: update {}: {} minibatches skipped (non-finite loss or gradients)",
+                    record.update, record.losses.skipped
+                ),
+            );
         }
         state.history.push(record);
         Ok(())
+    }
+
+    /// The deterministic evaluation of the current policy (`ppo.eval_every`);
+    /// a new best is written to `best.json` in the run folder. Runs before
+    /// this update's record joins the history.
+    fn evaluate(&mut self, state: &RunState) -> anyhow::Result<EvalRecord> {
+        let (config, episodes) = evaluation(self.config);
+        let policy = Controller::Policy(state.ppo.model.actor.valid(), state.norm.clone());
+        let seed = self.config.ppo.eval_seed;
+        let s = crate::eval::evaluate(&config, &policy, episodes, seed, None)
+            .context("the evaluation during training failed")?;
+        let e = EvalRecord {
+            success_rate: s.success_rate,
+            mean_steps: s.mean_steps_to_goal,
+            max_base_angle: s.max_base_angle,
+        };
+        let best = best_eval(&state.history);
+        if e.beats(&best.map_or_else(EvalRecord::default, |(_, b)| b)) {
+            if let Some(dir) = self.opts.run_dir.as_deref() {
+                state.policy().save(&dir.join("best.json"))?;
+            }
+            say(&self.bar, format!(
+                "eval at update {}: success {:.2}, mean steps {:.0}, max base angle {:.3} rad: best so far{}",
+                state.update,
+                e.success_rate,
+                e.mean_steps,
+                e.max_base_angle,
+                if self.opts.run_dir.is_some() { " (best.json)" } else { "" }
+            ));
+        }
+        Ok(e)
     }
 
     /// Checkpoints into the run folder (if any) and redraws the curves.
@@ -469,11 +525,46 @@ impl<S: Service> Runner<'_, S> {
         self.checkpoint = Some((state.update, path));
         // Plots are a convenience: a failure is reported, training goes on.
         if let Err(e) = crate::plot::training_curves(dir, &state.history) {
-            self.bar
-                .println(format!("warning: no training-curve plots: {e:#}"));
+            say(
+                &self.bar,
+                format!("warning: no training-curve plots: {e:#}"),
+            );
         }
         Ok(())
     }
+}
+
+/// A line for the user: above the progress bar, or on stderr where the bar is
+/// hidden (stderr not a terminal: a log file keeps the line).
+fn say(bar: &indicatif::ProgressBar, line: String) {
+    if bar.is_hidden() {
+        eprintln!("{line}");
+    } else {
+        bar.println(line);
+    }
+}
+
+/// What an evaluation during training runs: the config's own starts
+/// (randomized where it randomizes them) and its episode count, one episode on
+/// a fixed start. `learner eval --config <run>/config.toml --seed <eval_seed>
+/// --episodes N [--randomize] --checkpoint <run>/best.json` runs the same.
+pub fn evaluation(config: &RunConfig) -> (RunConfig, usize) {
+    let randomized = config.randomized();
+    let episodes = if randomized {
+        config.ppo.eval_episodes
+    } else {
+        1
+    };
+    (crate::eval::starts(config.clone(), randomized), episodes)
+}
+
+/// The best evaluation in `history` (the earliest of equals) and its update.
+pub fn best_eval(history: &[UpdateRecord]) -> Option<(usize, EvalRecord)> {
+    history.iter().fold(None, |best, r| match best {
+        Some((_, b)) if !r.eval.beats(&b) => best,
+        _ if r.eval.ran() => Some((r.update, r.eval)),
+        _ => best,
+    })
 }
 
 /// The run folder a run writes to when none is given: `runs/<unix time>`.

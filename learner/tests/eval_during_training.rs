@@ -1,0 +1,67 @@
+//! Evaluation during training (`ppo.eval_every`): logged on the updates it is
+//! due (and only those), the best policy kept as `best.json`, and `learner
+//! eval`'s code path on `best.json` with the run's config, the evaluation seed
+//! and episode count reproduces the logged figures bit for bit. A run whose
+//! seed is one of the evaluation seeds is refused.
+
+use learner::checkpoint::Checkpoint;
+use learner::eval::{evaluate, Controller};
+use learner::metrics::read_history;
+use learner::runner::{best_eval, evaluation, train, TrainOptions};
+use rfsr_common::config::RunConfig;
+
+mod support;
+
+#[test]
+fn best_json_reproduces_the_logged_evaluation() {
+    let dir = std::env::temp_dir().join(format!("rfsr-eval-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut c = support::small_config(100, 64, 4, 13);
+    // Randomized starts: several different evaluation episodes.
+    c.reset.joint_noise = 0.2;
+    c.ppo.eval_every = 2;
+    c.ppo.eval_episodes = 3;
+    c.validate().unwrap();
+    let updates = 5;
+    train(
+        &c,
+        &TrainOptions {
+            run_dir: Some(dir.clone()),
+            ..TrainOptions::single((updates * 64 * 4) as u64)
+        },
+    )
+    .unwrap();
+    let history = read_history(&dir, updates).unwrap();
+    let evaluated: Vec<usize> = history
+        .iter()
+        .filter(|r| r.eval.ran())
+        .map(|r| r.update)
+        .collect();
+    // Every 2nd update and the last.
+    assert_eq!(evaluated, vec![2, 4, 5]);
+    let (update, best) = best_eval(&history).unwrap();
+    let ck = Checkpoint::load(&dir.join("best.json")).unwrap();
+    assert_eq!(ck.updates, update, "best.json is the best update's policy");
+    // What `learner eval --checkpoint best.json --config <run>/config.toml
+    // --seed <eval_seed> --episodes 3 --randomize` runs.
+    let run_config = RunConfig::from_file(&dir.join("config.toml")).unwrap();
+    let (starts, episodes) = evaluation(&run_config);
+    assert_eq!(episodes, 3);
+    let policy = Controller::from_checkpoint(&dir.join("best.json")).unwrap();
+    let s = evaluate(&starts, &policy, episodes, run_config.ppo.eval_seed, None).unwrap();
+    let bits = |x: f64| if x.is_nan() { u64::MAX } else { x.to_bits() };
+    assert_eq!(bits(s.success_rate), bits(best.success_rate));
+    assert_eq!(bits(s.mean_steps_to_goal), bits(best.mean_steps));
+    assert_eq!(bits(s.max_base_angle), bits(best.max_base_angle));
+    assert!(best.max_base_angle > 0.0);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_training_seed_among_the_evaluation_seeds_is_refused() {
+    let mut c = support::small_config(100, 64, 4, 13);
+    c.ppo.seed = c.ppo.eval_seed;
+    let err = train(&c, &TrainOptions::single(256)).unwrap_err();
+    let text = format!("{err:#}");
+    assert!(text.contains("ppo.eval_seed"), "{text}");
+}
