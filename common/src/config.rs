@@ -210,6 +210,19 @@ pub enum RewardKind {
     Log,
 }
 
+/// How the learning rate moves during training.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LrSchedule {
+    /// `ppo.learning_rate` throughout; epochs stop at 1.5 x `ppo.target_kl`
+    /// (SB3's rule, the paper's "max KL").
+    Constant,
+    /// rsl_rl's adaptive rule: after each minibatch, the rate ÷ 1.5 when its
+    /// approximate KL > 2 x `ppo.target_kl`, x 1.5 when < `target_kl` / 2
+    /// (within [1e-5, 1e-2]); `target_kl` is then a target, not a stop.
+    AdaptiveKl,
+}
+
 /// What the policy observes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -367,6 +380,9 @@ section! {
         clip: f64 = 0.2, "-", |x| positive(*x), "> 0";
         /// Adam learning rate. Paper: 3e-4.
         learning_rate: f64 = 3e-4, "-", |x| positive(*x), "> 0";
+        /// `"constant"` (SB3, the paper) or `"adaptive_kl"` (rsl_rl: the rate
+        /// follows the KL to `target_kl`, no early stop).
+        lr_schedule: LrSchedule = LrSchedule::Constant, "-", |_| true, "\"constant\" or \"adaptive_kl\"";
         /// Adam epsilon. SB3.
         adam_eps: f64 = 1e-5, "-", |x| positive(*x), "> 0";
         /// Adam as one fused pass per parameter tensor (learner/src/fused.rs)

@@ -74,6 +74,10 @@ pub struct TrainState {
     pub last_sequence: Vec<u64>,
     /// Pipeline counters so far.
     pub counters: Counters,
+    /// The learning rate (`ppo.lr_schedule = "adaptive_kl"` moves it; older
+    /// checkpoints: the config's).
+    #[serde(default)]
+    pub learning_rate: Option<f64>,
 }
 
 impl Checkpoint {
@@ -261,6 +265,9 @@ impl RunState {
         s.ppo
             .restore(&ckpt.actor, &ckpt.critic, dir, &t.optimizer)?;
         s.norm = ckpt.normalizer();
+        if let Some(lr) = t.learning_rate {
+            s.ppo.set_learning_rate(lr);
+        }
         s.rng = t.rng;
         s.window = EpisodeWindow::from_episodes(t.window);
         s.episodes = t.episodes;
@@ -348,6 +355,7 @@ impl RunState {
             episodes: self.episodes,
             last_sequence: self.last_sequence.clone(),
             counters: self.counters,
+            learning_rate: Some(self.ppo.learning_rate()),
         });
         let path = dir.join("checkpoint.json");
         c.save(&path)?;

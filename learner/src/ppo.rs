@@ -25,7 +25,7 @@ use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 use rand::seq::SliceRandom;
 use rand::Rng;
-use rfsr_common::config::PpoSection;
+use rfsr_common::config::{LrSchedule, PpoSection};
 use rfsr_common::policy::{load_flat_parameters, renumber_parameters, ActorCritic, NetworkSpec};
 use std::path::Path;
 
@@ -76,6 +76,9 @@ pub struct UpdateStats {
     /// update's work, which the KL stop cuts short.
     #[serde(default, rename = "samples_trained")]
     pub samples: usize,
+    /// The learning rate after the update (`ppo.lr_schedule`).
+    #[serde(default)]
+    pub learning_rate: f64,
 }
 
 /// Sum of squares of every gradient of `module`'s float parameters.
@@ -122,6 +125,8 @@ pub struct Ppo {
     minibatch: std::sync::Arc<Batch>,
     /// A one-unit network that holds `model`'s place while Adam steps it.
     stand_in: ActorCritic,
+    /// The current learning rate (moves under `ppo.lr_schedule = "adaptive_kl"`).
+    lr: f64,
 }
 
 impl std::fmt::Debug for Ppo {
@@ -158,6 +163,18 @@ struct CriticStep {
     norm_sq: f64,
     value_loss: f32,
     finite: bool,
+}
+
+/// rsl_rl's adaptive learning rate: ÷ 1.5 when the minibatch's KL is above
+/// twice the target, x 1.5 when below half of it, within [1e-5, 1e-2].
+fn adapt(lr: f64, kl: f64, target: f64) -> f64 {
+    if kl > 2.0 * target {
+        (lr / 1.5).max(1e-5)
+    } else if kl < target / 2.0 && kl > 0.0 {
+        (lr * 1.5).min(1e-2)
+    } else {
+        lr
+    }
 }
 
 /// The factor that scales gradients of squared global norm `norm_sq` down to
@@ -220,9 +237,20 @@ impl Ppo {
                 .then(|| FusedStep::new(config.learner_threads)),
             minibatch: std::sync::Arc::default(),
             stand_in,
+            lr: config.learning_rate,
             config,
             spec,
         }
+    }
+
+    /// The current learning rate.
+    pub fn learning_rate(&self) -> f64 {
+        self.lr
+    }
+
+    /// Sets the learning rate (a resumed run's).
+    pub fn set_learning_rate(&mut self, lr: f64) {
+        self.lr = lr;
     }
 
     /// The network shape.
@@ -469,7 +497,7 @@ impl Ppo {
                     stats.skipped += 1;
                     continue;
                 }
-                let lr = self.config.learning_rate;
+                let lr = self.lr;
                 // Moved out (a stand-in holds the place), not cloned: Adam then
                 // holds the only reference to each tensor and updates it in place.
                 let stand_in = self.stand_in.clone();
@@ -487,13 +515,19 @@ impl Ppo {
                 stats.applied += 1;
                 stats.samples += chunk.len();
                 stats.approx_kl = a.kl;
-                if f64::from(a.kl) > 1.5 * self.config.target_kl {
-                    stats.epochs = epoch;
-                    break 'epochs;
+                let (kl, target) = (f64::from(a.kl), self.config.target_kl);
+                match self.config.lr_schedule {
+                    LrSchedule::Constant if kl > 1.5 * target => {
+                        stats.epochs = epoch;
+                        break 'epochs;
+                    }
+                    LrSchedule::Constant => {}
+                    LrSchedule::AdaptiveKl => self.lr = adapt(self.lr, kl, target),
                 }
             }
             stats.epochs = epoch + 1;
         }
+        stats.learning_rate = self.lr;
         if count > 0 {
             let k = count as f64;
             stats.policy_loss = (sums[0] / k) as f32;

@@ -1,11 +1,13 @@
 //! `--resume` continues exactly: training 3 updates, stopping and resuming to 6
 //! gives bit for bit the parameters, normalizer and metrics of 6 updates
 //! straight (same seed; single-process mode, one worker thread whose
-//! environments continue from their snapshot).
+//! environments continue from their snapshot), under both learning-rate
+//! schedules (the adaptive one's rate travels in the checkpoint).
 
 use learner::checkpoint::Checkpoint;
 use learner::runner::{train, TrainOptions};
 use learner::supervisor::Launch;
+use rfsr_common::config::LrSchedule;
 use rfsr_common::env::RunConfig;
 use std::path::Path;
 
@@ -71,11 +73,21 @@ fn init_starts_a_new_run_from_a_checkpoints_networks() {
     let _ = std::fs::remove_dir_all(&base);
 }
 
+/// Both learning-rate schedules; the adaptive one moves the rate, which the
+/// checkpoint must carry.
 #[test]
 fn resumed_run_equals_the_straight_run() {
-    let base = std::env::temp_dir().join(format!("rfsr-resume-{}", std::process::id()));
+    for schedule in [LrSchedule::Constant, LrSchedule::AdaptiveKl] {
+        let mut c = small();
+        c.ppo.lr_schedule = schedule;
+        resumed_equals_straight(&c, &format!("{schedule:?}"));
+    }
+}
+
+fn resumed_equals_straight(c: &RunConfig, name: &str) {
+    let base = std::env::temp_dir().join(format!("rfsr-resume-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&base);
-    let c = small();
+    let c = c.clone();
     let per_update = 64 * 4;
     let straight = run(&c, &base.join("straight"), 6 * per_update, false);
     let first = run(&c, &base.join("halves"), 3 * per_update, false);
@@ -99,8 +111,15 @@ fn resumed_run_equals_the_straight_run() {
     let ta = a.train.as_ref().unwrap();
     let tb = b.train.as_ref().unwrap();
     assert_eq!(
-        (&ta.rng, &ta.window, ta.episodes),
-        (&tb.rng, &tb.window, tb.episodes)
+        (&ta.rng, &ta.window, ta.episodes, ta.learning_rate),
+        (&tb.rng, &tb.window, tb.episodes, tb.learning_rate)
+    );
+    let moved = ta.learning_rate != Some(c.ppo.learning_rate);
+    assert_eq!(
+        moved,
+        c.ppo.lr_schedule == LrSchedule::AdaptiveKl,
+        "{name}: rate {:?}",
+        ta.learning_rate
     );
     let losses = |o: &learner::runner::Outcome| {
         o.history
