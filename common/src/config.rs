@@ -217,9 +217,10 @@ pub enum LrSchedule {
     /// `ppo.learning_rate` throughout; epochs stop at 1.5 x `ppo.target_kl`
     /// (SB3's rule, the paper's "max KL").
     Constant,
-    /// rsl_rl's adaptive rule: after each minibatch, the rate ÷ 1.5 when its
-    /// approximate KL > 2 x `ppo.target_kl`, x 1.5 when < `target_kl` / 2
-    /// (within [1e-5, 1e-2]); `target_kl` is then a target, not a stop.
+    /// rsl_rl's adaptive rule: after each epoch, the rate ÷ 1.5 when the
+    /// epoch's mean approximate KL > 2 x `ppo.target_kl`, x 1.5 when <
+    /// `target_kl` / 2 (within [1e-5, 1e-2]); `target_kl` is then a target,
+    /// not a stop.
     AdaptiveKl,
 }
 

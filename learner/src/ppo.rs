@@ -165,8 +165,12 @@ struct CriticStep {
     finite: bool,
 }
 
-/// rsl_rl's adaptive learning rate: ÷ 1.5 when the minibatch's KL is above
-/// twice the target, x 1.5 when below half of it, within [1e-5, 1e-2].
+/// rsl_rl's adaptive learning rate: ÷ 1.5 when the KL is above twice the
+/// target, x 1.5 when below half of it, within [1e-5, 1e-2]. Applied once per
+/// epoch to the epoch's mean minibatch KL (rsl_rl adapts per minibatch, but
+/// it runs ~20 large minibatches per update; with SB3's 640 minibatches of 64
+/// per update the per-minibatch rule drove the rate to its bounds within one
+/// update and the paper config learned nothing in 1.5 M steps — measured).
 fn adapt(lr: f64, kl: f64, target: f64) -> f64 {
     if kl > 2.0 * target {
         (lr / 1.5).max(1e-5)
@@ -484,6 +488,7 @@ impl Ppo {
         let mut count = 0usize;
         'epochs: for epoch in 0..self.config.epochs {
             order.shuffle(rng);
+            let (mut epoch_kl, mut epoch_count) = (0.0f64, 0usize);
             for chunk in order.chunks(mb) {
                 // The helper thread has let go of the last minibatch: unique.
                 let m = std::sync::Arc::make_mut(&mut self.minibatch);
@@ -522,10 +527,20 @@ impl Ppo {
                         break 'epochs;
                     }
                     LrSchedule::Constant => {}
-                    LrSchedule::AdaptiveKl => self.lr = adapt(self.lr, kl, target),
+                    LrSchedule::AdaptiveKl => {
+                        epoch_kl += kl;
+                        epoch_count += 1;
+                    }
                 }
             }
             stats.epochs = epoch + 1;
+            if self.config.lr_schedule == LrSchedule::AdaptiveKl && epoch_count > 0 {
+                self.lr = adapt(
+                    self.lr,
+                    epoch_kl / epoch_count as f64,
+                    self.config.target_kl,
+                );
+            }
         }
         stats.learning_rate = self.lr;
         if count > 0 {
