@@ -44,7 +44,7 @@ fn best_json_reproduces_the_logged_evaluation() {
     assert_eq!(ck.updates, update, "best.json is the best update's policy");
     // What `learner eval --checkpoint best.json --config <run>/config.toml
     // --seed <eval_seed> --episodes 3 --randomize` runs.
-    let run_config = RunConfig::from_file(&dir.join("config.toml")).unwrap();
+    let run_config = RunConfig::from_file(dir.join("config.toml")).unwrap();
     let (starts, episodes) = evaluation(&run_config);
     assert_eq!(episodes, 3);
     let policy = Controller::from_checkpoint(&dir.join("best.json")).unwrap();
