@@ -444,6 +444,10 @@ section! {
         /// must not meet: a run whose seed is in `eval_seed ..
         /// eval_seed + eval_episodes` is refused).
         eval_seed: u64 = 1_000_000, "-", |_| true, "any";
+        /// Opt-in early stop on a plateau: training ends (with a checkpoint)
+        /// once this many evaluations in a row did not beat the best one. 0:
+        /// never.
+        eval_patience: usize = 0, "evaluations", |_| true, ">= 0 (0: never stop early)";
         /// Policy versions a rollout may lag behind the learner. 0: synchronous
         /// PPO, as the paper; k > 0: each worker may publish up to k + 1
         /// rollouts on one version while the learner trains (asynchronous).

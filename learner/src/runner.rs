@@ -365,6 +365,14 @@ impl<S: Service> Runner<'_, S> {
             }
             self.record(state, record)?;
             self.guard.check(state.update, &stats)?;
+            let plateau = plateau(&state.history, self.config.ppo.eval_patience);
+            if let Some((best, n)) = plateau {
+                say(
+                    &self.bar,
+                    format!("stopping early: {n} evaluations in a row did not beat update {best}'s (ppo.eval_patience)"),
+                );
+            }
+            let last = last || plateau.is_some();
             if last || state.update % self.config.ppo.checkpoint_every == 0 {
                 self.save(state)?;
             }
@@ -373,6 +381,9 @@ impl<S: Service> Runner<'_, S> {
             }
             self.timing.eval_s += eval_s;
             self.timing.other_s += t.elapsed().as_secs_f64() - eval_s;
+            if last {
+                break;
+            }
         }
         // Stopped while gathering: the checkpoint holds the last finished update.
         if stopping() && self.checkpoint.as_ref().map(|c| c.0) != Some(state.update) {
@@ -565,6 +576,17 @@ pub fn best_eval(history: &[UpdateRecord]) -> Option<(usize, EvalRecord)> {
         _ if r.eval.ran() => Some((r.update, r.eval)),
         _ => best,
     })
+}
+
+/// `Some((best update, evaluations since))` once `patience` (> 0) evaluations
+/// in a row after the best one did not beat it.
+pub fn plateau(history: &[UpdateRecord], patience: usize) -> Option<(usize, usize)> {
+    let (best, _) = best_eval(history)?;
+    let since = history
+        .iter()
+        .filter(|r| r.update > best && r.eval.ran())
+        .count();
+    (patience > 0 && since >= patience).then_some((best, since))
 }
 
 /// The run folder a run writes to when none is given: `runs/<unix time>`.

@@ -57,6 +57,47 @@ fn best_json_reproduces_the_logged_evaluation() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// `ppo.eval_patience`: the run ends at the evaluation that makes `patience`
+/// in a row without a new best, or runs its budget when there is none.
+#[test]
+fn training_stops_on_a_plateau_when_asked() {
+    let dir = std::env::temp_dir().join(format!("rfsr-plateau-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut c = support::small_config(100, 64, 4, 13);
+    c.reset.joint_noise = 0.2;
+    c.ppo.eval_every = 1;
+    c.ppo.eval_episodes = 2;
+    c.ppo.eval_patience = 2;
+    let budget = 12;
+    let out = train(
+        &c,
+        &TrainOptions {
+            run_dir: Some(dir.clone()),
+            ..TrainOptions::single((budget * 64 * 4) as u64)
+        },
+    )
+    .unwrap();
+    let history = read_history(&dir, out.updates).unwrap();
+    // Where the rule says the run must end: the first update at which it fires.
+    let expected = (1..=budget)
+        .find(|&u| learner::runner::plateau(&history[..u.min(history.len())], 2).is_some())
+        .unwrap_or(budget);
+    assert_eq!(out.updates, expected.min(budget));
+    if out.updates < budget {
+        let (best, since) = learner::runner::plateau(&history, 2).unwrap();
+        assert_eq!(since, 2);
+        assert_eq!(best + 2, out.updates);
+    }
+    // The checkpoint holds the last update.
+    assert_eq!(
+        Checkpoint::load(&dir.join("checkpoint.json"))
+            .unwrap()
+            .updates,
+        out.updates
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn a_training_seed_among_the_evaluation_seeds_is_refused() {
     let mut c = support::small_config(100, 64, 4, 13);
