@@ -416,6 +416,10 @@ section! {
         target_kl: f64 = 0.075, "-", |x| positive(*x), "> 0";
         /// Initial log-std of the Gaussian policy. SB3.
         log_std_init: f64 = 0.0, "ln(action units)", |x| x.is_finite(), "finite";
+        /// Floor on the log-std: after each Adam step the parameter is
+        /// clamped to it (workers sample, and both loss paths compute, with
+        /// the clamped value). `-inf`: none (SB3).
+        log_std_min: f64 = f64::NEG_INFINITY, "ln(action units)", |x| !x.is_nan() && *x < f64::INFINITY, "finite or -inf";
         /// Hidden layer widths of actor and critic (tanh). Paper: 128-64-64.
         hidden: Vec<usize> = vec![128, 64, 64], "units", |x| !x.is_empty() && x.iter().all(|&h| h > 0), "one or more widths >= 1";
         /// Normalized observations are clipped to +-this. SB3.

@@ -257,6 +257,16 @@ impl Ppo {
         self.lr = lr;
     }
 
+    /// Clamps the actor's log-std to `ppo.log_std_min` (a projection after the
+    /// Adam step; Adam's moments are kept).
+    fn floor_log_std(&mut self) {
+        let min = self.config.log_std_min as f32;
+        let (id, value, mapper) = self.model.actor.log_std.clone().consume();
+        let grad = value.is_require_grad();
+        let floored = value.clamp_min(min).detach().set_require_grad(grad);
+        self.model.actor.log_std = Param::from_mapped_value(id, floored, mapper);
+    }
+
     /// The network shape.
     pub fn spec(&self) -> &NetworkSpec {
         &self.spec
@@ -512,6 +522,9 @@ impl Ppo {
                     self.critic_optim.step(lr, critic, c.grads),
                 );
                 self.model = ActorCritic { actor, critic };
+                if self.config.log_std_min > f64::NEG_INFINITY {
+                    self.floor_log_std();
+                }
                 sums[0] += f64::from(a.policy_loss);
                 sums[1] += f64::from(c.value_loss);
                 sums[2] += f64::from(a.entropy);

@@ -339,3 +339,22 @@ fn two_threads_train_like_one() {
         "one and two threads trained differently"
     );
 }
+
+/// `ppo.log_std_min`: after an update every log-std entry is at or above the
+/// floor, and the entries the floor caught equal it exactly (the spec starts
+/// them at -0.4, below a floor of -0.3).
+#[test]
+fn log_std_floor_holds_after_an_update() {
+    use crate::ppo::Ppo;
+    let s = spec(20, &[16], 9);
+    let m = networks(&s, 4);
+    let batch = ppo_rows(&m, &s, 128, &mut ChaCha8Rng::seed_from_u64(6));
+    let mut config = rfsr_common::config::RunConfig::default().ppo;
+    config.log_std_min = -0.3;
+    let mut ppo = Ppo::new(s.clone(), config);
+    ppo.set_parameters(&flat_parameters(&m.actor), &flat_parameters(&m.critic));
+    ppo.update(&batch, &mut ChaCha8Rng::seed_from_u64(1));
+    let log_std = ppo.model.actor.log_std.val().into_data().try_to_vec::<f32>().unwrap();
+    assert!(log_std.iter().all(|&l| l >= -0.3), "{log_std:?}");
+    assert!(log_std.iter().any(|&l| l == -0.3), "the floor caught none: {log_std:?}");
+}
