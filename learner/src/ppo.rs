@@ -1,7 +1,9 @@
 //! The PPO update (SPEC §5): clipped surrogate, value loss, entropy bonus,
 //! per-minibatch advantage normalization, *global* gradient-norm clipping (burn's
-//! own clipping is per tensor), approximate-KL early stop, Adam. Non-finite
-//! losses or gradients skip the minibatch instead of being applied.
+//! own clipping is per tensor), approximate-KL early stop (or, with
+//! `ppo.lr_schedule = "adaptive_kl"`, a rate that follows the KL), Adam, an
+//! optional floor on the log-std. Non-finite losses or gradients skip the
+//! minibatch instead of being applied.
 //!
 //! Two implementations of the same losses: the fused kernels (`ppo.fused_update`,
 //! [`crate::fused`]: forward and backward by hand, each minibatch in two fixed
