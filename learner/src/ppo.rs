@@ -21,7 +21,7 @@
 
 use crate::fused::loss;
 use crate::fused::mlp::{forward, Tape};
-use crate::fused::update::{widths, FusedStep, Params};
+use crate::fused::update::{FusedStep, Params};
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
@@ -335,7 +335,7 @@ impl Ppo {
         if self.fused.is_some() {
             let critic = Params::of(&self.model.critic);
             let mut tape = Tape::default();
-            forward(&widths(&critic), &critic.slices(), obs, rows, &mut tape);
+            forward(critic.widths(), &critic.slices(), obs, rows, &mut tape);
             return tape.output().to_vec();
         }
         let critic = self.model.critic.valid();

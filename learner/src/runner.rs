@@ -581,12 +581,15 @@ pub fn best_eval(history: &[UpdateRecord]) -> Option<(usize, EvalRecord)> {
 /// `Some((best update, evaluations since))` once `patience` (> 0) evaluations
 /// in a row after the best one did not beat it.
 pub fn plateau(history: &[UpdateRecord], patience: usize) -> Option<(usize, usize)> {
+    if patience == 0 {
+        return None;
+    }
     let (best, _) = best_eval(history)?;
     let since = history
         .iter()
         .filter(|r| r.update > best && r.eval.ran())
         .count();
-    (patience > 0 && since >= patience).then_some((best, since))
+    (since >= patience).then_some((best, since))
 }
 
 /// The run folder a run writes to when none is given: `runs/<unix time>`.

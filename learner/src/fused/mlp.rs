@@ -166,17 +166,20 @@ pub fn backward<T: Real>(
 ) {
     let layers = sizes.len() - 1;
     let rows = tape.rows;
-    let (offs, total) = offsets(sizes);
-    debug_assert_eq!(grads.len(), total);
+    debug_assert_eq!(grads.len(), offsets(sizes).1);
     debug_assert_eq!(tape.delta.len(), rows * sizes[layers]);
     if rows == 0 {
         grads.fill(T::zero());
         return;
     }
+    // Layer l's `[W, b]` end where layer l + 1's begin (the last at the end).
+    let mut end = grads.len();
     for l in (0..layers).rev() {
         let (n_in, n_out) = (sizes[l], sizes[l + 1]);
         let input: &[T] = if l == 0 { x } else { &tape.acts[l - 1] };
-        let (gw, gb) = grads[offs[2 * l]..].split_at_mut(n_in * n_out);
+        let start = end - n_in * n_out - n_out;
+        let (gw, gb) = grads[start..end].split_at_mut(n_in * n_out);
+        end = start;
         let g = &tape.delta;
         matmul(
             col_major_mut(gw, n_out, n_in),

@@ -11,7 +11,7 @@
 
 use super::loss::{self, Rows};
 use super::mlp::{backward, forward, offsets, Tape};
-use super::update::{widths, Params};
+use super::update::Params;
 use burn::optim::GradientsParams;
 use burn::prelude::*;
 use rand::{Rng, SeedableRng};
@@ -98,7 +98,7 @@ fn mlp_forward_and_backward_equal_burns_ops() {
         let want_grads = flat_grads(&m.critic, &grads);
         // fused.
         let p = Params::of(&m.critic);
-        let sizes = widths(&p);
+        let sizes = p.widths().to_vec();
         let mut tape = Tape::default();
         forward(&sizes, &p.slices(), &x, rows, &mut tape);
         assert_close(tape.output(), &want, 1e-5, &format!("shape {k}: output"));

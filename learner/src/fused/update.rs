@@ -21,7 +21,7 @@
 //! was slower too (188 k against 226 k samples/s).
 
 use super::loss::{self, ActorSums, Rows};
-use super::mlp::{offsets, Tape};
+use super::mlp::Tape;
 use crate::ppo::Batch;
 use burn::backend::flex::FlexTensor;
 use burn::backend::Flex;
@@ -39,6 +39,8 @@ pub const SHARDS: usize = 2;
 /// the module, not copied).
 pub struct Params {
     entries: Vec<(ParamId, Vec<usize>, FlexTensor)>,
+    /// The MLP's layer widths `[in, hidden..., out]`, from the 2-D shapes.
+    widths: Vec<usize>,
 }
 
 impl std::fmt::Debug for Params {
@@ -69,7 +71,23 @@ impl Params {
     pub fn of<M: Module>(module: &M) -> Params {
         let mut entries = Vec::new();
         module.visit(&mut Collect(&mut entries));
-        Params { entries }
+        let mut widths = Vec::new();
+        for (_, shape, _) in &entries {
+            if let [n_in, n_out] = shape[..] {
+                if widths.is_empty() {
+                    widths.push(n_in);
+                }
+                widths.push(n_out);
+            }
+        }
+        Params { entries, widths }
+    }
+
+    /// The layer widths of the MLP these parameters make up (`[W1, b1, ...,
+    /// WL, bL]`, then any 1-D extras such as the log-std): `[in, hidden...,
+    /// out]`.
+    pub fn widths(&self) -> &[usize] {
+        &self.widths
     }
 
     /// Each parameter's values, visit order.
@@ -113,20 +131,6 @@ impl Params {
     }
 }
 
-/// The layer widths of an MLP from its parameters `[W1, b1, ..., WL, bL, (extra)]`.
-pub fn widths(params: &Params) -> Vec<usize> {
-    let mut sizes = Vec::new();
-    for (_, shape, _) in &params.entries {
-        if let [n_in, n_out] = shape[..] {
-            if sizes.is_empty() {
-                sizes.push(n_in);
-            }
-            sizes.push(n_out);
-        }
-    }
-    sizes
-}
-
 /// The rows `r` of a minibatch (observation width `od`, action width `ad`).
 fn rows_of(mb: &Batch, r: std::ops::Range<usize>, od: usize, ad: usize) -> Rows<'_, f32> {
     Rows {
@@ -162,13 +166,13 @@ struct Job {
 impl Job {
     /// Forward and backward of both networks on this job's half into `s`.
     fn run(&self, s: &mut Shard) {
-        let (asizes, csizes) = (widths(&self.actor), widths(&self.critic));
+        let (asizes, csizes) = (self.actor.widths(), self.critic.widths());
         let (od, ad) = (asizes[0], *asizes.last().expect("layers"));
         let (ap, cp) = (self.actor.slices(), self.critic.slices());
         let total = self.minibatch.log_probs.len();
         let rows = rows_of(&self.minibatch, shard_range(total, self.shard), od, ad);
         s.actor_grads.resize(self.actor.len(), 0.0);
-        s.critic_grads.resize(offsets(&csizes).1, 0.0);
+        s.critic_grads.resize(self.critic.len(), 0.0);
         s.actor = loss::actor(
             &asizes,
             &ap,
