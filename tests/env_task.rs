@@ -329,3 +329,88 @@ fn auto_reset_keeps_the_final_observation() {
         assert_ne!(v.final_obs[i * d..(i + 1) * d], v.obs[i * d..(i + 1) * d]);
     }
 }
+
+/// The wide starts of issue 13: arm +-0.5 rad, base up to 0.1 rad and
+/// 0.02 rad/s, target +-0.15 m and up to 0.5 rad.
+fn wide(reachable: bool) -> RunConfig {
+    let mut c = paper();
+    c.reset.joint_noise = 0.5;
+    c.reset.base_attitude_noise = 0.1;
+    c.reset.base_rate_noise = 0.02;
+    c.reset.target_position_noise = 0.15;
+    c.reset.target_orientation_noise = 0.5;
+    c.reset.reachable_targets = reachable;
+    c.observation.kind = ObservationKind::Extended;
+    c.validate().unwrap();
+    c
+}
+
+/// Whether a fresh solver (500 iterations, the start's joints) reaches the
+/// environment's target within 1 mm and 0.01 rad.
+fn reaches(env: &Env) -> bool {
+    let (p, r) = env.target();
+    let arm: Vec<usize> = env.action_joints()[3..].to_vec();
+    let ik = solve_ik(
+        env.model(),
+        &env.state().q,
+        env.tool_frame(),
+        &Se3::from_quaternion(&r, p),
+        &arm,
+        0.05,
+        500,
+    );
+    ik.position_error < 1e-3 && ik.orientation_error < 0.01
+}
+
+/// With `reset.reachable_targets`, every start's target is one the arm
+/// reaches (checked again by a separate solve); the targets still spread over
+/// the configured box; the base rate is within its bound and not zero.
+/// Without the check some drawn targets are out of reach (what it filters).
+#[test]
+fn reachable_targets_are_reached_and_spread() {
+    let c = wide(true);
+    let nominal = nalgebra::Vector3::from(c.task.target_position);
+    let (mut spread, mut reached) = (0.0f64, 0);
+    for seed in 0..60 {
+        let env = Env::new(&c, seed, 0).unwrap();
+        let (p, _) = env.target();
+        assert!((p - nominal).amax() <= 0.15 + 1e-12);
+        spread = spread.max((p - nominal).amax());
+        reached += usize::from(reaches(&env));
+        let rate = env.state().v.fixed_rows::<3>(3).norm();
+        assert!(rate > 0.0 && rate <= 0.02 + 1e-12, "{rate}");
+    }
+    assert_eq!(reached, 60, "every checked target is reachable");
+    assert!(spread > 0.1, "targets spread over the box: {spread}");
+    let unchecked = (0..60)
+        .filter(|&seed| !reaches(&Env::new(&wide(false), seed, 0).unwrap()))
+        .count();
+    eprintln!("unchecked wide targets out of reach: {unchecked} / 60");
+    assert!(unchecked > 0, "the check filters something");
+}
+
+/// `task.base_limit`: a step that takes the base past it ends the episode,
+/// terminated but not a success, and pays `reward.base_limit_penalty` once on
+/// top of the step's reward; without the limit the same step goes on.
+#[test]
+fn base_limit_terminates_without_success() {
+    let spin = [1.0f32, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+    let mut free = Env::new(&paper(), 0, 0).unwrap();
+    let mut c = paper();
+    c.task.base_limit = 0.02;
+    c.reward.base_limit_penalty = 50.0;
+    c.validate().unwrap();
+    let mut bounded = Env::new(&c, 0, 0).unwrap();
+    for k in 1.. {
+        let a = free.step(&spin).unwrap();
+        let b = bounded.step(&spin).unwrap();
+        assert!(!a.terminated && !a.success && !b.success);
+        if b.terminated {
+            assert!(b.errors.base > 0.02 && !b.truncated, "step {k}");
+            assert!((a.reward - b.reward - 50.0).abs() < 1e-9, "{a:?} {b:?}");
+            return;
+        }
+        assert_eq!(a.reward, b.reward);
+        assert!(k < 2000, "the wheels turn the base past 0.02 rad");
+    }
+}

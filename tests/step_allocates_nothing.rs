@@ -1,9 +1,12 @@
 //! The physics step, the dynamics algorithms and the environment batch step
 //! allocate nothing once built (a counting global allocator sees zero allocations
 //! in 2 000 physics steps with saturating motors, both integrators, and in 500
-//! batch steps of 4 environments with auto-resets).
+//! batch steps of 4 environments with auto-resets from wide, IK-checked
+//! randomized starts).
 
+use rfsr_common::config::RunConfig;
 use rfsr_common::dynamics::{aba, crba, rnea};
+use rfsr_common::env::{ObservationKind, VecEnv};
 use rfsr_common::{Data, Integrator, PhysicsConfig, Simulator, State};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -82,4 +85,34 @@ fn step_and_algorithms_allocate_nothing() {
             after - before
         );
     }
+    // The batch step with auto-resets every 25 steps (each reset draws and
+    // IK-checks targets).
+    let mut c = RunConfig::paper();
+    c.physics.urdf = rfsr_common::model::default_urdf_path().into();
+    c.reset.joint_noise = 0.5;
+    c.reset.base_attitude_noise = 0.1;
+    c.reset.base_rate_noise = 0.02;
+    c.reset.target_position_noise = 0.15;
+    c.reset.target_orientation_noise = 0.5;
+    c.reset.reachable_targets = true;
+    c.observation.kind = ObservationKind::Extended;
+    c.task.max_steps = 25;
+    c.validate().unwrap();
+    let mut v = VecEnv::new(&c, 0..4, 5).unwrap();
+    let actions = vec![0.4f32; 4 * 9];
+    v.step(&actions).unwrap();
+    let before = ALLOCATIONS.load(Ordering::SeqCst);
+    let mut episodes = 0;
+    for _ in 0..500 {
+        v.step(&actions).unwrap();
+        episodes += v.finished.len();
+    }
+    let after = ALLOCATIONS.load(Ordering::SeqCst);
+    assert_eq!(episodes, 80, "resets happened");
+    assert_eq!(
+        after - before,
+        0,
+        "{} allocations in 500 batch steps",
+        after - before
+    );
 }

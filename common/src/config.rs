@@ -222,6 +222,11 @@ pub enum LrSchedule {
     /// `target_kl` / 2 (within [1e-5, 1e-2]); `target_kl` is then a target,
     /// not a stop.
     AdaptiveKl,
+    /// cleanrl's annealing: before each update the rate is
+    /// `learning_rate x (1 - steps done / ppo.total_steps)`, falling linearly
+    /// to 0 at `ppo.total_steps` (the config's, whatever `--steps` says);
+    /// epochs still stop at 1.5 x `target_kl`.
+    Linear,
 }
 
 /// What the policy observes.
@@ -270,6 +275,11 @@ section! {
         success_orientation: f64 = 0.15, "rad", |x| positive(*x), "> 0";
         /// ... and the base attitude error below this. Paper: 0.15.
         success_base: f64 = 0.15, "rad", |x| positive(*x), "> 0";
+        /// The base attitude bound as a termination (Constraints as
+        /// Terminations): a step that leaves the base attitude error above this
+        /// ends the episode, terminated without success, paying
+        /// `reward.base_limit_penalty`. inf: no bound (the paper).
+        base_limit: f64 = f64::INFINITY, "rad", |x| *x > 0.0, "> 0 or inf";
         /// Episode cap; reaching it truncates (not terminates). Paper: 5000.
         max_steps: u32 = 5000, "steps", |x| *x >= 1, ">= 1";
         /// The URDF frame that is the tool.
@@ -319,6 +329,10 @@ section! {
         action_change_weight: f64 = 0.1, "-", |x| non_negative(*x), ">= 0";
         /// Paid once, on the successful step. Assumption.
         success_bonus: f64 = 100.0, "-", |x| x.is_finite(), "finite";
+        /// Subtracted once, on the step that passes `task.base_limit`. It must
+        /// outweigh what the rest of the episode would have cost (the step
+        /// rewards are negative), or ending early pays.
+        base_limit_penalty: f64 = 0.0, "-", |x| non_negative(*x), ">= 0";
         /// Eq. 11/12 weight `a` of the position error. Assumption (paper: a constant).
         a: f64 = 1.0, "1/m", |x| positive(*x), "> 0";
         /// Eq. 11/12 weight `b` of the tool orientation error. Assumption.
@@ -347,6 +361,15 @@ section! {
         target_position_noise: f64 = 0.0, "m", |x| non_negative(*x), ">= 0";
         /// Random target orientation: a rotation up to this angle about a random axis.
         target_orientation_noise: f64 = 0.0, "rad", |x| angle_up_to_pi(*x), "in [0, pi]";
+        /// Random initial base angular rate: a uniformly random axis times a
+        /// rate uniform in [0, this] (base frame; the rest of the robot at rest).
+        base_rate_noise: f64 = 0.0, "rad/s", |x| non_negative(*x), ">= 0";
+        /// Keep only targets the arm can reach: each drawn target is solved by
+        /// damped least squares (the arm from its start angles, the base held at
+        /// its start attitude, damping 0.05, 200 iterations, joint limits not
+        /// applied) and kept when the tool gets within 1 mm and 0.01 rad; else a
+        /// new one is drawn (after 100 misses the nominal target is used).
+        reachable_targets: bool = false, "-", |_| true, "true or false";
     }
 }
 
@@ -381,9 +404,10 @@ section! {
         clip: f64 = 0.2, "-", |x| positive(*x), "> 0";
         /// Adam learning rate. Paper: 3e-4.
         learning_rate: f64 = 3e-4, "-", |x| positive(*x), "> 0";
-        /// `"constant"` (SB3, the paper) or `"adaptive_kl"` (rsl_rl: the rate
-        /// follows the KL to `target_kl`, no early stop).
-        lr_schedule: LrSchedule = LrSchedule::Constant, "-", |_| true, "\"constant\" or \"adaptive_kl\"";
+        /// `"constant"` (SB3, the paper), `"linear"` (cleanrl: falls linearly
+        /// to 0 at `total_steps`, KL stop kept) or `"adaptive_kl"` (rsl_rl:
+        /// the rate follows the KL to `target_kl`, no early stop).
+        lr_schedule: LrSchedule = LrSchedule::Constant, "-", |_| true, "\"constant\", \"linear\" or \"adaptive_kl\"";
         /// Adam epsilon. SB3.
         adam_eps: f64 = 1e-5, "-", |x| positive(*x), "> 0";
         /// Adam as one fused pass per parameter tensor (learner/src/fused.rs)
@@ -699,6 +723,7 @@ impl RunConfig {
             || s.base_attitude_noise > 0.0
             || s.target_position_noise > 0.0
             || s.target_orientation_noise > 0.0
+            || s.base_rate_noise > 0.0
     }
 
     /// The same config with the paper's fixed start (no randomization at reset).
@@ -708,6 +733,7 @@ impl RunConfig {
         s.base_attitude_noise = 0.0;
         s.target_position_noise = 0.0;
         s.target_orientation_noise = 0.0;
+        s.base_rate_noise = 0.0;
         self
     }
 }

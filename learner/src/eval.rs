@@ -294,7 +294,7 @@ pub fn evaluate(
                 writeln!(w, "{}", line.join(","))?;
             }
             if info.terminated || info.truncated {
-                if info.terminated {
+                if info.success {
                     successes += 1;
                     steps_sum += f64::from(env.steps());
                 }

@@ -1,7 +1,9 @@
 //! The PPO update (SPEC §5): clipped surrogate, value loss, entropy bonus,
 //! per-minibatch advantage normalization, *global* gradient-norm clipping (burn's
-//! own clipping is per tensor), approximate-KL early stop (or, with
-//! `ppo.lr_schedule = "adaptive_kl"`, a rate that follows the KL), Adam, an
+//! own clipping is per tensor), approximate-KL early stop as SB3 (a minibatch
+//! whose KL before its step is over 1.5 x `target_kl` ends the update unapplied;
+//! with `ppo.lr_schedule = "adaptive_kl"`, a rate that follows the KL instead;
+//! with `"linear"`, a rate falling to 0 over the run), Adam, an
 //! optional floor on the log-std. Non-finite losses or gradients skip the
 //! minibatch instead of being applied.
 //!
@@ -259,6 +261,19 @@ impl Ppo {
         self.lr = lr;
     }
 
+    /// Before an update, `done` env steps behind it: under `ppo.lr_schedule =
+    /// "linear"` sets the rate to `learning_rate x (1 - done / ppo.total_steps)`
+    /// (cleanrl's annealing; the config's total, not `--steps`, so a run
+    /// stopped early or resumed follows the same rates); the other schedules
+    /// keep theirs.
+    pub fn schedule(&mut self, done: u64) {
+        let total = self.config.total_steps;
+        if self.config.lr_schedule == LrSchedule::Linear && total > 0 {
+            let left = 1.0 - (done.min(total) as f64 / total as f64);
+            self.lr = self.config.learning_rate * left;
+        }
+    }
+
     /// Clamps the actor's log-std to `ppo.log_std_min` (a projection after the
     /// Adam step; Adam's moments are kept).
     fn floor_log_std(&mut self) {
@@ -514,6 +529,14 @@ impl Ppo {
                     stats.skipped += 1;
                     continue;
                 }
+                let (kl, target) = (f64::from(a.kl), self.config.target_kl);
+                // SB3's rule: this minibatch's KL (before its step) over the
+                // limit ends the update without applying the step.
+                if self.config.lr_schedule != LrSchedule::AdaptiveKl && kl > 1.5 * target {
+                    stats.epochs = epoch;
+                    stats.approx_kl = a.kl;
+                    break 'epochs;
+                }
                 let lr = self.lr;
                 // Moved out (a stand-in holds the place), not cloned: Adam then
                 // holds the only reference to each tensor and updates it in place.
@@ -535,18 +558,8 @@ impl Ppo {
                 stats.applied += 1;
                 stats.samples += chunk.len();
                 stats.approx_kl = a.kl;
-                let (kl, target) = (f64::from(a.kl), self.config.target_kl);
-                match self.config.lr_schedule {
-                    LrSchedule::Constant if kl > 1.5 * target => {
-                        stats.epochs = epoch;
-                        break 'epochs;
-                    }
-                    LrSchedule::Constant => {}
-                    LrSchedule::AdaptiveKl => {
-                        epoch_kl += kl;
-                        epoch_count += 1;
-                    }
-                }
+                epoch_kl += kl;
+                epoch_count += 1;
             }
             stats.epochs = epoch + 1;
             if self.config.lr_schedule == LrSchedule::AdaptiveKl && epoch_count > 0 {
@@ -617,8 +630,63 @@ impl Ppo {
 mod tests {
     //! The global gradient norm: the visitor's sum of squares equals the sum
     //! over the flattened gradients (f64, relative 1e-6), and scaling by f
-    //! scales the norm by f.
+    //! scales the norm by f. The KL stop applies no step past the limit; the
+    //! linear schedule's rates.
     use super::*;
+    use rand::SeedableRng;
+    use rfsr_common::config::RunConfig;
+
+    fn tiny_batch(spec: &NetworkSpec, rows: usize, old_log_prob: f32) -> Batch {
+        Batch {
+            obs: (0..rows * spec.obs_dim)
+                .map(|i| (i % 7) as f32 * 0.1)
+                .collect(),
+            actions: vec![0.0; rows * spec.act_dim],
+            log_probs: vec![old_log_prob; rows],
+            advantages: (0..rows).map(|i| i as f32 / 7.0 - 2.0).collect(),
+            returns: vec![1.0; rows],
+        }
+    }
+
+    /// A batch whose old log-probabilities are far from the policy's: the
+    /// first minibatch's KL is over the limit, so nothing is applied and the
+    /// networks stay as they were (SB3 checks before the step); with the
+    /// KL's own log-probabilities the update trains.
+    #[test]
+    fn kl_stop_applies_no_step_past_the_limit() {
+        let mut c = RunConfig::paper();
+        c.ppo.minibatch = 8;
+        let spec = NetworkSpec::of(&c);
+        let mut ppo = Ppo::new(spec.clone(), c.ppo.clone());
+        let before = rfsr_common::policy::flat_parameters(&ppo.model.actor);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let far = ppo.update(&tiny_batch(&spec, 32, -30.0), &mut rng);
+        assert_eq!((far.applied, far.epochs), (0, 0), "{far:?}");
+        assert!(f64::from(far.approx_kl) > 1.5 * c.ppo.target_kl, "{far:?}");
+        let after = rfsr_common::policy::flat_parameters(&ppo.model.actor);
+        assert_eq!(before, after, "no step applied");
+        // Log-probabilities of zero actions under the fresh policy (std 1).
+        let near = -(spec.act_dim as f32) * 0.5 * (2.0 * std::f32::consts::PI).ln();
+        let ok = ppo.update(&tiny_batch(&spec, 32, near), &mut rng);
+        assert!(ok.applied > 0, "{ok:?}");
+    }
+
+    #[test]
+    fn linear_schedule_falls_with_the_steps_done() {
+        let mut c = RunConfig::paper();
+        c.ppo.lr_schedule = LrSchedule::Linear;
+        c.ppo.total_steps = 1000;
+        let mut ppo = Ppo::new(NetworkSpec::of(&c), c.ppo.clone());
+        let lr0 = c.ppo.learning_rate;
+        for (done, want) in [(0, lr0), (250, 0.75 * lr0), (1000, 0.0), (2000, 0.0)] {
+            ppo.schedule(done);
+            assert!((ppo.learning_rate() - want).abs() <= 1e-12 * lr0, "{done}");
+        }
+        c.ppo.lr_schedule = LrSchedule::Constant;
+        let mut constant = Ppo::new(NetworkSpec::of(&c), c.ppo.clone());
+        constant.schedule(500);
+        assert_eq!(constant.learning_rate(), lr0);
+    }
 
     #[test]
     fn global_norm_and_scaling() {

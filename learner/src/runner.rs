@@ -425,6 +425,7 @@ impl<S: Service> Runner<'_, S> {
         );
         self.timing.prepare_s += t.elapsed().as_secs_f64();
         let t = Instant::now();
+        state.ppo.schedule(state.env_steps);
         let stats = state.ppo.update(&self.batch, &mut state.rng);
         self.store.release(&mut state.norm);
         self.timing.learn_s += t.elapsed().as_secs_f64();

@@ -73,11 +73,15 @@ fn init_starts_a_new_run_from_a_checkpoints_networks() {
     let _ = std::fs::remove_dir_all(&base);
 }
 
-/// Both learning-rate schedules; the adaptive one moves the rate, which the
-/// checkpoint must carry.
+/// Every learning-rate schedule; the adaptive one moves the rate, which the
+/// checkpoint must carry, and the linear one follows the run's steps.
 #[test]
 fn resumed_run_equals_the_straight_run() {
-    for schedule in [LrSchedule::Constant, LrSchedule::AdaptiveKl] {
+    for schedule in [
+        LrSchedule::Constant,
+        LrSchedule::AdaptiveKl,
+        LrSchedule::Linear,
+    ] {
         let mut c = small();
         c.ppo.lr_schedule = schedule;
         resumed_equals_straight(&c, &format!("{schedule:?}"));
@@ -117,7 +121,7 @@ fn resumed_equals_straight(c: &RunConfig, name: &str) {
     let moved = ta.learning_rate != Some(c.ppo.learning_rate);
     assert_eq!(
         moved,
-        c.ppo.lr_schedule == LrSchedule::AdaptiveKl,
+        c.ppo.lr_schedule != LrSchedule::Constant,
         "{name}: rate {:?}",
         ta.learning_rate
     );

@@ -49,6 +49,7 @@ pub fn run(config: &Path, actions: &Path, seed: u64, mut output: impl Write) -> 
             "obs": obs,
             "reward": info.reward,
             "terminated": info.terminated,
+            "success": info.success,
             "truncated": info.truncated,
             "e_p": info.errors.position,
             "e_ee": info.errors.orientation,

@@ -1,6 +1,8 @@
 //! Inverse kinematics of the arm by damped least squares on the model's frame
 //! Jacobian, with the base held where it is (a kinematic question: can the tool
-//! reach a pose from this base placement).
+//! reach a pose from this base placement). [`IkSolver`] keeps its buffers, so a
+//! solve allocates nothing (the environment checks sampled targets with it on
+//! every reset); [`solve_ik`] is the one-off form.
 
 use crate::dynamics::{forward_kinematics, frame_jacobian, frame_placement, ReferenceFrame};
 use crate::spatial::{Motion, Se3};
@@ -20,10 +22,119 @@ pub struct IkResult {
     pub iterations: usize,
 }
 
+/// What an [`IkSolver::solve`] ended with (its configuration: [`IkSolver::q`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct IkErrors {
+    /// Remaining position error [m].
+    pub position: f64,
+    /// Remaining orientation error [rad].
+    pub orientation: f64,
+    /// Iterations used.
+    pub iterations: usize,
+}
+
+/// Damped least squares for a fixed set of joints, with its buffers.
+#[derive(Clone, Debug)]
+pub struct IkSolver {
+    data: Data,
+    /// Frame Jacobian, 6 x nv (world axes at the frame origin).
+    jacobian: DMatrix<f64>,
+    /// The moved joints' columns of it, 6 x joints.
+    columns: DMatrix<f64>,
+    /// Velocity and configuration index of each moved joint.
+    idx_v: Vec<usize>,
+    idx_q: Vec<usize>,
+    /// Joint steps [rad].
+    step: Vec<f64>,
+    q: DVector<f64>,
+}
+
+impl IkSolver {
+    /// A solver moving `joints` (model joint indices, body - 1) of `model`.
+    pub fn new(model: &Model, joints: &[usize]) -> IkSolver {
+        IkSolver {
+            data: Data::new(model),
+            jacobian: DMatrix::zeros(6, model.nv),
+            columns: DMatrix::zeros(6, joints.len()),
+            idx_v: joints.iter().map(|&k| model.bodies[k + 1].idx_v).collect(),
+            idx_q: joints.iter().map(|&k| model.bodies[k + 1].idx_q).collect(),
+            step: vec![0.0; joints.len()],
+            q: DVector::zeros(model.nq),
+        }
+    }
+
+    /// The configuration of the last solve.
+    pub fn q(&self) -> &DVector<f64> {
+        &self.q
+    }
+
+    /// Moves the joints from `q0` so that frame `frame` reaches `target`
+    /// (world). Damping `lambda`, steps limited to 0.2 rad; stops when both
+    /// errors are below 1e-6 or after `max_iterations`. Joint limits are not
+    /// applied.
+    pub fn solve(
+        &mut self,
+        model: &Model,
+        q0: &DVector<f64>,
+        frame: usize,
+        target: &Se3,
+        lambda: f64,
+        max_iterations: usize,
+    ) -> IkErrors {
+        self.q.copy_from(q0);
+        let mut it = 0;
+        loop {
+            forward_kinematics(model, &mut self.data, self.q.as_slice());
+            let m = frame_placement(model, &self.data, frame);
+            // Error twist, world axes at the frame origin.
+            let rot_err = Se3::new(target.rot * m.rot.transpose(), nalgebra::Vector3::zeros())
+                .log()
+                .ang;
+            let e = Motion::new(target.trans - m.trans, rot_err);
+            let (pe, oe) = (e.lin.norm(), e.ang.norm());
+            if (pe < 1e-6 && oe < 1e-6) || it >= max_iterations {
+                return IkErrors {
+                    position: pe,
+                    orientation: oe,
+                    iterations: it,
+                };
+            }
+            frame_jacobian(
+                model,
+                &self.data,
+                frame,
+                ReferenceFrame::LocalWorldAligned,
+                &mut self.jacobian,
+            );
+            for (c, &v) in self.idx_v.iter().enumerate() {
+                self.columns.set_column(c, &self.jacobian.column(v));
+            }
+            let mut a = Matrix6::zeros();
+            for c in 0..self.idx_v.len() {
+                let col = Vector6::from_iterator(self.columns.column(c).iter().copied());
+                a += col * col.transpose();
+            }
+            a += Matrix6::identity() * (lambda * lambda);
+            let y = a
+                .cholesky()
+                .expect("damped system is SPD")
+                .solve(&e.to_vector());
+            let mut largest = 1e-12f64;
+            for (c, s) in self.step.iter_mut().enumerate() {
+                *s = self.columns.column(c).dot(&y);
+                largest = largest.max(s.abs());
+            }
+            let scale = (0.2 / largest).min(1.0);
+            for (&i, s) in self.idx_q.iter().zip(&self.step) {
+                self.q[i] += scale * s;
+            }
+            it += 1;
+        }
+    }
+}
+
 /// Moves `joints` (model joint indices, body - 1) from `q0` so that frame `frame`
-/// reaches `target` (world). Damped least squares with damping `lambda`,
-/// steps limited to 0.2 rad; stops when both errors are below 1e-6 or after
-/// `max_iterations`.
+/// reaches `target` (world): [`IkSolver::solve`] once, with a new solver.
 pub fn solve_ik(
     model: &Model,
     q0: &DVector<f64>,
@@ -33,47 +144,12 @@ pub fn solve_ik(
     lambda: f64,
     max_iterations: usize,
 ) -> IkResult {
-    let mut data = Data::new(model);
-    let mut q = q0.clone();
-    let mut j = DMatrix::zeros(6, model.nv);
-    let mut it = 0;
-    loop {
-        forward_kinematics(model, &mut data, q.as_slice());
-        let m = frame_placement(model, &data, frame);
-        // Error twist, world axes at the frame origin.
-        let rot_err = Se3::new(target.rot * m.rot.transpose(), nalgebra::Vector3::zeros())
-            .log()
-            .ang;
-        let e = Motion::new(target.trans - m.trans, rot_err);
-        let (pe, oe) = (e.lin.norm(), e.ang.norm());
-        if (pe < 1e-6 && oe < 1e-6) || it >= max_iterations {
-            return IkResult {
-                q,
-                position_error: pe,
-                orientation_error: oe,
-                iterations: it,
-            };
-        }
-        frame_jacobian(
-            model,
-            &data,
-            frame,
-            ReferenceFrame::LocalWorldAligned,
-            &mut j,
-        );
-        let cols: Vec<usize> = joints.iter().map(|&k| model.bodies[k + 1].idx_v).collect();
-        let jj = DMatrix::from_fn(6, cols.len(), |r, c| j[(r, cols[c])]);
-        let a: Matrix6<f64> = Matrix6::from_iterator((&jj * jj.transpose()).iter().copied())
-            + Matrix6::identity() * (lambda * lambda);
-        let y = a
-            .cholesky()
-            .expect("damped system is SPD")
-            .solve(&Vector6::from_column_slice(e.to_vector().as_slice()));
-        let dtheta = jj.transpose() * DVector::from_column_slice(y.as_slice());
-        let scale = (0.2 / dtheta.amax().max(1e-12)).min(1.0);
-        for (c, &k) in joints.iter().enumerate() {
-            q[model.bodies[k + 1].idx_q] += scale * dtheta[c];
-        }
-        it += 1;
+    let mut solver = IkSolver::new(model, joints);
+    let e = solver.solve(model, q0, frame, target, lambda, max_iterations);
+    IkResult {
+        q: solver.q,
+        position_error: e.position,
+        orientation_error: e.orientation,
+        iterations: e.iterations,
     }
 }

@@ -12,7 +12,7 @@ pub use crate::config::{
     ResetSection, RewardKind, RewardSection, RunConfig, TaskSection, DEFAULT_HOME,
 };
 pub use baseline::{BaselineController, BaselineGains};
-pub use ik::{solve_ik, IkResult};
+pub use ik::{solve_ik, IkErrors, IkResult, IkSolver};
 pub use reward::{penalty, reward, scheduled, Errors};
 pub use task::{
     obs_dim, target_rotation, Env, EnvError, EnvSnapshot, StepInfo, ACTION_DIM, PAPER_OBS_DIM,

@@ -2,10 +2,11 @@
 //!
 //! Owns [`Env`]: reset (paper start or randomized), the 9-D action in [-1, 1]
 //! scaled to wheel and joint rate targets, the physics step, the three errors,
-//! the observation and the reward, with *terminated* (success) and *truncated*
-//! (step cap) kept apart. A step reads: check action → scale → physics →
-//! kinematics → errors → reward → done flags.
+//! the observation and the reward, with *terminated* (success, or the base past
+//! `task.base_limit`) and *truncated* (step cap) kept apart. A step reads: check
+//! action → scale → physics → kinematics → errors → reward → done flags.
 
+use super::ik::IkSolver;
 use super::reward::{reward, Errors};
 use crate::config::{ObservationKind, RunConfig};
 use crate::dynamics::{forward_kinematics_velocity, frame_placement};
@@ -96,8 +97,10 @@ pub enum EnvError {
 pub struct StepInfo {
     /// Reward of this step.
     pub reward: f64,
-    /// Success: the episode ended in a goal state.
+    /// The episode ended: success, or the base past `task.base_limit`.
     pub terminated: bool,
+    /// Success: the episode ended in a goal state.
+    pub success: bool,
     /// The step cap was reached without success.
     pub truncated: bool,
     /// Errors after the step.
@@ -161,6 +164,10 @@ pub struct Env {
     errors: Errors,
     tool_pose: Se3,
     rng: ChaCha8Rng,
+    /// Checks drawn targets (`reset.reachable_targets`).
+    ik: Option<Box<IkSolver>>,
+    /// The model's neutral configuration (the reset starts from it).
+    neutral_q: nalgebra::DVector<f64>,
 }
 
 impl Env {
@@ -207,6 +214,11 @@ impl Env {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         rng.set_stream(stream);
         let state = State::neutral(&model);
+        let neutral_q = state.q.clone();
+        let ik = config
+            .reset
+            .reachable_targets
+            .then(|| Box::new(IkSolver::new(&model, &action_joint[3..])));
         let sim = Simulator::new(model, config.physics_config());
         let mut env = Env {
             config: config.clone(),
@@ -224,6 +236,8 @@ impl Env {
             errors: Errors::default(),
             tool_pose: Se3::identity(),
             rng,
+            ik,
+            neutral_q,
         };
         env.reset();
         Ok(env)
@@ -233,7 +247,10 @@ impl Env {
     pub fn reset(&mut self) {
         let c = &self.config;
         let model = self.sim.model();
-        let mut s = State::neutral(model);
+        // In place: a reset inside the batch step allocates nothing.
+        let s = &mut self.state;
+        s.q.copy_from(&self.neutral_q);
+        s.v.fill(0.0);
         s.q[2] = 0.35; // paper: base CoM at (0, 0, 0.35) m
         let base = random_rotation(&mut self.rng, c.reset.base_attitude_noise);
         s.q.rows_mut(3, 4).copy_from_slice(&canonical(&base));
@@ -246,17 +263,38 @@ impl Env {
             };
             s.q[model.bodies[self.action_joint[3 + k] + 1].idx_q] = angle + noise;
         }
-        let mut target = Vector3::from(c.task.target_position);
-        if c.reset.target_position_noise > 0.0 {
-            let n = c.reset.target_position_noise;
-            for k in 0..3 {
-                target[k] += self.rng.random_range(-n..=n);
+        if c.reset.base_rate_noise > 0.0 {
+            let rate = random_rotation(&mut self.rng, c.reset.base_rate_noise).scaled_axis();
+            s.v.fixed_rows_mut::<3>(3).copy_from(&rate);
+        }
+        let draws = if self.ik.is_some() { 100 } else { 1 };
+        let nominal = (
+            Vector3::from(c.task.target_position),
+            target_rotation(c.task.target_roll),
+        );
+        let (mut position, mut rotation) = nominal;
+        for draw in 0..=draws {
+            if draw == draws {
+                (position, rotation) = nominal;
+                break;
+            }
+            position = nominal.0;
+            if c.reset.target_position_noise > 0.0 {
+                let n = c.reset.target_position_noise;
+                for k in 0..3 {
+                    position[k] += self.rng.random_range(-n..=n);
+                }
+            }
+            rotation = random_rotation(&mut self.rng, c.reset.target_orientation_noise) * nominal.1;
+            let Some(ik) = self.ik.as_mut() else { break };
+            let goal = Se3::from_quaternion(&rotation, position);
+            let e = ik.solve(model, &s.q, self.tool, &goal, 0.05, 200);
+            if e.position < 1e-3 && e.orientation < 0.01 {
+                break;
             }
         }
-        self.target_position = target;
-        self.target_rotation = random_rotation(&mut self.rng, c.reset.target_orientation_noise)
-            * target_rotation(c.task.target_roll);
-        self.state = s;
+        self.target_position = position;
+        self.target_rotation = rotation;
         self.prev_action = [0.0; ACTION_DIM];
         self.steps = 0;
         self.update_errors();
@@ -303,21 +341,27 @@ impl Env {
         self.update_errors();
         let t = &self.config.task;
         let e = &self.errors;
-        let terminated = e.position < t.success_position
+        let success = e.position < t.success_position
             && e.orientation < t.success_orientation
             && e.base < t.success_base;
+        let violated = !success && e.base > t.base_limit;
+        let terminated = success || violated;
         let truncated = !terminated && self.steps >= t.max_steps;
-        let r = reward(
+        let mut r = reward(
             &self.config.reward,
             e,
             &self.action,
             &self.prev_action,
-            terminated,
+            success,
         );
+        if violated {
+            r -= self.config.reward.base_limit_penalty;
+        }
         self.prev_action = self.action;
         Ok(StepInfo {
             reward: r,
             terminated,
+            success,
             truncated,
             errors: self.errors,
             torques,

@@ -159,7 +159,7 @@ impl VecEnv {
                     env: i,
                     ret: self.returns[i],
                     length: env.steps(),
-                    success: info.terminated,
+                    success: info.success,
                 });
                 self.returns[i] = 0.0;
                 env.reset();
