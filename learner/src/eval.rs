@@ -21,8 +21,12 @@ pub enum Controller {
 
 /// The starts `learner eval` runs: with `randomize`, the config's `[reset]`
 /// ranges (or, for a config without any, arm joints ±0.2 rad and the base
-/// attitude up to 0.1 rad); without, the paper's fixed start.
-pub fn starts(config: RunConfig, randomize: bool) -> RunConfig {
+/// attitude up to 0.1 rad); without, the paper's fixed start. Always without
+/// `task.base_limit`'s termination (a training device).
+pub fn starts(mut config: RunConfig, randomize: bool) -> RunConfig {
+    // The task, not the training's shaping: without the base-limit termination
+    // a base past the bound shows as a violation, not as an ended episode.
+    config.task.base_limit = f64::INFINITY;
     match (randomize, config.randomized()) {
         (true, true) => config,
         (true, false) => {
@@ -65,6 +69,9 @@ pub struct Summary {
     pub episodes: usize,
     /// Fraction that reached the goal.
     pub success_rate: f64,
+    /// Fraction that reached the goal with the base attitude error never above
+    /// `task.success_base` at any step.
+    pub clean_success_rate: f64,
     /// Mean steps of the successful episodes (NaN if none).
     pub mean_steps_to_goal: f64,
     /// Largest base attitude error over all episodes [rad].
@@ -222,7 +229,7 @@ pub fn evaluate(
             .with_context(|| format!("unable to create {}", dir.display()))?;
     }
     let (mut successes, mut steps_sum, mut max_base, mut final_pos) = (0usize, 0f64, 0f64, 0f64);
-    let (mut worst_sum, mut over) = (0f64, 0usize);
+    let (mut worst_sum, mut over, mut clean) = (0f64, 0usize, 0usize);
     let mut figures = Figures::default();
     let mut frames: Vec<crate::staging::Frame> = Vec::new();
     for ep in 0..episodes {
@@ -296,6 +303,7 @@ pub fn evaluate(
             if info.terminated || info.truncated {
                 if info.success {
                     successes += 1;
+                    clean += usize::from(worst <= config.task.success_base);
                     steps_sum += f64::from(env.steps());
                 }
                 final_pos += info.errors.position;
@@ -322,6 +330,7 @@ pub fn evaluate(
     Ok(Summary {
         episodes,
         success_rate: successes as f64 / n,
+        clean_success_rate: clean as f64 / n,
         mean_steps_to_goal: if successes > 0 {
             steps_sum / successes as f64
         } else {

@@ -81,6 +81,14 @@ pub struct EvalRecord {
         deserialize_with = "nan_if_null"
     )]
     pub max_base_angle: f64,
+    /// Fraction that reached the goal with the base attitude error never above
+    /// `task.success_base` at any step (NaN in runs from before it was logged).
+    #[serde(
+        rename = "eval/clean_success_rate",
+        default = "nan",
+        deserialize_with = "nan_if_null"
+    )]
+    pub clean_success_rate: f64,
 }
 
 impl Default for EvalRecord {
@@ -90,6 +98,7 @@ impl Default for EvalRecord {
             success_rate: f64::NAN,
             mean_steps: f64::NAN,
             max_base_angle: f64::NAN,
+            clean_success_rate: f64::NAN,
         }
     }
 }
@@ -100,20 +109,19 @@ impl EvalRecord {
         self.success_rate.is_finite()
     }
 
-    /// Whether this evaluation beats `other`: a higher success rate, or the
-    /// same with fewer steps to the goal.
+    /// Whether this evaluation beats `other`: a higher clean success rate
+    /// (the base held throughout), then a higher success rate, then fewer
+    /// steps to the goal.
     pub fn beats(&self, other: &EvalRecord) -> bool {
-        let steps = |e: &EvalRecord| {
-            if e.mean_steps.is_finite() {
-                e.mean_steps
-            } else {
-                f64::INFINITY
-            }
+        let or = |x: f64, missing: f64| if x.is_finite() { x } else { missing };
+        let key = |e: &EvalRecord| {
+            (
+                or(e.clean_success_rate, -1.0),
+                e.success_rate,
+                -or(e.mean_steps, f64::INFINITY),
+            )
         };
-        self.ran()
-            && (!other.ran()
-                || self.success_rate > other.success_rate
-                || (self.success_rate == other.success_rate && steps(self) < steps(other)))
+        self.ran() && (!other.ran() || key(self) > key(other))
     }
 }
 

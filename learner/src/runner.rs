@@ -510,6 +510,7 @@ impl<S: Service> Runner<'_, S> {
             success_rate: s.success_rate,
             mean_steps: s.mean_steps_to_goal,
             max_base_angle: s.max_base_angle,
+            clean_success_rate: s.clean_success_rate,
         };
         let best = best_eval(&state.history);
         if e.beats(&best.map_or_else(EvalRecord::default, |(_, b)| b)) {
@@ -517,9 +518,10 @@ impl<S: Service> Runner<'_, S> {
                 state.policy().save(&dir.join("best.json"))?;
             }
             say(&self.bar, format!(
-                "eval at update {}: success {:.2}, mean steps {:.0}, max base angle {:.3} rad: best so far{}",
+                "eval at update {}: success {:.2} ({:.2} with the base held), mean steps {:.0}, max base angle {:.3} rad: best so far{}",
                 state.update,
                 e.success_rate,
+                e.clean_success_rate,
                 e.mean_steps,
                 e.max_base_angle,
                 if self.opts.run_dir.is_some() { " (best.json)" } else { "" }

@@ -2,10 +2,11 @@
 //! due (and only those), the best policy kept as `best.json`, and `learner
 //! eval`'s code path on `best.json` with the run's config, the evaluation seed
 //! and episode count reproduces the logged figures bit for bit. A run whose
-//! seed is one of the evaluation seeds is refused.
+//! seed is one of the evaluation seeds is refused. Evaluation measures the
+//! task without the training's base-limit termination.
 
 use learner::checkpoint::Checkpoint;
-use learner::eval::{evaluate, Controller};
+use learner::eval::{evaluate, starts, Controller};
 use learner::metrics::read_history;
 use learner::runner::{best_eval, evaluation, train, TrainOptions};
 use rfsr_common::config::RunConfig;
@@ -105,4 +106,19 @@ fn a_training_seed_among_the_evaluation_seeds_is_refused() {
     let err = train(&c, &TrainOptions::single(256)).unwrap_err();
     let text = format!("{err:#}");
     assert!(text.contains("ppo.eval_seed"), "{text}");
+}
+
+/// `task.base_limit` ends training episodes; evaluation runs without it, so
+/// the baseline (which holds the base within ~0.002 rad from the paper's start, not 0.001)
+/// still succeeds there, cleanly, while the raw config ends its episode.
+#[test]
+fn evaluation_runs_without_the_base_limit() {
+    let mut c = RunConfig::paper();
+    c.task.base_limit = 0.001;
+    c.validate().unwrap();
+    let raw = evaluate(&c, &Controller::Baseline, 1, 0, None).unwrap();
+    assert_eq!(raw.success_rate, 0.0, "{raw:?}");
+    let s = evaluate(&starts(c, false), &Controller::Baseline, 1, 0, None).unwrap();
+    assert_eq!((s.success_rate, s.clean_success_rate), (1.0, 1.0), "{s:?}");
+    assert!(s.max_base_angle > 0.001 && s.max_base_angle < 0.15, "{s:?}");
 }
