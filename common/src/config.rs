@@ -444,6 +444,27 @@ section! {
         /// clamped to it (workers sample, and both loss paths compute, with
         /// the clamped value). `-inf`: none (SB3).
         log_std_min: f64 = f64::NEG_INFINITY, "ln(action units)", |x| !x.is_nan() && *x < f64::INFINITY, "finite or -inf";
+        /// Behaviour-cloning warm start (DAPG's first stage): before the first
+        /// update of a new run, the model-based baseline controller runs this
+        /// many episodes from the training starts (environment seed `seed`,
+        /// streams from 2^32 on: disjoint from the training environments' and
+        /// from the evaluation's); the observation normalizer learns their
+        /// observations, the actor's mean is fitted to the baseline's actions
+        /// and the critic to its discounted returns (mean squared errors,
+        /// Adam). 0: off (the paper: PPO from scratch).
+        bc_episodes: usize = 0, "episodes", |x| *x <= 100_000, "0 to 100000";
+        /// Passes of the warm start over its samples (minibatches of
+        /// `ppo.minibatch`).
+        bc_epochs: usize = 20, "-", |x| *x >= 1, ">= 1";
+        /// Adam learning rate of the warm start.
+        bc_learning_rate: f64 = 1e-3, "-", |x| positive(*x), "> 0";
+        /// Rounds of the warm start: 1, behaviour cloning of the baseline's own
+        /// episodes; each further round (DAgger, Ross et al. 2011) runs
+        /// `bc_episodes` episodes more with the cloned policy acting
+        /// (deterministically; each cut at twice the baseline's longest
+        /// episode), labels every state it visits with the baseline's action there, and fits again on all samples so far (`bc_epochs`
+        /// passes), so the clone learns to recover from its own mistakes.
+        bc_rounds: usize = 1, "-", |x| (1..=20).contains(x), "1 to 20";
         /// Hidden layer widths of actor and critic (tanh). Paper: 128-64-64.
         hidden: Vec<usize> = vec![128, 64, 64], "units", |x| !x.is_empty() && x.iter().all(|&h| h > 0), "one or more widths >= 1";
         /// Normalized observations are clipped to +-this. SB3.

@@ -5,7 +5,7 @@
 //! window, metrics files), [`supervisor`] (starting, restarting and stopping
 //! the workers), [`checkpoint`] (the run state, saved and restored), and the
 //! tools around training: [`eval`], [`compare`], [`plot`], [`staging`],
-//! [`bench`]. The `learner` binary parses flags and calls in here.
+//! [`bench`]; [`teacher`] (the behaviour-cloning warm start from the baseline). The `learner` binary parses flags and calls in here.
 
 pub mod bench;
 pub mod checkpoint;
@@ -19,3 +19,4 @@ pub mod runner;
 pub mod staging;
 pub mod storage;
 pub mod supervisor;
+pub mod teacher;

@@ -230,6 +230,21 @@ fn start_state(
     let mut state = RunState::fresh(config, workers);
     if let Some(path) = &opts.init {
         state.fine_tune_from(path)?;
+    } else if config.ppo.bc_episodes > 0 {
+        let t = std::time::Instant::now();
+        let w = crate::teacher::warm_start(config, &mut state)?;
+        eprintln!(
+            "warm start from the baseline: (episodes, successful) per round {:?} \
+             (the baseline's, then the clone's), {} samples; last fit: action MSE \
+             {:.4} -> {:.4}, value MSE {:.1} -> {:.1} ({:.1} s)",
+            w.rounds,
+            w.samples,
+            w.action_mse.0,
+            w.action_mse.1,
+            w.value_mse.0,
+            w.value_mse.1,
+            t.elapsed().as_secs_f64()
+        );
     }
     Ok(state)
 }
