@@ -275,6 +275,11 @@ section! {
         success_orientation: f64 = 0.15, "rad", |x| positive(*x), "> 0";
         /// ... and the base attitude error below this. Paper: 0.15.
         success_base: f64 = 0.15, "rad", |x| positive(*x), "> 0";
+        /// The base attitude error the motion must stay within at every step
+        /// (not only at the end). Evaluation counts the episodes that pass it
+        /// and calls a success *clean* when its base never did; training does
+        /// not see it (see `base_limit`). 0.15: the paper's success bound.
+        base_bound: f64 = 0.15, "rad", |x| positive(*x), "> 0";
         /// The base attitude bound as a termination (Constraints as
         /// Terminations): a step that leaves the base attitude error above this
         /// ends the episode, terminated without success, paying

@@ -70,7 +70,7 @@ pub struct Summary {
     /// Fraction that reached the goal.
     pub success_rate: f64,
     /// Fraction that reached the goal with the base attitude error never above
-    /// `task.success_base` at any step.
+    /// `task.base_bound` at any step.
     pub clean_success_rate: f64,
     /// Mean steps of the successful episodes (NaN if none).
     pub mean_steps_to_goal: f64,
@@ -78,8 +78,8 @@ pub struct Summary {
     pub max_base_angle: f64,
     /// Mean over episodes of each episode's largest base attitude error [rad].
     pub mean_worst_base_angle: f64,
-    /// Episodes whose base attitude error went above the success threshold
-    /// (`task.success_base`) at any step.
+    /// Episodes whose base attitude error went above `task.base_bound` at any
+    /// step.
     pub episodes_base_over_threshold: usize,
     /// Mean final position error [m].
     pub mean_final_position_error: f64,
@@ -303,13 +303,13 @@ pub fn evaluate(
             if info.terminated || info.truncated {
                 if info.success {
                     successes += 1;
-                    clean += usize::from(worst <= config.task.success_base);
+                    clean += usize::from(worst <= config.task.base_bound);
                     steps_sum += f64::from(env.steps());
                 }
                 final_pos += info.errors.position;
                 max_base = max_base.max(worst);
                 worst_sum += worst;
-                over += usize::from(worst > config.task.success_base);
+                over += usize::from(worst > config.task.base_bound);
                 break;
             }
         }

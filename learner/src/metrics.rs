@@ -82,7 +82,7 @@ pub struct EvalRecord {
     )]
     pub max_base_angle: f64,
     /// Fraction that reached the goal with the base attitude error never above
-    /// `task.success_base` at any step (NaN in runs from before it was logged).
+    /// `task.base_bound` at any step (NaN in runs from before it was logged).
     #[serde(
         rename = "eval/clean_success_rate",
         default = "nan",
