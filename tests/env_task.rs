@@ -330,18 +330,11 @@ fn auto_reset_keeps_the_final_observation() {
     }
 }
 
-/// The wide starts of issue 13: arm +-0.5 rad, base up to 0.1 rad and
-/// 0.02 rad/s, target +-0.15 m and up to 0.5 rad.
+/// The wide starts (`configs/wide.toml`), with or without the IK check.
 fn wide(reachable: bool) -> RunConfig {
-    let mut c = paper();
-    c.reset.joint_noise = 0.5;
-    c.reset.base_attitude_noise = 0.1;
-    c.reset.base_rate_noise = 0.02;
-    c.reset.target_position_noise = 0.15;
-    c.reset.target_orientation_noise = 0.5;
+    let mut c = rfsr_tests::wide_config();
+    assert!(c.reset.reachable_targets);
     c.reset.reachable_targets = reachable;
-    c.observation.kind = ObservationKind::Extended;
-    c.validate().unwrap();
     c
 }
 

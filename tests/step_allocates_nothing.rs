@@ -4,9 +4,8 @@
 //! batch steps of 4 environments with auto-resets from wide, IK-checked
 //! randomized starts).
 
-use rfsr_common::config::RunConfig;
 use rfsr_common::dynamics::{aba, crba, rnea};
-use rfsr_common::env::{ObservationKind, VecEnv};
+use rfsr_common::env::VecEnv;
 use rfsr_common::{Data, Integrator, PhysicsConfig, Simulator, State};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -87,15 +86,7 @@ fn step_and_algorithms_allocate_nothing() {
     }
     // The batch step with auto-resets every 25 steps (each reset draws and
     // IK-checks targets).
-    let mut c = RunConfig::paper();
-    c.physics.urdf = rfsr_common::model::default_urdf_path().into();
-    c.reset.joint_noise = 0.5;
-    c.reset.base_attitude_noise = 0.1;
-    c.reset.base_rate_noise = 0.02;
-    c.reset.target_position_noise = 0.15;
-    c.reset.target_orientation_noise = 0.5;
-    c.reset.reachable_targets = true;
-    c.observation.kind = ObservationKind::Extended;
+    let mut c = rfsr_tests::wide_config();
     c.task.max_steps = 25;
     c.validate().unwrap();
     let mut v = VecEnv::new(&c, 0..4, 5).unwrap();
