@@ -23,9 +23,12 @@ fn paper_config_is_the_default_setup() {
     let c = paper();
     let mut d = RunConfig::paper();
     d.physics.urdf = c.physics.urdf.clone();
-    // What it sets otherwise (tuned, documented): the action scaling.
+    // What it sets otherwise (tuned, documented): the action scaling and the
+    // learning-rate schedule (issue 13).
     assert_eq!((c.action.wheel_speed, c.action.joint_speed), (60.0, 2.0));
     d.action = c.action.clone();
+    assert_eq!(c.ppo.lr_schedule, rfsr_common::config::LrSchedule::Linear);
+    d.ppo.lr_schedule = c.ppo.lr_schedule;
     assert_eq!(c, d, "configs/paper.toml states the documented defaults");
     assert!(
         Env::new(&c, 0, 0).unwrap().errors().position >= 0.5,
@@ -330,7 +333,7 @@ fn auto_reset_keeps_the_final_observation() {
     }
 }
 
-/// The wide starts (`configs/wide.toml`), with or without the IK check.
+/// The wide starts (`configs/robust.toml`), with or without the IK check.
 fn wide(reachable: bool) -> RunConfig {
     let mut c = rfsr_tests::wide_config();
     assert!(c.reset.reachable_targets);

@@ -1,9 +1,10 @@
 //! The policies under assets/policies/ load with the configs they were trained on
 //! and do what docs/RESULTS.md says: the paper policy reaches the goal from the
-//! paper's start within the thresholds, the base never past 0.15 rad. A change to
+//! paper's start within the thresholds, the base never past 0.15 rad; the robust
+//! policy succeeds from wide randomized starts with the base held. A change to
 //! the physics, the environment or the network code that breaks them fails here.
 
-use learner::eval::{evaluate, Controller};
+use learner::eval::{evaluate, starts, Controller};
 use rfsr_common::env::RunConfig;
 use std::path::Path;
 
@@ -39,17 +40,16 @@ fn precision_policy_reaches_1_cm_from_the_papers_start() {
     assert!(s.mean_final_position_error < 0.01);
 }
 
+/// docs/RESULTS.md: on the 1000 wide starts of seeds 5 000 000 + k the robust
+/// policy succeeds in 98.2 %, the base held in 98.1 %; here the first 100,
+/// as `learner eval --randomize` runs them (without the training's base limit).
 #[test]
-fn robust_policy_succeeds_from_most_randomized_starts() {
+fn robust_policy_succeeds_from_wide_randomized_starts() {
     let cfg = RunConfig::from_file(root().join("configs/robust.toml")).unwrap();
-    assert!(cfg.randomized());
+    assert!(cfg.randomized() && cfg.reset.joint_noise == 0.5);
     let policy = Controller::from_checkpoint(&root().join("assets/policies/robust.json")).unwrap();
-    // docs/RESULTS.md: 91 of the 100 starts with seeds 1000-1099; here the first 20.
-    let s = evaluate(&cfg, &policy, 20, 1000, None).unwrap();
-    assert!(s.success_rate >= 0.8, "success {}", s.success_rate);
-    assert!(
-        s.mean_steps_to_goal < 1500.0,
-        "{} steps",
-        s.mean_steps_to_goal
-    );
+    let s = evaluate(&starts(cfg, true), &policy, 100, 5_000_000, None).unwrap();
+    eprintln!("{s:?}");
+    assert!(s.clean_success_rate >= 0.95, "{s:?}");
+    assert!(s.mean_steps_to_goal < 500.0, "{s:?}");
 }
