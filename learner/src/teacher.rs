@@ -201,21 +201,11 @@ pub fn warm_start(config: &RunConfig, state: &mut RunState) -> anyhow::Result<Wa
         }
         let mut obs = d.obs.clone();
         state.norm.normalize(&mut obs);
-        let before = errors(
-            &model,
-            &obs,
-            &d.actions,
-            &d.returns,
-            state.ppo.spec().obs_dim,
-        );
+        let obs_dim = state.ppo.spec().obs_dim;
+        let mse = |m: &ActorCritic| errors(m, &obs, &d.actions, &d.returns, obs_dim);
+        let before = mse(&model);
         model = fit.epochs(config, model, &obs, &d, &device);
-        let after = errors(
-            &model,
-            &obs,
-            &d.actions,
-            &d.returns,
-            state.ppo.spec().obs_dim,
-        );
+        let after = mse(&model);
         action_mse = (before.0, after.0);
         value_mse = (before.1, after.1);
     }
