@@ -57,37 +57,23 @@ pub struct UpdateRecord {
     pub eval: EvalRecord,
 }
 
-/// A deterministic evaluation during training (`ppo.eval_every`).
+/// A deterministic evaluation during training (`ppo.eval_every`). A field
+/// missing from a metrics line (a run from before it was logged) reads as NaN.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
 pub struct EvalRecord {
     /// Fraction of the evaluation episodes that reached the goal.
-    #[serde(
-        rename = "eval/success_rate",
-        default = "nan",
-        deserialize_with = "nan_if_null"
-    )]
+    #[serde(rename = "eval/success_rate", deserialize_with = "nan_if_null")]
     pub success_rate: f64,
     /// Mean steps to the goal of the successful ones (NaN if none).
-    #[serde(
-        rename = "eval/mean_steps",
-        default = "nan",
-        deserialize_with = "nan_if_null"
-    )]
+    #[serde(rename = "eval/mean_steps", deserialize_with = "nan_if_null")]
     pub mean_steps: f64,
     /// Largest base attitude error at any step of any episode [rad].
-    #[serde(
-        rename = "eval/max_base_angle",
-        default = "nan",
-        deserialize_with = "nan_if_null"
-    )]
+    #[serde(rename = "eval/max_base_angle", deserialize_with = "nan_if_null")]
     pub max_base_angle: f64,
     /// Fraction that reached the goal with the base attitude error never above
     /// `task.base_bound` at any step (NaN in runs from before it was logged).
-    #[serde(
-        rename = "eval/clean_success_rate",
-        default = "nan",
-        deserialize_with = "nan_if_null"
-    )]
+    #[serde(rename = "eval/clean_success_rate", deserialize_with = "nan_if_null")]
     pub clean_success_rate: f64,
 }
 
@@ -123,10 +109,6 @@ impl EvalRecord {
         };
         self.ran() && (!other.ran() || key(self) > key(other))
     }
-}
-
-fn nan() -> f64 {
-    f64::NAN
 }
 
 /// When a session started: wall clock, env steps and the wall-clock seconds of
@@ -386,6 +368,16 @@ mod tests {
     }
 
     /// The window keeps the last 100 episodes.
+    /// Metrics lines of older runs lack some eval fields; nulls are NaN written.
+    #[test]
+    fn missing_or_null_eval_fields_read_as_nan() {
+        let e: EvalRecord =
+            serde_json::from_str(r#"{"eval/success_rate":0.5,"eval/mean_steps":null}"#).unwrap();
+        assert_eq!(e.success_rate, 0.5);
+        assert!(e.mean_steps.is_nan() && e.max_base_angle.is_nan());
+        assert!(e.clean_success_rate.is_nan());
+    }
+
     #[test]
     fn window_keeps_the_last_hundred() {
         let w = EpisodeWindow::from_episodes((0..150).map(|i| (f64::from(i), 1.0, 0.0)));

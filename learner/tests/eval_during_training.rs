@@ -13,25 +13,35 @@ use rfsr_common::config::RunConfig;
 
 mod support;
 
-#[test]
-fn best_json_reproduces_the_logged_evaluation() {
-    let dir = std::env::temp_dir().join(format!("rfsr-eval-{}", std::process::id()));
+/// Trains the small config from randomized starts (several different
+/// evaluation episodes) with `eval` applied, for `updates` updates, in a fresh
+/// temporary run folder.
+fn run(
+    tag: &str,
+    updates: usize,
+    eval: impl FnOnce(&mut RunConfig),
+) -> (std::path::PathBuf, learner::runner::Outcome) {
+    let dir = std::env::temp_dir().join(format!("rfsr-{tag}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let mut c = support::small_config(100, 64, 4, 13);
-    // Randomized starts: several different evaluation episodes.
     c.reset.joint_noise = 0.2;
-    c.ppo.eval_every = 2;
-    c.ppo.eval_episodes = 3;
+    eval(&mut c);
     c.validate().unwrap();
+    let options = TrainOptions {
+        run_dir: Some(dir.clone()),
+        ..TrainOptions::single((updates * 64 * 4) as u64)
+    };
+    let out = train(&c, &options).unwrap();
+    (dir, out)
+}
+
+#[test]
+fn best_json_reproduces_the_logged_evaluation() {
     let updates = 5;
-    train(
-        &c,
-        &TrainOptions {
-            run_dir: Some(dir.clone()),
-            ..TrainOptions::single((updates * 64 * 4) as u64)
-        },
-    )
-    .unwrap();
+    let (dir, _) = run("eval", updates, |c| {
+        c.ppo.eval_every = 2;
+        c.ppo.eval_episodes = 3;
+    });
     let history = read_history(&dir, updates).unwrap();
     let evaluated: Vec<usize> = history
         .iter()
@@ -62,22 +72,12 @@ fn best_json_reproduces_the_logged_evaluation() {
 /// in a row without a new best, or runs its budget when there is none.
 #[test]
 fn training_stops_on_a_plateau_when_asked() {
-    let dir = std::env::temp_dir().join(format!("rfsr-plateau-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    let mut c = support::small_config(100, 64, 4, 13);
-    c.reset.joint_noise = 0.2;
-    c.ppo.eval_every = 1;
-    c.ppo.eval_episodes = 2;
-    c.ppo.eval_patience = 2;
     let budget = 12;
-    let out = train(
-        &c,
-        &TrainOptions {
-            run_dir: Some(dir.clone()),
-            ..TrainOptions::single((budget * 64 * 4) as u64)
-        },
-    )
-    .unwrap();
+    let (dir, out) = run("plateau", budget, |c| {
+        c.ppo.eval_every = 1;
+        c.ppo.eval_episodes = 2;
+        c.ppo.eval_patience = 2;
+    });
     let history = read_history(&dir, out.updates).unwrap();
     // Where the rule says the run must end: the first update at which it fires.
     let expected = (1..=budget)
