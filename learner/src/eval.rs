@@ -204,6 +204,18 @@ impl Figures {
     }
 }
 
+/// A policy's deterministic action: the actor's mean on `obs` (raw; normalized
+/// in place by `norm`), clamped to the action range [-1, 1].
+pub fn mean_action(actor: &Actor, norm: &RunningNormalizer, obs: &mut [f32]) -> [f32; ACTION_DIM] {
+    norm.normalize(obs);
+    let t = Tensor::<2>::from_data(
+        TensorData::new(obs.to_vec(), [1, obs.len()]),
+        &Device::flex(),
+    );
+    let mean = actor.mean(t).into_data().try_to_vec::<f32>().expect("f32");
+    std::array::from_fn(|j| mean[j].clamp(-1.0, 1.0))
+}
+
 /// Runs `episodes` episodes with seeds `seed, seed+1, ...` (same starts for any
 /// controller); with `out`, writes `episode_<k>.csv` there and the paper's figures
 /// 4-9 (`fig4_ee_position.png` ... `fig9_joint_commands.png`) for the first episode.
@@ -252,13 +264,7 @@ pub fn evaluate(
                 Controller::Baseline => baseline.action(&mut env),
                 Controller::Policy(actor, norm) => {
                     env.observe(&mut obs);
-                    norm.normalize(&mut obs);
-                    let t = Tensor::<2>::from_data(
-                        TensorData::new(obs.clone(), [1, obs.len()]),
-                        &Device::flex(),
-                    );
-                    let mean = actor.mean(t).into_data().try_to_vec::<f32>().expect("f32");
-                    std::array::from_fn(|j| mean[j].clamp(-1.0, 1.0))
+                    mean_action(actor, norm, &mut obs)
                 }
             };
             let info = env.step(&action)?;

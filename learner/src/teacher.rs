@@ -72,7 +72,6 @@ fn demonstrate(
 ) -> anyhow::Result<()> {
     let p = &config.ppo;
     let gamma = p.gamma as f32;
-    let device = Device::flex();
     for k in first..first + count {
         let mut env = Env::new(config, p.seed, STREAM_BASE + k as u64)
             .context("unable to build the warm start's environment")?;
@@ -84,13 +83,7 @@ fn demonstrate(
             let label = teacher.action(&mut env);
             let action: [f32; ACTION_DIM] = match student {
                 None => label,
-                Some((actor, norm)) => {
-                    let mut x = obs.clone();
-                    norm.normalize(&mut x);
-                    let t = Tensor::<2>::from_data(TensorData::new(x, [1, obs.len()]), &device);
-                    let mean = actor.mean(t).into_data().try_to_vec::<f32>().expect("f32");
-                    std::array::from_fn(|j| mean[j].clamp(-1.0, 1.0))
-                }
+                Some((actor, norm)) => crate::eval::mean_action(actor, norm, &mut obs.clone()),
             };
             let info = env.step(&action)?;
             d.obs.extend_from_slice(&obs);
