@@ -272,24 +272,30 @@ impl Env {
             Vector3::from(c.task.target_position),
             target_rotation(c.task.target_roll),
         );
+        // The nominal target stands when no draw is reachable.
         let (mut position, mut rotation) = nominal;
-        for draw in 0..=draws {
-            if draw == draws {
-                (position, rotation) = nominal;
-                break;
-            }
-            position = nominal.0;
+        for _ in 0..draws {
+            let mut p = nominal.0;
             if c.reset.target_position_noise > 0.0 {
                 let n = c.reset.target_position_noise;
                 for k in 0..3 {
-                    position[k] += self.rng.random_range(-n..=n);
+                    p[k] += self.rng.random_range(-n..=n);
                 }
             }
-            rotation = random_rotation(&mut self.rng, c.reset.target_orientation_noise) * nominal.1;
-            let Some(ik) = self.ik.as_mut() else { break };
-            let goal = Se3::from_quaternion(&rotation, position);
-            let e = ik.solve(model, &s.q, self.tool, &goal, 0.05, 200);
-            if e.position < 1e-3 && e.orientation < 0.01 {
+            let r = random_rotation(&mut self.rng, c.reset.target_orientation_noise) * nominal.1;
+            let reachable = self.ik.as_mut().is_none_or(|ik| {
+                let e = ik.solve(
+                    model,
+                    &s.q,
+                    self.tool,
+                    &Se3::from_quaternion(&r, p),
+                    0.05,
+                    200,
+                );
+                e.position < 1e-3 && e.orientation < 0.01
+            });
+            if reachable {
+                (position, rotation) = (p, r);
                 break;
             }
         }
