@@ -6,14 +6,16 @@
 //! ([`dynamics`]), the physics step with coupled implicit velocity motors
 //! ([`physics`]), the RFSR environment ([`env`]), the run config ([`config`]),
 //! the policy network ([`policy`]), learning numerics ([`rl`]), rollouts
-//! ([`rollout`]), the iceoryx2 pipeline ([`transport`]), the sim worker and its
-//! contract with the learner ([`worker`]) and durable file writes ([`fsio`]).
+//! ([`rollout`]), the iceoryx2 pipeline ([`transport`]) and its link to workers
+//! on other machines ([`link`]), the sim worker and its contract with the
+//! learner ([`worker`]) and durable file writes ([`fsio`]).
 //! All physical quantities are SI (m, kg, s, rad, N, N m) in f64.
 
 pub mod config;
 pub mod dynamics;
 pub mod env;
 pub mod fsio;
+pub mod link;
 pub mod model;
 pub mod physics;
 pub mod policy;

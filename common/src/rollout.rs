@@ -314,6 +314,12 @@ impl RolloutProducer {
         Ok(())
     }
 
+    /// Numbers the next rollout `sequence + 1`: a worker that starts fresh in
+    /// place of a lost one continues after what the learner accepted.
+    pub fn continue_after(&mut self, sequence: u64) {
+        self.sequence = self.sequence.max(sequence);
+    }
+
     /// Steps the environments `steps` times with the current policy, writing the
     /// rollout in place into `buf` (length `layout().len()`). Returns its header.
     pub fn collect(&mut self, buf: &mut [f32]) -> Result<RolloutHeader, EnvError> {

@@ -4,7 +4,12 @@
 //! sleep until something arrives (listener with a timeout, no spinning).
 //!
 //! Every service name carries the run id (`rfsr/<run>/...`), so two runs on one
-//! machine never meet. The code is generic over iceoryx2's service variant:
+//! machine never meet. Ports live in an iceoryx2 domain (a [`Config`] whose
+//! prefix separates it; [`Config::global_config`] unless a remote worker brings
+//! its own); [`crate::link`] mirrors a run's services between two domains.
+//! Remote workers publish on a rollout service of their own
+//! (`rfsr/<run>/remote-rollouts`, [`Route::Remote`]) so that the link carries
+//! only their rollouts, never the local workers'. The code is generic over iceoryx2's service variant:
 //! [`ipc::Service`] between processes, [`local::Service`] between the threads of
 //! single-process mode, so tests exercise the code production runs.
 //!
@@ -121,11 +126,22 @@ fn quiet() {
     QUIET.call_once(|| set_log_level_from_env_or(LogLevel::Error));
 }
 
-fn node<S: Service>(name: &str) -> Result<Node<S>, TransportError> {
+/// The config of the iceoryx2 domain `prefix` names: nodes and services of
+/// different prefixes never see each other (the defaults otherwise).
+pub fn domain(prefix: &str) -> Result<Config, TransportError> {
+    let mut config = Config::global_config().clone();
+    config.global.prefix = prefix
+        .try_into()
+        .map_err(iox(format!("use `{prefix}` as an iceoryx2 prefix")))?;
+    Ok(config)
+}
+
+fn node<S: Service>(name: &str, domain: &Config) -> Result<Node<S>, TransportError> {
     quiet();
     let name = NodeName::new(name).map_err(iox(format!("name node {name}")))?;
     NodeBuilder::new()
         .name(&name)
+        .config(domain)
         // Ctrl-C and SIGTERM belong to the learner's own handler.
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<S>()
@@ -143,12 +159,84 @@ pub struct Sizing {
     pub rollout_len: usize,
     /// Weights slice length [f64 entries].
     pub weights_len: usize,
+    /// Of `workers`, how many publish from other machines (over the link).
+    pub remote_workers: usize,
+}
+
+/// Which rollout service a worker publishes on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Route {
+    /// `rfsr/<run>/rollouts`, in the learner's domain.
+    Local,
+    /// `rfsr/<run>/remote-rollouts`, in the worker's own domain, which the
+    /// link mirrors into the learner's.
+    Remote,
+}
+
+impl Route {
+    fn service(self) -> &'static str {
+        match self {
+            Route::Local => "rollouts",
+            Route::Remote => "remote-rollouts",
+        }
+    }
+}
+
+/// The rollout service `route` names, with the sizes the learner creates it
+/// with (`ports` publishers, a buffer of `buffer` samples).
+fn rollout_service<S: Service>(
+    node: &Node<S>,
+    run: &str,
+    route: Route,
+    ports: usize,
+    buffer: usize,
+) -> Result<
+    iceoryx2::service::builder::publish_subscribe::Builder<[f32], RolloutHeader, S>,
+    TransportError,
+> {
+    Ok(node
+        .service_builder(&service_name(run, route.service())?)
+        .publish_subscribe::<[f32]>()
+        .user_header::<RolloutHeader>()
+        .max_publishers(ports)
+        // The learner's subscriber, and the link's where it bridges the service.
+        .max_subscribers(2)
+        .max_nodes(ports + 1)
+        .history_size(0)
+        .subscriber_max_buffer_size(buffer)
+        .subscriber_max_borrowed_samples(2)
+        .enable_safe_overflow(false))
+}
+
+/// The weights service of `run` with the learner's sizes (`ports` subscribers).
+fn weights_service<S: Service>(
+    node: &Node<S>,
+    run: &str,
+    ports: usize,
+) -> Result<
+    iceoryx2::service::builder::publish_subscribe::Builder<[f64], WeightsHeader, S>,
+    TransportError,
+> {
+    Ok(node
+        .service_builder(&service_name(run, "weights")?)
+        .publish_subscribe::<[f64]>()
+        .user_header::<WeightsHeader>()
+        // The learner's publisher, and the link's where it bridges the service.
+        .max_publishers(2)
+        .max_subscribers(ports)
+        .max_nodes(ports + 1)
+        // A (re)started worker gets the current weights at once.
+        .history_size(1)
+        .subscriber_max_buffer_size(1)
+        .enable_safe_overflow(true))
 }
 
 /// The learner's end: receives rollouts, publishes weights.
 pub struct LearnerPort<S: Service> {
     node: Node<S>,
     rollouts: Subscriber<S, [f32], RolloutHeader>,
+    /// The remote workers' rollouts (mirrored by the link), if any.
+    remote_rollouts: Option<Subscriber<S, [f32], RolloutHeader>>,
     rollout_ready: Listener<S>,
     weights: Publisher<S, [f64], WeightsHeader>,
     weights_ready: Notifier<S>,
@@ -173,51 +261,45 @@ pub struct Wakeup {
 }
 
 impl<S: Service> LearnerPort<S> {
-    /// Creates the run's services (the learner owns them) and its ports.
+    /// Creates the run's services (the learner owns them) and its ports in
+    /// the default domain.
     pub fn create(run: &str, sizing: Sizing) -> Result<Self, TransportError> {
+        Self::create_in(Config::global_config(), run, sizing)
+    }
+
+    /// Creates the run's services and the learner's ports in `domain`.
+    pub fn create_in(domain: &Config, run: &str, sizing: Sizing) -> Result<Self, TransportError> {
         check_run_id(run)?;
-        let node = node::<S>(&learner_node_name(run))?;
-        let ports = sizing.workers + 2; // room for restarted workers before cleanup
+        let node = node::<S>(&learner_node_name(run), domain)?;
+        let ports = sizing.workers + 2; // room for restarted workers and the link
         let buffer = sizing.workers * sizing.rollouts_per_version + 2;
-        let rollouts = node
-            .service_builder(&service_name(run, "rollouts")?)
-            .publish_subscribe::<[f32]>()
-            .user_header::<RolloutHeader>()
-            .max_publishers(ports)
-            .max_subscribers(1)
-            .max_nodes(ports + 1)
-            .history_size(0)
-            .subscriber_max_buffer_size(buffer)
-            .subscriber_max_borrowed_samples(2)
-            .enable_safe_overflow(false)
+        let rollouts = rollout_service(&node, run, Route::Local, ports, buffer)?
             .create()
             .map_err(iox("create the rollout service"))?;
-        let rollout_events = node
-            .service_builder(&service_name(run, "rollout-ready")?)
-            .event()
+        let remote_rollouts = match sizing.remote_workers {
+            0 => None,
+            _ => Some(
+                rollout_service(&node, run, Route::Remote, ports, buffer)?
+                    .create()
+                    .map_err(iox("create the remote rollout service"))?
+                    .subscriber_builder()
+                    .create()
+                    .map_err(iox("create the remote rollout subscriber"))?,
+            ),
+        };
+        // One more listener / notifier than the learner needs: the link's.
+        let rollout_events = event_service(&node, run, "rollout-ready")?
             .max_notifiers(ports)
-            .max_listeners(1)
+            .max_listeners(2)
             .max_nodes(ports + 1)
             .notifier_dead_event(EventId::new(DEAD_NOTIFIER))
             .create()
             .map_err(iox("create the rollout event service"))?;
-        let weights = node
-            .service_builder(&service_name(run, "weights")?)
-            .publish_subscribe::<[f64]>()
-            .user_header::<WeightsHeader>()
-            .max_publishers(1)
-            .max_subscribers(ports)
-            .max_nodes(ports + 1)
-            // A (re)started worker gets the current weights at once.
-            .history_size(1)
-            .subscriber_max_buffer_size(1)
-            .enable_safe_overflow(true)
+        let weights = weights_service(&node, run, ports)?
             .create()
             .map_err(iox("create the weights service"))?;
-        let weight_events = node
-            .service_builder(&service_name(run, "weights-ready")?)
-            .event()
-            .max_notifiers(1)
+        let weight_events = event_service(&node, run, "weights-ready")?
+            .max_notifiers(2)
             .max_listeners(ports)
             .max_nodes(ports + 1)
             .create()
@@ -227,6 +309,7 @@ impl<S: Service> LearnerPort<S> {
                 .subscriber_builder()
                 .create()
                 .map_err(iox("create the rollout subscriber"))?,
+            remote_rollouts,
             rollout_ready: rollout_events
                 .listener_builder()
                 .create()
@@ -293,9 +376,11 @@ impl<S: Service> LearnerPort<S> {
         mut f: impl FnMut(&RolloutHeader, &[f32]),
     ) -> Result<usize, TransportError> {
         let mut n = 0;
-        while let Some(sample) = self.rollouts.receive().map_err(iox("receive a rollout"))? {
-            f(sample.user_header(), sample.payload());
-            n += 1;
+        for subscriber in std::iter::once(&self.rollouts).chain(&self.remote_rollouts) {
+            while let Some(sample) = subscriber.receive().map_err(iox("receive a rollout"))? {
+                f(sample.user_header(), sample.payload());
+                n += 1;
+            }
         }
         Ok(n)
     }
@@ -309,10 +394,7 @@ impl<S: Service> LearnerPort<S> {
     ) -> Result<Wakeup, TransportError> {
         let mut wake = Wakeup::default();
         let mut drain = |wake: &mut Wakeup| -> Result<(), TransportError> {
-            while let Some(sample) = self.rollouts.receive().map_err(iox("receive a rollout"))? {
-                f(sample.user_header(), sample.payload());
-                wake.rollouts += 1;
-            }
+            wake.rollouts += self.try_receive(&mut f)?;
             Ok(())
         };
         drain(&mut wake)?;
@@ -369,33 +451,60 @@ impl<S: Service> std::fmt::Debug for WorkerPort<S> {
 }
 
 impl<S: Service> WorkerPort<S> {
-    /// Opens the services of `run` (the learner must have created them) as
-    /// worker `worker`, publishing rollouts of `rollout_len` entries.
+    /// Opens the services of `run` in the default domain (the learner must
+    /// have created them) as worker `worker`, publishing rollouts of
+    /// `rollout_len` entries.
     pub fn open(run: &str, worker: u32, rollout_len: usize) -> Result<Self, TransportError> {
+        Self::open_in(Config::global_config(), Route::Local, run, worker, rollout_len)
+    }
+
+    /// Opens the services of `run` in `domain` as worker `worker`. On
+    /// [`Route::Remote`] the domain is the worker's own: it creates the
+    /// services there (sized for itself and the link), before any link runs.
+    pub fn open_in(
+        domain: &Config,
+        route: Route,
+        run: &str,
+        worker: u32,
+        rollout_len: usize,
+    ) -> Result<Self, TransportError> {
         check_run_id(run)?;
-        let node = node::<S>(&worker_node_name(run, worker))?;
-        let rollouts = node
-            .service_builder(&service_name(run, "rollouts")?)
-            .publish_subscribe::<[f32]>()
-            .user_header::<RolloutHeader>()
-            .open()
-            .map_err(iox("open the rollout service (is the learner running?)"))?;
-        let rollout_events = node
-            .service_builder(&service_name(run, "rollout-ready")?)
-            .event()
-            .open()
-            .map_err(iox("open the rollout event service"))?;
-        let weights = node
-            .service_builder(&service_name(run, "weights")?)
-            .publish_subscribe::<[f64]>()
-            .user_header::<WeightsHeader>()
-            .open()
-            .map_err(iox("open the weights service"))?;
-        let weight_events = node
-            .service_builder(&service_name(run, "weights-ready")?)
-            .event()
-            .open()
-            .map_err(iox("open the weights event service"))?;
+        let node = node::<S>(&worker_node_name(run, worker), domain)?;
+        let (rollouts, rollout_events, weights, weight_events) = match route {
+            Route::Local => (
+                rollout_service(&node, run, route, 1, 1)?
+                    .open()
+                    .map_err(iox("open the rollout service (is the learner running?)"))?,
+                event_service(&node, run, "rollout-ready")?
+                    .open()
+                    .map_err(iox("open the rollout event service"))?,
+                weights_service(&node, run, 1)?
+                    .open()
+                    .map_err(iox("open the weights service"))?,
+                event_service(&node, run, "weights-ready")?
+                    .open()
+                    .map_err(iox("open the weights event service"))?,
+            ),
+            // The worker and the link's mirrors: two ports of each kind.
+            Route::Remote => (
+                rollout_service(&node, run, route, 2, 4)?
+                    .create()
+                    .map_err(iox("create the remote rollout service"))?,
+                event_service(&node, run, "rollout-ready")?
+                    .max_notifiers(2)
+                    .max_listeners(2)
+                    .create()
+                    .map_err(iox("create the rollout event service"))?,
+                weights_service(&node, run, 2)?
+                    .create()
+                    .map_err(iox("create the weights service"))?,
+                event_service(&node, run, "weights-ready")?
+                    .max_notifiers(2)
+                    .max_listeners(2)
+                    .create()
+                    .map_err(iox("create the weights event service"))?,
+            ),
+        };
         Ok(WorkerPort {
             rollouts: rollouts
                 .publisher_builder()
@@ -504,6 +613,15 @@ impl<S: Service> WorkerPort<S> {
     }
 }
 
+/// The event service `what` of `run`.
+fn event_service<S: Service>(
+    node: &Node<S>,
+    run: &str,
+    what: &str,
+) -> Result<iceoryx2::service::builder::event::Builder<S>, TransportError> {
+    Ok(node.service_builder(&service_name(run, what)?).event())
+}
+
 /// Removes the resources of dead nodes of any run (iceoryx2's stale-resource
 /// cleanup; never by deleting files). Returns how many nodes were cleaned.
 pub fn clean_stale_resources<S: Service>() -> usize {
@@ -559,6 +677,7 @@ mod tests {
             rollouts_per_version: 1,
             rollout_len: len,
             weights_len: weights_len(3, 2),
+            remote_workers: 0,
         }
     }
 

@@ -24,7 +24,7 @@ use crate::config::{ConfigError, RunConfig};
 use crate::env::EnvError;
 use crate::policy::{Actor, NetworkSpec};
 use crate::rollout::{ProducerSnapshot, RolloutProducer};
-use crate::transport::{Service, TransportError, WorkerPort};
+use crate::transport::{Route, Service, TransportError, WorkerPort};
 use burn::prelude::*;
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
@@ -177,6 +177,28 @@ pub struct WorkerOptions {
     /// On a restart: the last sequence number the learner accepted from this
     /// worker.
     pub acked: Option<u64>,
+    /// A worker on another machine (joined over the link); none: a local one.
+    pub remote: Option<RemoteSide>,
+}
+
+/// What a remote worker runs with: its own iceoryx2 domain, the learner's
+/// liveliness as its link sees it, and the zenoh session its link uses.
+#[derive(Clone)]
+pub struct RemoteSide {
+    /// The worker's own iceoryx2 domain.
+    pub domain: iceoryx2::config::Config,
+    /// Cleared when the learner's liveliness token vanishes.
+    pub learner_alive: std::sync::Arc<AtomicBool>,
+    /// The session the worker's link runs on (none: the caller runs the link).
+    pub session: Option<zenoh::Session>,
+}
+
+impl std::fmt::Debug for RemoteSide {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RemoteSide")
+            .field("prefix", &self.domain.global.prefix)
+            .finish_non_exhaustive()
+    }
 }
 
 /// Why a worker stopped with an error.
@@ -202,6 +224,9 @@ pub enum WorkerError {
         /// What went wrong.
         detail: String,
     },
+    /// The link to the learner failed.
+    #[error("{0}")]
+    Link(String),
     /// The learner is gone without saying stop.
     #[error("the learner of run {0} is gone; exiting")]
     LearnerGone(String),
@@ -342,7 +367,38 @@ pub fn run_worker<S: Service>(
     let layout = producer.layout();
     let template = Actor::new(&NetworkSpec::of(&opts.config), &Device::flex());
     let expected = template.num_params();
-    let port = WorkerPort::<S>::open(&opts.run, opts.worker, layout.len())?;
+    let (port, _link) = match &opts.remote {
+        None => (
+            WorkerPort::<S>::open(&opts.run, opts.worker, layout.len())?,
+            None,
+        ),
+        Some(remote) => {
+            // The services exist in the worker's domain before the link
+            // mirrors them (a mirror the link creates gets default sizes).
+            let port = WorkerPort::<S>::open_in(
+                &remote.domain,
+                Route::Remote,
+                &opts.run,
+                opts.worker,
+                layout.len(),
+            )?;
+            let link = match &remote.session {
+                Some(session) => Some(
+                    crate::link::LinkThread::spawn::<S>(session, &remote.domain, &opts.run)
+                        .map_err(|e| WorkerError::Link(e.to_string()))?,
+                ),
+                None => None,
+            };
+            if let Some(a) = opts.acked {
+                producer.continue_after(a);
+            }
+            (port, link)
+        }
+    };
+    let learner_alive = || match &opts.remote {
+        None => port.learner_alive(),
+        Some(r) => r.learner_alive.load(Ordering::SeqCst),
+    };
     let per_version = p.max_policy_lag + 1;
     let mut version: Option<u64> = resumed.map(|r| r.0);
     let mut published = resumed.map_or(0, |r| r.1);
@@ -372,7 +428,7 @@ pub fn run_worker<S: Service>(
             }
         }
         if !installed || published >= per_version {
-            if !port.learner_alive() {
+            if !learner_alive() {
                 return Err(WorkerError::LearnerGone(opts.run.clone()));
             }
             continue;
@@ -411,6 +467,7 @@ pub fn run_process(args: &WorkerArgs) -> Result<WorkerSummary, WorkerError> {
         state_dir: args.state_dir.clone(),
         start: args.start,
         acked: args.acked,
+        remote: None,
     };
     let summary = run_worker::<crate::transport::ipc::Service>(&opts, &AtomicBool::new(false))?;
     eprintln!(

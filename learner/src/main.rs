@@ -151,6 +151,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     launch: process_launch(workers.unwrap_or(cfg.ppo.workers), None)?,
                     resume: false,
                     init: None,
+                    remote: None,
                 };
                 learner::runner::stop_on_signal()?;
                 let out =
@@ -270,6 +271,18 @@ struct TrainArgs {
     /// else this executable in worker mode).
     #[arg(long)]
     worker_bin: Option<PathBuf>,
+    /// Also take workers from other machines at this zenoh endpoint (e.g.
+    /// `tcp/0.0.0.0:7447`; they run `sim-worker join --connect tcp/<host>:7447`).
+    #[arg(long, requires = "remote_workers", value_name = "ENDPOINT")]
+    listen: Option<String>,
+    /// How many workers join from other machines (with --listen); the run's
+    /// ppo.envs are split over the local and the remote workers.
+    #[arg(long, requires = "listen", value_name = "M")]
+    remote_workers: Option<usize>,
+    /// A zenoh config file (JSON5) to start the link's session from, e.g. with
+    /// TLS certificates (README, "Workers on other machines").
+    #[arg(long, requires = "listen", value_name = "PATH")]
+    zenoh_config: Option<PathBuf>,
 }
 
 /// The `sim-worker` next to this executable; without one, this executable in
@@ -323,6 +336,17 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
         launch,
         resume: a.resume,
         init: a.init,
+        remote: match (a.listen, a.remote_workers) {
+            (Some(listen), Some(workers)) => {
+                anyhow::ensure!(workers >= 1, "--remote-workers must be >= 1");
+                Some(learner::runner::RemoteWorkers {
+                    listen,
+                    workers,
+                    zenoh_config: a.zenoh_config,
+                })
+            }
+            _ => None,
+        },
     };
     let out = learner::runner::train(&cfg, &opts).context("training failed")?;
     eprintln!("{}", out.pipeline_line());

@@ -15,7 +15,7 @@ use crate::eval::Controller;
 use crate::metrics::{progress_message, Clock, EvalRecord, MetricsWriter, UpdateRecord};
 use crate::ppo::{Batch, UpdateStats};
 use crate::storage::{Assembled, Counters, RolloutStore};
-use crate::supervisor::{new_run_id, write_run_info, Launch, Supervisor};
+use crate::supervisor::{build_commit, new_run_id, write_run_info, Launch, Supervisor};
 use anyhow::Context;
 use burn::module::Module;
 use rfsr_common::config::RunConfig;
@@ -25,6 +25,7 @@ use rfsr_common::rollout::RolloutLayout;
 use rfsr_common::transport::{
     clean_stale_resources, ipc, local, weights_len, LearnerPort, Service, Sizing,
 };
+use rfsr_common::link::{build_id, Hub, HubEvent, Offer};
 use rfsr_common::worker::env_range;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -47,6 +48,22 @@ pub struct TrainOptions {
     /// and (where the checkpoint has its training state) Adam's state:
     /// fine-tuning, e.g. to tighter thresholds. Counters and metrics start fresh.
     pub init: Option<PathBuf>,
+    /// Workers on other machines that join over the link, besides `launch`'s.
+    pub remote: Option<RemoteWorkers>,
+}
+
+/// `--listen ENDPOINT --remote-workers M`: the run also takes `workers`
+/// workers from other machines (`sim-worker join --connect ENDPOINT`); the
+/// run's environments are split over the local and remote workers (the remote
+/// ones take the last slots) and training starts when all are in.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RemoteWorkers {
+    /// The zenoh endpoint to listen at (e.g. `tcp/0.0.0.0:7447`).
+    pub listen: String,
+    /// How many remote workers.
+    pub workers: usize,
+    /// A zenoh config file to start from (TLS, say).
+    pub zenoh_config: Option<PathBuf>,
 }
 
 impl TrainOptions {
@@ -59,7 +76,13 @@ impl TrainOptions {
             launch: Launch::Threads(1),
             resume: false,
             init: None,
+            remote: None,
         }
+    }
+
+    /// All workers of the run: local and remote.
+    pub fn workers(&self) -> usize {
+        self.launch.workers() + self.remote.as_ref().map_or(0, |r| r.workers)
     }
 }
 
@@ -133,6 +156,7 @@ impl Outcome {
             "rollouts_trained": c.trained,
             "rollouts_dropped": c.dropped(),
             "worker_restarts": c.restarts,
+            "remote_workers_lost": c.remote_lost,
             "max_policy_lag": c.max_lag,
             "timing": self.timing,
             "run": self.run,
@@ -143,8 +167,8 @@ impl Outcome {
     pub fn pipeline_line(&self) -> String {
         let (c, t) = (&self.counters, &self.timing);
         format!(
-            "pipeline: {} rollouts accepted, {} trained, dropped {} invalid / {} stale / {} duplicate, {} worker restarts, max policy lag {}; time: wait {:.1} s, receive {:.2} s, prepare {:.1} s, learn {:.1} s, eval {:.1} s, other {:.1} s",
-            c.accepted, c.trained, c.invalid, c.stale, c.duplicate, c.restarts, c.max_lag,
+            "pipeline: {} rollouts accepted, {} trained, dropped {} invalid / {} stale / {} duplicate, {} worker restarts, {} remote workers lost, max policy lag {}; time: wait {:.1} s, receive {:.2} s, prepare {:.1} s, learn {:.1} s, eval {:.1} s, other {:.1} s",
+            c.accepted, c.trained, c.invalid, c.stale, c.duplicate, c.restarts, c.remote_lost, c.max_lag,
             t.wait_s, t.receive_s, t.prepare_s, t.learn_s, t.eval_s, t.other_s,
         )
     }
@@ -152,6 +176,10 @@ impl Outcome {
 
 /// How long the learner sleeps on the rollout event before checking its workers.
 const WAKE: Duration = Duration::from_millis(200);
+
+/// With remote workers: how long rollouts may be missing before the current
+/// weights go out again.
+const REPUBLISH: Duration = Duration::from_secs(1);
 
 /// Set by Ctrl-C / SIGTERM (see [`stop_on_signal`]): training ends after the
 /// current update with a checkpoint.
@@ -251,7 +279,7 @@ fn start_state(
 
 fn train_over<S: Service>(config: &RunConfig, opts: &TrainOptions) -> anyhow::Result<Outcome> {
     let p = &config.ppo;
-    let workers = opts.launch.workers();
+    let workers = opts.workers();
     anyhow::ensure!(workers >= 1, "at least one worker is needed");
     if p.eval_every > 0 {
         let (_, episodes) = evaluation(config);
@@ -296,13 +324,24 @@ fn train_over<S: Service>(config: &RunConfig, opts: &TrainOptions) -> anyhow::Re
         rollouts_per_version: p.max_policy_lag + 1,
         rollout_len: layout.len(),
         weights_len: weights_len(state.ppo.model.actor.num_params(), layout.obs_dim),
+        remote_workers: opts.remote.as_ref().map_or(0, |r| r.workers),
     };
     let port = LearnerPort::<S>::create(&run, sizing)?;
-    let supervisor =
-        Supervisor::launch(&opts.launch, &run, &config, run_dir, state.worker_start())?;
+    let supervisor = Supervisor::launch(
+        &opts.launch,
+        workers,
+        &run,
+        &config,
+        run_dir,
+        state.worker_start(),
+    )?;
     if let Some(dir) = run_dir {
         write_run_info(dir, &run, &supervisor.pids())?;
     }
+    let hub = match &opts.remote {
+        Some(r) => Some(remote_hub::<S>(r, &run, &config, opts.launch.workers(), &state)?),
+        None => None,
+    };
     let mut runner = Runner {
         config: &config,
         opts,
@@ -316,12 +355,58 @@ fn train_over<S: Service>(config: &RunConfig, opts: &TrainOptions) -> anyhow::Re
         timing: Timing::default(),
         guard: NonFiniteGuard::default(),
         checkpoint: None,
+        hub: hub.as_ref(),
+        published: std::cell::Cell::new(Instant::now()),
     };
-    let result = runner.run(&mut state);
+    let result = runner
+        .wait_for_remote_workers(&state)
+        .and_then(|()| runner.run(&mut state));
     // Tell the workers to stop whatever happened, then wait for them.
     let _ = runner.publish(&state, true);
     runner.supervisor.shutdown();
+    if let Some(hub) = hub {
+        // The remote workers got the stop over the link; they leave at once.
+        if let Err(e) = hub.close(Duration::from_secs(5)) {
+            eprintln!("warning: closing the link: {e}");
+        }
+    }
     result
+}
+
+/// Listens for the run's remote workers: the link mirrors the run's services
+/// (created above) and the join queryable hands out the config, the robot
+/// description and the slots after the `local` local workers.
+fn remote_hub<S: Service>(
+    r: &RemoteWorkers,
+    run: &str,
+    config: &RunConfig,
+    local: usize,
+    state: &RunState,
+) -> anyhow::Result<Hub> {
+    let urdf = std::fs::read_to_string(&config.physics.urdf).with_context(|| {
+        format!(
+            "unable to read the robot description {} for the remote workers",
+            config.physics.urdf.display()
+        )
+    })?;
+    let offer = Offer {
+        run: run.into(),
+        build: build_id(build_commit()),
+        config: toml::to_string(config).context("unable to serialize the config")?,
+        urdf,
+        first_slot: local as u32,
+        count: r.workers as u32,
+        workers: (local + r.workers) as u32,
+    };
+    let hub = Hub::listen::<S>(
+        &r.listen,
+        r.zenoh_config.as_deref(),
+        iceoryx2::config::Config::global_config(),
+        offer,
+    )
+    .with_context(|| format!("unable to listen for remote workers at {}", r.listen))?;
+    hub.note_acked(&state.last_sequence);
+    Ok(hub)
 }
 
 fn progress_bar(opts: &TrainOptions, at: u64) -> indicatif::ProgressBar {
@@ -355,6 +440,10 @@ struct Runner<'a, S: Service> {
     timing: Timing,
     guard: NonFiniteGuard,
     checkpoint: Option<(usize, PathBuf)>,
+    /// The remote workers' end of the link, if the run takes any.
+    hub: Option<&'a Hub>,
+    /// When weights were last published.
+    published: std::cell::Cell<Instant>,
 }
 
 impl<S: Service> Runner<'_, S> {
@@ -467,6 +556,17 @@ impl<S: Service> Runner<'_, S> {
                 );
                 receive_s += t.elapsed().as_secs_f64();
             })?;
+            if let Some(hub) = self.hub {
+                hub.note_acked(&state.last_sequence);
+                self.remote_events(hub, Some(&mut state.counters));
+                // zenoh keeps no history: weights sent before a (re)joined
+                // worker's link subscribed never reach it. While rollouts are
+                // missing, the current weights go out again (same version:
+                // workers that have them ignore them).
+                if !self.store.ready() && self.published.get().elapsed() >= REPUBLISH {
+                    self.publish(state, false)?;
+                }
+            }
             if wake.rollouts == 0 || wake.dead_worker {
                 let restarted = self.supervisor.check(self.port, &state.last_sequence)?;
                 if restarted > 0 {
@@ -482,11 +582,62 @@ impl<S: Service> Runner<'_, S> {
         Ok(self.store.ready())
     }
 
+    /// Blocks until every remote worker joined (or a stop is asked for),
+    /// saying who joined.
+    fn wait_for_remote_workers(&mut self, state: &RunState) -> anyhow::Result<()> {
+        let Some(hub) = self.hub else {
+            return Ok(());
+        };
+        say(
+            &self.bar,
+            format!(
+                "waiting for {} remote worker(s) at {} (`sim-worker join --connect <this host's address>`)",
+                hub.expected(),
+                hub.endpoint()
+            ),
+        );
+        while hub.joined() < hub.expected() && !stopping() {
+            self.remote_events(hub, None);
+            // Local workers that die meanwhile are restarted as ever.
+            self.supervisor.check(self.port, &state.last_sequence)?;
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        self.remote_events(hub, None);
+        Ok(())
+    }
+
+    /// Reports what happened to the remote workers; counts the lost ones.
+    fn remote_events(&self, hub: &Hub, counters: Option<&mut crate::storage::Counters>) {
+        let mut lost = 0;
+        for e in hub.events() {
+            let line = match e {
+                HubEvent::Joined { slot, host } => {
+                    format!("remote worker {slot} joined from {host}")
+                }
+                HubEvent::Lost { slot, host } => {
+                    lost += 1;
+                    format!(
+                        "warning: remote worker {} ({host}) lost; waiting for a worker to join in its place",
+                        slot
+                    )
+                }
+                HubEvent::Refused { host, reason } => {
+                    format!("refused a worker from {host}: {reason}")
+                }
+            };
+            say(&self.bar, line);
+        }
+        if let Some(c) = counters {
+            c.remote_lost += lost;
+        }
+    }
+
     /// Publishes the current policy (version = updates done), or stop.
     fn publish(&self, state: &RunState, stop: bool) -> anyhow::Result<()> {
         let actor = flat_parameters(&state.ppo.model.actor.valid());
         self.port
             .publish_weights(state.update as u64, &actor, &state.norm, stop)?;
+        self.published.set(Instant::now());
         Ok(())
     }
 

@@ -31,6 +31,9 @@ pub struct Counters {
     pub duplicate: u64,
     /// Workers restarted after dying.
     pub restarts: u64,
+    /// Remote workers lost (their liveliness vanished) during training.
+    #[serde(default)]
+    pub remote_lost: u64,
     /// Largest policy lag seen in a trained rollout.
     pub max_lag: u64,
 }

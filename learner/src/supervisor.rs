@@ -146,6 +146,7 @@ impl Supervisor {
     /// their snapshots in `workers/`); threads use it where given.
     pub fn launch(
         launch: &Launch,
+        total: usize,
         run: &str,
         config: &RunConfig,
         run_dir: Option<&Path>,
@@ -160,11 +161,12 @@ impl Supervisor {
                         let o = WorkerOptions {
                             run: run.into(),
                             worker: k as u32,
-                            workers: workers as u32,
+                            workers: total as u32,
                             config: config.clone(),
                             state_dir: run_dir.map(|d| d.join("workers")),
                             start,
                             acked: None,
+                            remote: None,
                         };
                         let stop = stop.clone();
                         Some(std::thread::spawn(move || {
@@ -179,7 +181,7 @@ impl Supervisor {
                     bin: bin.clone(),
                     prefix: prefix.clone(),
                     run: run.into(),
-                    workers,
+                    workers: total,
                     run_dir: run_dir
                         .context("multi-process training needs a run folder")?
                         .to_path_buf(),

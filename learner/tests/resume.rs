@@ -31,6 +31,7 @@ fn options(dir: &Path, steps: u64, resume: bool, init: Option<&Path>) -> TrainOp
         launch: Launch::Threads(1),
         resume,
         init: init.map(Path::to_path_buf),
+        remote: None,
     }
 }
 

@@ -13,7 +13,7 @@ use rfsr_common::config::RunConfig;
 use std::path::{Path, PathBuf};
 
 mod support;
-use support::sim_worker;
+use support::{fingerprint, sim_worker};
 
 fn config() -> RunConfig {
     let mut c = support::small_config(40, 32, 4, 21);
@@ -35,34 +35,6 @@ fn run(launch: Launch, dir: &Path) -> (Outcome, Checkpoint) {
     .unwrap();
     let ckpt = Checkpoint::load(&dir.join("checkpoint.json")).unwrap();
     (out, ckpt)
-}
-
-fn fingerprint(out: &Outcome, c: &Checkpoint) -> String {
-    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-    let t = c.train.as_ref().unwrap();
-    let history: Vec<_> = out
-        .history
-        .iter()
-        .map(|r| {
-            (
-                r.env_steps,
-                r.episodes,
-                r.losses.value_loss.to_bits(),
-                r.losses.approx_kl.to_bits(),
-                r.mean_return.to_bits(),
-            )
-        })
-        .collect();
-    format!(
-        "{:?} {:?} {:?} {:?} {:?} {:?} {:?}",
-        bits(&c.actor),
-        bits(&c.critic),
-        c.obs_mean,
-        c.obs_var,
-        t.window,
-        t.rng,
-        history
-    )
 }
 
 #[test]

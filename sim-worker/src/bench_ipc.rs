@@ -49,6 +49,7 @@ pub fn run(seconds: f64) -> anyhow::Result<()> {
                 rollouts_per_version: 1,
                 rollout_len: l.len(),
                 weights_len: 4,
+                remote_workers: 0,
             },
         )?;
         let mut child = Command::new(&exe)

@@ -1,11 +1,12 @@
 //! The sim-worker as a library: each `sim-worker` subcommand is a module with a
-//! `run` function, so tests and other tools can call them directly. Worker mode
+//! `run` function (`join`: a worker on another machine), so tests and other tools can call them directly. Worker mode
 //! (`sim-worker --run ID --worker K ...`) is `rfsr_common::worker`: the learner
 //! and this binary meet only through `rfsr_common`.
 
 pub mod bench;
 pub mod bench_ipc;
 pub mod dynamics;
+pub mod join;
 pub mod replay;
 
 use anyhow::Context;

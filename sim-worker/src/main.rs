@@ -19,6 +19,23 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Join a run on another machine (`learner train --listen ENDPOINT
+    /// --remote-workers M` there): config, robot and weights come over
+    /// iceoryx2's zenoh link; exits 0 when the run ends.
+    Join {
+        /// The learner's zenoh endpoint, e.g. tcp/10.0.0.5:7447.
+        #[arg(long, value_name = "ENDPOINT")]
+        connect: String,
+        /// Give up if no learner answers within this many seconds.
+        #[arg(long, default_value_t = 300.0)]
+        timeout: f64,
+        /// Only join this run id (printed by the learner); any run otherwise.
+        #[arg(long)]
+        run: Option<String>,
+        /// A zenoh config file (JSON5) to start from, e.g. with TLS certificates.
+        #[arg(long, value_name = "PATH")]
+        zenoh_config: Option<PathBuf>,
+    },
     /// Forward dynamics oracle: JSON lines {"q":[16],"v":[15],"tau":[15]} on stdin,
     /// {"a":[15]} (ABA) per line on stdout.
     Dynamics {
@@ -84,6 +101,12 @@ fn main() -> ExitCode {
                 "nothing to do: give a subcommand (see --help) or --run ID --worker K"
             )),
         },
+        Some(Command::Join {
+            connect,
+            timeout,
+            run,
+            zenoh_config,
+        }) => sim_worker::join::run(connect, timeout, run, zenoh_config),
         Some(Command::BenchIpc { seconds }) => sim_worker::bench_ipc::run(seconds),
         Some(Command::BenchIpcPublisher { run, envs }) => {
             sim_worker::bench_ipc::publisher(&run, envs)

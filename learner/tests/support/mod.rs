@@ -2,6 +2,8 @@
 //! the `sim-worker` executable. (Each test binary uses a part of it.)
 #![allow(dead_code)]
 
+use learner::checkpoint::Checkpoint;
+use learner::runner::Outcome;
 use rfsr_common::config::RunConfig;
 use std::path::PathBuf;
 
@@ -30,4 +32,34 @@ pub fn sim_worker() -> PathBuf {
     }
     assert!(bin.is_file(), "no {}", bin.display());
     bin
+}
+
+/// Everything a run's result is made of, bit for bit: the networks, the
+/// normalizer, the episode window, the sampling stream and per-update metrics.
+pub fn fingerprint(out: &Outcome, c: &Checkpoint) -> String {
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    let t = c.train.as_ref().unwrap();
+    let history: Vec<_> = out
+        .history
+        .iter()
+        .map(|r| {
+            (
+                r.env_steps,
+                r.episodes,
+                r.losses.value_loss.to_bits(),
+                r.losses.approx_kl.to_bits(),
+                r.mean_return.to_bits(),
+            )
+        })
+        .collect();
+    format!(
+        "{:?} {:?} {:?} {:?} {:?} {:?} {:?}",
+        bits(&c.actor),
+        bits(&c.critic),
+        c.obs_mean,
+        c.obs_var,
+        t.window,
+        t.rng,
+        history
+    )
 }

@@ -1,0 +1,243 @@
+//! Workers on other machines (issue 14), across a real boundary on one machine:
+//! the remote worker runs in an iceoryx2 domain of its own (its own prefix, so
+//! it sees none of the learner's services) and reaches the learner only through
+//! iceoryx2's link over zenoh on TCP 127.0.0.1.
+//!
+//! - 1 local + 1 remote worker train bit for bit like 2 local workers.
+//! - A worker of another build, or one asking for another run, is refused with
+//!   a message saying why; a worker with no learner gives up after --timeout.
+//! - `sim-worker join` killed with -9 mid-run: the learner counts it lost, a
+//!   worker joining in its place continues the slot, the run finishes, the
+//!   worker exits 0 at the end and no iceoryx2 resource of the run is left.
+
+use learner::checkpoint::Checkpoint;
+use learner::runner::{train, RemoteWorkers, TrainOptions};
+use learner::supervisor::{build_commit, Launch};
+use rfsr_common::link::{build_id, join, JoinOptions, LinkError};
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::atomic::AtomicBool;
+use std::time::{Duration, Instant};
+
+mod support;
+use support::{fingerprint, sim_worker};
+
+fn config() -> rfsr_common::config::RunConfig {
+    let mut c = support::small_config(40, 32, 4, 23);
+    c.ppo.minibatch = 32;
+    c
+}
+
+/// A TCP endpoint on 127.0.0.1 that nothing listens on right now.
+fn free_endpoint() -> String {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    format!("tcp/127.0.0.1:{}", l.local_addr().unwrap().port())
+}
+
+fn join_options(endpoint: &str, tag: &str) -> JoinOptions {
+    JoinOptions {
+        connect: endpoint.into(),
+        timeout: Duration::from_secs(60),
+        run: None,
+        zenoh_config: None,
+        build: build_id(build_commit()),
+        domain: Some(format!("rfsr_test_{}_{tag}_", std::process::id())),
+    }
+}
+
+fn temp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("rfsr-remote-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+#[test]
+fn one_local_and_one_remote_worker_train_like_two_local() {
+    let c = config();
+    let steps = 3 * (c.ppo.n_steps * c.ppo.envs) as u64;
+    let (a, b) = (temp("two-local"), temp("local-remote"));
+    let local = train(
+        &c,
+        &TrainOptions {
+            run_dir: Some(a.clone()),
+            launch: Launch::Threads(2),
+            ..TrainOptions::single(steps)
+        },
+    )
+    .unwrap();
+    let endpoint = free_endpoint();
+    let stop = AtomicBool::new(false);
+    let opts = join_options(&endpoint, "same");
+    let (remote, joined) = std::thread::scope(|s| {
+        let worker = s.spawn(|| join(&opts, &stop, |_| {}));
+        let remote = train(
+            &c,
+            &TrainOptions {
+                run_dir: Some(b.clone()),
+                launch: Launch::Threads(1),
+                remote: Some(RemoteWorkers {
+                    listen: endpoint.clone(),
+                    workers: 1,
+                    zenoh_config: None,
+                }),
+                ..TrainOptions::single(steps)
+            },
+        );
+        (remote, worker.join().expect("the worker thread"))
+    });
+    let remote = remote.unwrap();
+    let joined = joined.expect("the remote worker ends when the run does");
+    assert_eq!((joined.reply.slot, joined.reply.workers), (1, 2));
+    assert_eq!(joined.summary.rollouts, remote.updates as u64);
+    assert_eq!(remote.counters.accepted, 2 * remote.updates as u64);
+    assert_eq!(remote.counters.dropped() + remote.counters.remote_lost, 0);
+    let ckpt = |d: &Path| Checkpoint::load(&d.join("checkpoint.json")).unwrap();
+    assert!(
+        fingerprint(&remote, &ckpt(&b)) == fingerprint(&local, &ckpt(&a)),
+        "1 local + 1 remote worker trained differently from 2 local ones"
+    );
+    for run in [&local.run, &remote.run] {
+        assert_eq!(
+            rfsr_common::transport::resources_of_run::<rfsr_common::transport::local::Service>(run),
+            Vec::<String>::new()
+        );
+    }
+    let _ = (std::fs::remove_dir_all(&a), std::fs::remove_dir_all(&b));
+}
+
+#[test]
+fn other_builds_other_runs_and_no_learner_are_refused_clearly() {
+    let c = config();
+    let endpoint = free_endpoint();
+    let stop = AtomicBool::new(false);
+    // Nobody listens: the worker gives up after its timeout, saying where it looked.
+    let mut lonely = join_options(&endpoint, "lonely");
+    lonely.timeout = Duration::from_millis(1500);
+    let t = Instant::now();
+    let e = join(&lonely, &stop, |_| {}).unwrap_err();
+    assert!(matches!(e, LinkError::NoLearner { .. }), "{e}");
+    assert!(e.to_string().contains(&endpoint), "{e}");
+    assert!(t.elapsed() < Duration::from_secs(30));
+    let (refusals, trained) = std::thread::scope(|s| {
+        let run = s.spawn(|| {
+            train(
+                &c,
+                &TrainOptions {
+                    launch: Launch::Threads(1),
+                    remote: Some(RemoteWorkers {
+                        listen: endpoint.clone(),
+                        workers: 1,
+                        zenoh_config: None,
+                    }),
+                    ..TrainOptions::single((c.ppo.n_steps * c.ppo.envs) as u64)
+                },
+            )
+        });
+        let mut other_build = join_options(&endpoint, "build");
+        other_build.build = build_id(Some("0000000 another build"));
+        let build = join(&other_build, &stop, |_| {}).unwrap_err().to_string();
+        let mut other_run = join_options(&endpoint, "run");
+        other_run.run = Some("some-other-run".into());
+        let run_refused = join(&other_run, &stop, |_| {}).unwrap_err().to_string();
+        // The run still waits for its worker: this one it takes.
+        let ok = join(&join_options(&endpoint, "ok"), &stop, |_| {});
+        assert!(ok.is_ok(), "{:?}", ok.err());
+        ((build, run_refused), run.join().unwrap())
+    });
+    let (build, run) = refusals;
+    assert!(
+        build.contains("refused") && build.contains("another build") && build.contains("same build"),
+        "{build}"
+    );
+    assert!(run.contains("some-other-run"), "{run}");
+    trained.unwrap();
+}
+
+/// Waits until `f` holds (polling), or panics after `secs` naming `what`.
+fn wait_for(secs: u64, what: &str, mut f: impl FnMut() -> bool) {
+    let t = Instant::now();
+    while !f() {
+        assert!(t.elapsed() < Duration::from_secs(secs), "timed out: {what}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn a_remote_worker_killed_mid_run_is_counted_and_replaced() {
+    let dir = temp("killed");
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut c = config();
+    c.ppo.checkpoint_every = 1000;
+    let config_path = dir.join("config.toml");
+    std::fs::write(&config_path, toml::to_string(&c).unwrap()).unwrap();
+    let endpoint = free_endpoint();
+    let updates = 30;
+    let mut learner = Command::new(env!("CARGO_BIN_EXE_learner"))
+        .args(["train", "--workers", "1", "--config"])
+        .arg(&config_path)
+        .args(["--steps", &(updates * c.ppo.n_steps * c.ppo.envs).to_string()])
+        .arg("--run-dir")
+        .arg(dir.join("run"))
+        .args(["--listen", &endpoint, "--remote-workers", "1"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The learner's stderr, line by line, into a shared log.
+    let log = std::sync::Arc::new(std::sync::Mutex::new(String::new()));
+    let reader = {
+        let log = log.clone();
+        let stderr = learner.stderr.take().unwrap();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                let mut l = log.lock().unwrap();
+                l.push_str(&line);
+                l.push('\n');
+            }
+        })
+    };
+    let worker = || {
+        Command::new(sim_worker())
+            .args(["join", "--connect", &endpoint, "--timeout", "60"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let mut first = worker();
+    let metrics = dir.join("run").join("metrics.jsonl");
+    let lines = || {
+        std::fs::read_to_string(&metrics)
+            .map(|t| t.lines().count())
+            .unwrap_or(0)
+    };
+    wait_for(120, "a few updates with the first remote worker", || lines() >= 3);
+    first.kill().unwrap(); // SIGKILL
+    let _ = first.wait();
+    wait_for(60, "the learner noticing the lost worker", || {
+        log.lock().unwrap().contains("lost; waiting for a worker to join")
+    });
+    let at_loss = lines();
+    let second = worker();
+    let out = second.wait_with_output().unwrap();
+    let worker_err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(out.status.success(), "the second worker: {worker_err}");
+    assert!(worker_err.contains("joined run") && worker_err.contains("the run ended"), "{worker_err}");
+    let learner_out = learner.wait_with_output().unwrap();
+    reader.join().unwrap();
+    let log = log.lock().unwrap().clone();
+    assert!(learner_out.status.success(), "{log}");
+    let stdout = String::from_utf8_lossy(&learner_out.stdout);
+    let summary: serde_json::Value =
+        serde_json::from_str(stdout.lines().last().expect("a summary line")).unwrap();
+    assert_eq!(summary["remote_workers_lost"], 1, "{summary}");
+    assert_eq!(summary["updates"], updates as u64, "{summary}");
+    assert!(at_loss < updates, "the worker was lost mid-run");
+    let run = summary["run"].as_str().unwrap();
+    assert_eq!(
+        rfsr_common::transport::resources_of_run::<rfsr_common::transport::ipc::Service>(run),
+        Vec::<String>::new()
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
