@@ -39,6 +39,9 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
+/// zenoh's session (the link's and the control plane's).
+pub use zenoh::Session;
+
 /// How often a link looks for new or vanished services.
 const DISCOVER_EVERY: Duration = Duration::from_millis(100);
 /// How long a link sleeps between two propagations.
@@ -166,8 +169,8 @@ pub fn session_config(
     Ok(config)
 }
 
-/// Opens a zenoh session on `config`.
-fn open_session(config: zenoh::Config, endpoint: &str) -> Result<zenoh::Session, LinkError> {
+/// Opens a zenoh session on `config` (`endpoint` names it in errors).
+pub fn open_session(config: zenoh::Config, endpoint: &str) -> Result<zenoh::Session, LinkError> {
     zenoh::open(config)
         .wait()
         .map_err(zerr(format!("open a session on {endpoint}")))
@@ -453,6 +456,7 @@ impl Hub {
         domain: &Config,
         offer: Offer,
     ) -> Result<Hub, LinkError> {
+        transport::quiet();
         let session = open_session(
             session_config(zenoh_config, endpoint, Side::Listen)?,
             endpoint,

@@ -116,6 +116,11 @@ impl NetworkSpec {
             log_std_init: config.ppo.log_std_init as f32,
         }
     }
+
+    /// The actor's parameter count (what a weights message carries).
+    pub fn actor_params(&self) -> usize {
+        Actor::new(self, &Device::flex()).num_params()
+    }
 }
 
 /// burn's flex backend draws initial weights from one process-wide generator;

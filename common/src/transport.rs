@@ -121,7 +121,7 @@ pub fn worker_node_name(run: &str, worker: u32) -> String {
 
 /// iceoryx2 logs at warning level by default (e.g. "no config file was
 /// loaded"): errors only, unless `IOX2_LOG_LEVEL` says otherwise.
-fn quiet() {
+pub(crate) fn quiet() {
     static QUIET: std::sync::Once = std::sync::Once::new();
     QUIET.call_once(|| set_log_level_from_env_or(LogLevel::Error));
 }
@@ -129,6 +129,7 @@ fn quiet() {
 /// The config of the iceoryx2 domain `prefix` names: nodes and services of
 /// different prefixes never see each other (the defaults otherwise).
 pub fn domain(prefix: &str) -> Result<Config, TransportError> {
+    quiet();
     let mut config = Config::global_config().clone();
     config.global.prefix = prefix
         .try_into()

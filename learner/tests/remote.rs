@@ -241,3 +241,100 @@ fn a_remote_worker_killed_mid_run_is_counted_and_replaced() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A TCP relay from a port of its own to `target`, whose connections
+/// [`Relay::cut`] closes: the remote worker's link connection dies while the
+/// worker process lives on.
+struct Relay {
+    port: u16,
+    streams: std::sync::Arc<std::sync::Mutex<Vec<std::net::TcpStream>>>,
+}
+
+impl Relay {
+    fn start(target: std::net::SocketAddr) -> Relay {
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let port = listener.local_addr().unwrap().port();
+        let streams = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let kept = streams.clone();
+        std::thread::spawn(move || {
+            for inbound in listener.incoming().map_while(Result::ok) {
+                let Ok(outbound) = std::net::TcpStream::connect(target) else {
+                    continue;
+                };
+                let pairs = [
+                    (inbound.try_clone().unwrap(), outbound.try_clone().unwrap()),
+                    (outbound.try_clone().unwrap(), inbound.try_clone().unwrap()),
+                ];
+                kept.lock().unwrap().extend([inbound, outbound]);
+                for (mut from, mut to) in pairs {
+                    std::thread::spawn(move || {
+                        let _ = std::io::copy(&mut from, &mut to);
+                        let _ = to.shutdown(std::net::Shutdown::Both);
+                    });
+                }
+            }
+        });
+        Relay { port, streams }
+    }
+
+    /// Closes every relayed connection (both directions).
+    fn cut(&self) {
+        for s in self.streams.lock().unwrap().drain(..) {
+            let _ = s.shutdown(std::net::Shutdown::Both);
+        }
+    }
+}
+
+#[test]
+fn a_cut_link_connection_is_counted_and_the_slot_rejoined() {
+    let c = config();
+    let endpoint = free_endpoint();
+    let addr: std::net::SocketAddr = endpoint.trim_start_matches("tcp/").parse().unwrap();
+    let stop = AtomicBool::new(false);
+    let updates = 100;
+    let dir = temp("cut");
+    let metrics = dir.join("metrics.jsonl");
+    let lines = || {
+        std::fs::read_to_string(&metrics)
+            .map(|t| t.lines().count())
+            .unwrap_or(0)
+    };
+    // The first worker reaches the learner through the relay only.
+    let relay = Relay::start(addr);
+    let relayed = join_options(&format!("tcp/127.0.0.1:{}", relay.port), "relayed");
+    let outcome = std::thread::scope(|s| {
+        let run = s.spawn(|| {
+            train(
+                &c,
+                &TrainOptions {
+                    run_dir: Some(dir.clone()),
+                    launch: Launch::Threads(1),
+                    remote: Some(RemoteWorkers {
+                        listen: endpoint.clone(),
+                        workers: 1,
+                        zenoh_config: None,
+                    }),
+                    ..TrainOptions::single((updates * c.ppo.n_steps * c.ppo.envs) as u64)
+                },
+            )
+        });
+        let first = s.spawn(|| join(&relayed, &stop, |_| {}));
+        wait_for(60, "a few updates with the relayed worker", || lines() >= 3);
+        relay.cut();
+        let at_cut = lines();
+        assert!(at_cut < updates, "cut mid-run");
+        // The cut worker sees the learner vanish and stops with an error.
+        let e = first.join().unwrap().unwrap_err().to_string();
+        assert!(e.contains("is gone"), "{e}");
+        // Another worker takes the slot and the run ends normally.
+        let second = join(&join_options(&endpoint, "second"), &stop, |_| {});
+        let second = second.expect("the second worker ends with the run");
+        (run.join().unwrap().unwrap(), second)
+    });
+    let (out, second) = outcome;
+    assert_eq!(out.updates, updates);
+    assert_eq!(out.counters.remote_lost, 1, "{:?}", out.counters);
+    assert_eq!(second.reply.slot, 1);
+    assert!(second.reply.acked >= 3, "the slot continues its sequence");
+    let _ = std::fs::remove_dir_all(&dir);
+}

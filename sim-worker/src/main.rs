@@ -74,6 +74,11 @@ enum Command {
         /// Wall-clock budget per size [s].
         #[arg(long, default_value_t = 2.0)]
         seconds: f64,
+        /// Across iceoryx2's zenoh link at this endpoint (e.g.
+        /// tcp/127.0.0.1:7448), the publisher in a domain of its own, instead
+        /// of shared memory; also times the weights message.
+        #[arg(long, value_name = "ENDPOINT")]
+        link: Option<String>,
     },
     /// The publishing half of bench-ipc (started by it).
     #[command(hide = true)]
@@ -82,6 +87,9 @@ enum Command {
         run: String,
         /// Environments per rollout.
         envs: usize,
+        /// Over the link: the bench's endpoint.
+        #[arg(long)]
+        connect: Option<String>,
     },
 }
 
@@ -107,9 +115,11 @@ fn main() -> ExitCode {
             run,
             zenoh_config,
         }) => sim_worker::join::run(connect, timeout, run, zenoh_config),
-        Some(Command::BenchIpc { seconds }) => sim_worker::bench_ipc::run(seconds),
-        Some(Command::BenchIpcPublisher { run, envs }) => {
-            sim_worker::bench_ipc::publisher(&run, envs)
+        Some(Command::BenchIpc { seconds, link }) => {
+            sim_worker::bench_ipc::run(seconds, link.as_deref())
+        }
+        Some(Command::BenchIpcPublisher { run, envs, connect }) => {
+            sim_worker::bench_ipc::publisher(&run, envs, connect.as_deref())
         }
         Some(Command::Dynamics { urdf, mass_matrix }) => sim_worker::dynamics::run(
             urdf.as_deref(),
