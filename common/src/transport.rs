@@ -36,6 +36,22 @@ pub use iceoryx2::service::{ipc, local, Service};
 /// Event id a listener sees when a notifier's process died.
 const DEAD_NOTIFIER: usize = 7;
 
+/// How long a port woken by an event of the link waits for its sample: the
+/// link moves samples and events in separate passes, so an event may overtake
+/// the sample it announces (in shared memory the sample always comes first).
+const GRACE: Duration = Duration::from_millis(100);
+
+/// Polls `arrived` every half millisecond for up to [`GRACE`].
+fn grace(
+    mut arrived: impl FnMut() -> Result<bool, TransportError>,
+) -> Result<(), TransportError> {
+    let until = std::time::Instant::now() + GRACE;
+    while !arrived()? && std::time::Instant::now() < until {
+        std::thread::sleep(Duration::from_micros(500));
+    }
+    Ok(())
+}
+
 /// What travels in front of the weights slice.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
@@ -265,6 +281,7 @@ impl<S: Service> LearnerPort<S> {
     /// Creates the run's services (the learner owns them) and its ports in
     /// the default domain.
     pub fn create(run: &str, sizing: Sizing) -> Result<Self, TransportError> {
+        quiet();
         Self::create_in(Config::global_config(), run, sizing)
     }
 
@@ -400,12 +417,24 @@ impl<S: Service> LearnerPort<S> {
         };
         drain(&mut wake)?;
         if wake.rollouts == 0 {
-            let mut dead = false;
+            let (mut dead, mut woken) = (false, false);
             self.rollout_ready
-                .timed_wait(|e| dead |= e.id == EventId::new(DEAD_NOTIFIER), timeout)
+                .timed_wait(
+                    |e| {
+                        woken = true;
+                        dead |= e.id == EventId::new(DEAD_NOTIFIER);
+                    },
+                    timeout,
+                )
                 .map_err(iox("wait for rollouts"))?;
             wake.dead_worker = dead;
             drain(&mut wake)?;
+            if woken && !dead && self.remote_rollouts.is_some() {
+                grace(|| {
+                    drain(&mut wake)?;
+                    Ok(wake.rollouts > 0)
+                })?;
+            }
             if wake.rollouts == 0 {
                 self.connect_new_workers()?;
             }
@@ -441,6 +470,8 @@ pub struct WorkerPort<S: Service> {
     weights_ready: Listener<S>,
     learner: String,
     rollout_len: usize,
+    /// Its services are mirrored by a link (a remote worker).
+    remote: bool,
 }
 
 impl<S: Service> std::fmt::Debug for WorkerPort<S> {
@@ -456,6 +487,7 @@ impl<S: Service> WorkerPort<S> {
     /// have created them) as worker `worker`, publishing rollouts of
     /// `rollout_len` entries.
     pub fn open(run: &str, worker: u32, rollout_len: usize) -> Result<Self, TransportError> {
+        quiet();
         Self::open_in(Config::global_config(), Route::Local, run, worker, rollout_len)
     }
 
@@ -533,6 +565,7 @@ impl<S: Service> WorkerPort<S> {
             node,
             learner: learner_node_name(run),
             rollout_len,
+            remote: route == Route::Remote,
         })
     }
 
@@ -540,10 +573,17 @@ impl<S: Service> WorkerPort<S> {
     pub fn receive_weights(&self, timeout: Duration) -> Result<Option<Weights>, TransportError> {
         let mut newest = self.newest_weights()?;
         if newest.is_none() && !timeout.is_zero() {
+            let mut woken = false;
             self.weights_ready
-                .timed_wait(|_| (), timeout)
+                .timed_wait(|_| woken = true, timeout)
                 .map_err(iox("wait for weights"))?;
             newest = self.newest_weights()?;
+            if woken && self.remote {
+                grace(|| {
+                    newest = self.newest_weights()?;
+                    Ok(newest.is_some())
+                })?;
+            }
         }
         Ok(newest)
     }

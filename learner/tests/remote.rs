@@ -212,7 +212,12 @@ fn a_remote_worker_killed_mid_run_is_counted_and_replaced() {
             .map(|t| t.lines().count())
             .unwrap_or(0)
     };
-    wait_for(120, "a few updates with the first remote worker", || lines() >= 3);
+    wait_for(120, "a few updates with the first remote worker", || {
+        let done = lines() >= 3;
+        let ended = learner.try_wait().unwrap().is_some() || first.try_wait().unwrap().is_some();
+        assert!(done || !ended, "a process ended early; the learner said: {}", log.lock().unwrap());
+        done
+    });
     first.kill().unwrap(); // SIGKILL
     let _ = first.wait();
     wait_for(60, "the learner noticing the lost worker", || {
