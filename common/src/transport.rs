@@ -429,7 +429,7 @@ impl<S: Service> LearnerPort<S> {
                 .map_err(iox("wait for rollouts"))?;
             wake.dead_worker = dead;
             drain(&mut wake)?;
-            if woken && !dead && self.remote_rollouts.is_some() {
+            if woken && !dead && wake.rollouts == 0 && self.remote_rollouts.is_some() {
                 grace(|| {
                     drain(&mut wake)?;
                     Ok(wake.rollouts > 0)
@@ -578,7 +578,7 @@ impl<S: Service> WorkerPort<S> {
                 .timed_wait(|_| woken = true, timeout)
                 .map_err(iox("wait for weights"))?;
             newest = self.newest_weights()?;
-            if woken && self.remote {
+            if woken && self.remote && newest.is_none() {
                 grace(|| {
                     newest = self.newest_weights()?;
                     Ok(newest.is_some())

@@ -154,6 +154,25 @@ fn other_builds_other_runs_and_no_learner_are_refused_clearly() {
     trained.unwrap();
 }
 
+/// A child process killed if the test fails before it is waited for (a
+/// learner waiting for remote workers would otherwise outlive the test).
+struct Reaped(Option<std::process::Child>);
+
+impl Reaped {
+    fn get(&mut self) -> &mut std::process::Child {
+        self.0.as_mut().expect("not yet waited for")
+    }
+}
+
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        if let Some(c) = self.0.as_mut() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
 /// Waits until `f` holds (polling), or panics after `secs` naming `what`.
 fn wait_for(secs: u64, what: &str, mut f: impl FnMut() -> bool) {
     let t = Instant::now();
@@ -173,7 +192,7 @@ fn a_remote_worker_killed_mid_run_is_counted_and_replaced() {
     std::fs::write(&config_path, toml::to_string(&c).unwrap()).unwrap();
     let endpoint = free_endpoint();
     let updates = 30;
-    let mut learner = Command::new(env!("CARGO_BIN_EXE_learner"))
+    let learner = Command::new(env!("CARGO_BIN_EXE_learner"))
         .args(["train", "--workers", "1", "--config"])
         .arg(&config_path)
         .args(["--steps", &(updates * c.ppo.n_steps * c.ppo.envs).to_string()])
@@ -184,11 +203,12 @@ fn a_remote_worker_killed_mid_run_is_counted_and_replaced() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
+    let mut learner = Reaped(Some(learner));
     // The learner's stderr, line by line, into a shared log.
     let log = std::sync::Arc::new(std::sync::Mutex::new(String::new()));
     let reader = {
         let log = log.clone();
-        let stderr = learner.stderr.take().unwrap();
+        let stderr = learner.get().stderr.take().unwrap();
         std::thread::spawn(move || {
             for line in BufReader::new(stderr).lines().map_while(Result::ok) {
                 let mut l = log.lock().unwrap();
@@ -214,7 +234,8 @@ fn a_remote_worker_killed_mid_run_is_counted_and_replaced() {
     };
     wait_for(120, "a few updates with the first remote worker", || {
         let done = lines() >= 3;
-        let ended = learner.try_wait().unwrap().is_some() || first.try_wait().unwrap().is_some();
+        let ended =
+            learner.get().try_wait().unwrap().is_some() || first.try_wait().unwrap().is_some();
         assert!(done || !ended, "a process ended early; the learner said: {}", log.lock().unwrap());
         done
     });
@@ -229,7 +250,7 @@ fn a_remote_worker_killed_mid_run_is_counted_and_replaced() {
     let worker_err = String::from_utf8_lossy(&out.stderr).to_string();
     assert!(out.status.success(), "the second worker: {worker_err}");
     assert!(worker_err.contains("joined run") && worker_err.contains("the run ended"), "{worker_err}");
-    let learner_out = learner.wait_with_output().unwrap();
+    let learner_out = learner.0.take().unwrap().wait_with_output().unwrap();
     reader.join().unwrap();
     let log = log.lock().unwrap().clone();
     assert!(learner_out.status.success(), "{log}");

@@ -213,6 +213,7 @@ pub fn publisher(run: &str, envs: usize, connect: Option<&str>) -> anyhow::Resul
         }
     };
     let mut weights_ns = Vec::new();
+    let mut last_weights = Instant::now();
     let mut sequence = 0;
     let mut last_version = None;
     loop {
@@ -221,11 +222,19 @@ pub fn publisher(run: &str, envs: usize, connect: Option<&str>) -> anyhow::Resul
             ChildPort::Link { port, .. } => port.receive_weights(Duration::from_secs(5))?,
         };
         let Some(w) = w else {
-            if let ChildPort::Ipc(p) = &port {
-                anyhow::ensure!(p.learner_alive(), "the bench's receiver is gone");
+            match &port {
+                ChildPort::Ipc(p) => {
+                    anyhow::ensure!(p.learner_alive(), "the bench's receiver is gone")
+                }
+                // No node to watch across the link: silence means it is gone.
+                ChildPort::Link { .. } => anyhow::ensure!(
+                    last_weights.elapsed() < Duration::from_secs(30),
+                    "no weights from the bench for 30 s; it is gone"
+                ),
             }
             continue;
         };
+        last_weights = Instant::now();
         let received = now_ns();
         if w.stop {
             if connect.is_some() {
