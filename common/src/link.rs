@@ -5,7 +5,7 @@
 //!
 //! - **Data** (rollouts, weights and their events) crosses as iceoryx2 samples:
 //!   a [`LinkThread`] in each process drives `iceoryx2_link::Link` (`discover`
-//!   every 100 ms, `propagate` every half millisecond), filtered to the run's
+//!   every 100 ms, `propagate` every millisecond), filtered to the run's
 //!   services (`rfsr/<run>/...`) except the local workers' rollouts. zenoh
 //!   carries the frames reliably with *blocking* congestion control on the
 //!   link's keys (`iox2/**`): a multi-MB rollout is never dropped by zenoh's
@@ -45,7 +45,7 @@ pub use zenoh::Session;
 /// How often a link looks for new or vanished services.
 const DISCOVER_EVERY: Duration = Duration::from_millis(100);
 /// How long a link sleeps between two propagations.
-const PROPAGATE_EVERY: Duration = Duration::from_micros(500);
+const PROPAGATE_EVERY: Duration = Duration::from_millis(1);
 /// The key the learner answers join requests on.
 const JOIN_KEY: &str = "rfsr/join";
 

@@ -133,11 +133,15 @@ pub fn run(seconds: f64, link: Option<&str>) -> anyhow::Result<()> {
         let out = child.wait_with_output()?;
         let median = |t: &[u64]| t[t.len() / 2];
         let mbps = |t: &[u64]| (l.len() * 4) as f64 / (median(t) as f64 / 1e9) / 1e6;
+        // Shared memory moves no bytes (zero-copy): a rate only for the link.
+        let rate = match link {
+            Some(_) => format!(" = {:.0} MB/s", mbps(&polled)),
+            None => String::new(),
+        };
         eprintln!(
-            "{envs:>3} envs x 512 steps: {:>9} bytes, publish -> receive median {:>9.1} µs = {:>6.0} MB/s (data path, {} samples), {:>9.1} µs (event-driven, with wake-up, {} samples)",
+            "{envs:>3} envs x 512 steps: {:>9} bytes, publish -> receive median {:>9.1} µs{rate} (data path, {} samples), {:>9.1} µs (event-driven, with wake-up, {} samples)",
             l.len() * 4,
             median(&polled) as f64 / 1e3,
-            mbps(&polled),
             polled.len(),
             median(&woken) as f64 / 1e3,
             woken.len(),
