@@ -406,6 +406,12 @@ pub fn run_worker<S: Service>(
     let mut installed = false;
     let mut summary = WorkerSummary::default();
     while !stop.load(Ordering::SeqCst) {
+        // A remote worker stops at once when the learner's liveliness goes,
+        // even if its connection comes back: the learner has given its slot
+        // to whoever joins next.
+        if opts.remote.is_some() && !learner_alive() {
+            return Err(WorkerError::LearnerGone(opts.run.clone()));
+        }
         let must_wait = !installed || published >= per_version;
         let timeout = if must_wait { POLL } else { Duration::ZERO };
         if let Some(w) = port.receive_weights(timeout)? {

@@ -1,9 +1,12 @@
 //! `sim-worker join --connect ENDPOINT`: a worker on another machine joins the
 //! run listening there ([`rfsr_common::link::join`]) and reports on stderr what
 //! it joined and, at the end, what it did. Ctrl-C leaves the run (the learner
-//! counts the worker as lost and waits for another to join in its place).
+//! counts the worker as lost and waits for another to join in its place). A
+//! worker that loses the learner (its connection cut, say) joins the same run
+//! again, until `--timeout` passes without an answer.
 
-use rfsr_common::link::{build_id, join, JoinOptions};
+use rfsr_common::link::{build_id, join, JoinOptions, LinkError};
+use rfsr_common::worker::WorkerError;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -32,16 +35,28 @@ pub fn run(
         domain: None,
     };
     eprintln!("joining the run at {connect} (up to {timeout:.0} s) as {}", opts.build);
-    let joined = join(&opts, &stop, |r| {
-        eprintln!(
-            "joined run {} at {connect}: worker {} of {}, {} bytes of config, {} bytes of robot description",
-            r.run,
-            r.slot,
-            r.workers,
-            r.config.len(),
-            r.urdf.len()
-        );
-    })?;
+    let mut opts = opts;
+    let joined = loop {
+        let joined = join(&opts, &stop, |r| {
+            eprintln!(
+                "joined run {} at {connect}: worker {} of {}, {} bytes of config, {} bytes of robot description",
+                r.run,
+                r.slot,
+                r.workers,
+                r.config.len(),
+                r.urdf.len()
+            );
+        });
+        match joined {
+            Err(LinkError::Worker(WorkerError::LearnerGone(run))) => {
+                eprintln!(
+                    "lost the learner of run {run}; joining it again (up to {timeout:.0} s)"
+                );
+                opts.run = Some(run);
+            }
+            other => break other?,
+        }
+    };
     eprintln!(
         "sim worker {} of run {}: {} rollouts published ({} not delivered); {}",
         joined.reply.slot,
