@@ -162,7 +162,10 @@ pub fn session_config(
         Side::Connect(timeout) => {
             set("listen/endpoints", "[]")?;
             set("connect/endpoints", &endpoints)?;
-            set("connect/timeout_ms", &timeout.as_millis().max(1).to_string())?;
+            set(
+                "connect/timeout_ms",
+                &timeout.as_millis().max(1).to_string(),
+            )?;
             set("connect/exit_on_failure", "true")?;
         }
     }
@@ -594,10 +597,7 @@ fn lose(state: &Mutex<HubState>, nonce: u64) {
     if let Some(k) = found {
         if let Slot::Taken { host, .. } = std::mem::take(&mut s.slots[k]) {
             let slot = s.first + k as u32;
-            s.events.push(HubEvent::Lost {
-                slot,
-                host,
-            });
+            s.events.push(HubEvent::Lost { slot, host });
         }
     }
 }
@@ -800,10 +800,13 @@ fn ask(
     if let Ok(reply) = replies.recv() {
         return Ok(Some(match reply.result() {
             Ok(sample) => {
-                let text = sample.payload().try_to_string().map_err(|e| LinkError::Message {
-                    what: "join reply",
-                    detail: e.to_string(),
-                })?;
+                let text = sample
+                    .payload()
+                    .try_to_string()
+                    .map_err(|e| LinkError::Message {
+                        what: "join reply",
+                        detail: e.to_string(),
+                    })?;
                 Ok(serde_json::from_str(&text).map_err(|e| LinkError::Message {
                     what: "join reply",
                     detail: e.to_string(),
@@ -843,7 +846,8 @@ struct Workdir(PathBuf);
 
 impl Workdir {
     fn new() -> Result<Workdir, LinkError> {
-        let dir = std::env::temp_dir().join(format!("rfsr-join-{}-{:x}", std::process::id(), nonce()));
+        let dir =
+            std::env::temp_dir().join(format!("rfsr-join-{}-{:x}", std::process::id(), nonce()));
         std::fs::create_dir_all(&dir).map_err(|e| LinkError::File {
             path: dir.clone(),
             detail: e.to_string(),

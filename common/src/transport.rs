@@ -42,9 +42,7 @@ const DEAD_NOTIFIER: usize = 7;
 const GRACE: Duration = Duration::from_millis(100);
 
 /// Polls `arrived` every half millisecond for up to [`GRACE`].
-fn grace(
-    mut arrived: impl FnMut() -> Result<bool, TransportError>,
-) -> Result<(), TransportError> {
+fn grace(mut arrived: impl FnMut() -> Result<bool, TransportError>) -> Result<(), TransportError> {
     let until = std::time::Instant::now() + GRACE;
     while !arrived()? && std::time::Instant::now() < until {
         std::thread::sleep(Duration::from_micros(500));
@@ -488,7 +486,13 @@ impl<S: Service> WorkerPort<S> {
     /// `rollout_len` entries.
     pub fn open(run: &str, worker: u32, rollout_len: usize) -> Result<Self, TransportError> {
         quiet();
-        Self::open_in(Config::global_config(), Route::Local, run, worker, rollout_len)
+        Self::open_in(
+            Config::global_config(),
+            Route::Local,
+            run,
+            worker,
+            rollout_len,
+        )
     }
 
     /// Opens the services of `run` in `domain` as worker `worker`. On

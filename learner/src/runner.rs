@@ -20,12 +20,12 @@ use anyhow::Context;
 use burn::module::Module;
 use rfsr_common::config::RunConfig;
 use rfsr_common::env::{obs_dim, ACTION_DIM};
+use rfsr_common::link::{build_id, Hub, HubEvent, Offer};
 use rfsr_common::policy::flat_parameters;
 use rfsr_common::rollout::RolloutLayout;
 use rfsr_common::transport::{
     clean_stale_resources, ipc, local, weights_len, LearnerPort, Service, Sizing,
 };
-use rfsr_common::link::{build_id, Hub, HubEvent, Offer};
 use rfsr_common::worker::env_range;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -339,7 +339,13 @@ fn train_over<S: Service>(config: &RunConfig, opts: &TrainOptions) -> anyhow::Re
         write_run_info(dir, &run, &supervisor.pids())?;
     }
     let hub = match &opts.remote {
-        Some(r) => Some(remote_hub::<S>(r, &run, &config, opts.launch.workers(), &state)?),
+        Some(r) => Some(remote_hub::<S>(
+            r,
+            &run,
+            &config,
+            opts.launch.workers(),
+            &state,
+        )?),
         None => None,
     };
     let mut runner = Runner {

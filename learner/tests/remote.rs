@@ -147,7 +147,9 @@ fn other_builds_other_runs_and_no_learner_are_refused_clearly() {
     });
     let (build, run) = refusals;
     assert!(
-        build.contains("refused") && build.contains("another build") && build.contains("same build"),
+        build.contains("refused")
+            && build.contains("another build")
+            && build.contains("same build"),
         "{build}"
     );
     assert!(run.contains("some-other-run"), "{run}");
@@ -195,7 +197,10 @@ fn a_remote_worker_killed_mid_run_is_counted_and_replaced() {
     let learner = Command::new(env!("CARGO_BIN_EXE_learner"))
         .args(["train", "--workers", "1", "--config"])
         .arg(&config_path)
-        .args(["--steps", &(updates * c.ppo.n_steps * c.ppo.envs).to_string()])
+        .args([
+            "--steps",
+            &(updates * c.ppo.n_steps * c.ppo.envs).to_string(),
+        ])
         .arg("--run-dir")
         .arg(dir.join("run"))
         .args(["--listen", &endpoint, "--remote-workers", "1"])
@@ -236,20 +241,29 @@ fn a_remote_worker_killed_mid_run_is_counted_and_replaced() {
         let done = lines() >= 3;
         let ended =
             learner.get().try_wait().unwrap().is_some() || first.try_wait().unwrap().is_some();
-        assert!(done || !ended, "a process ended early; the learner said: {}", log.lock().unwrap());
+        assert!(
+            done || !ended,
+            "a process ended early; the learner said: {}",
+            log.lock().unwrap()
+        );
         done
     });
     first.kill().unwrap(); // SIGKILL
     let _ = first.wait();
     wait_for(60, "the learner noticing the lost worker", || {
-        log.lock().unwrap().contains("lost; waiting for a worker to join")
+        log.lock()
+            .unwrap()
+            .contains("lost; waiting for a worker to join")
     });
     let at_loss = lines();
     let second = worker();
     let out = second.wait_with_output().unwrap();
     let worker_err = String::from_utf8_lossy(&out.stderr).to_string();
     assert!(out.status.success(), "the second worker: {worker_err}");
-    assert!(worker_err.contains("joined run") && worker_err.contains("the run ended"), "{worker_err}");
+    assert!(
+        worker_err.contains("joined run") && worker_err.contains("the run ended"),
+        "{worker_err}"
+    );
     let learner_out = learner.0.take().unwrap().wait_with_output().unwrap();
     reader.join().unwrap();
     let log = log.lock().unwrap().clone();

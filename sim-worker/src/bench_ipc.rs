@@ -16,9 +16,9 @@
 //! to its hands there (one clock: both processes run on this machine).
 
 use anyhow::Context;
+use rfsr_common::link::{open_session, session_config, LinkThread, Side};
 use rfsr_common::rl::RunningNormalizer;
 use rfsr_common::rollout::{RolloutHeader, RolloutLayout};
-use rfsr_common::link::{open_session, session_config, LinkThread, Side};
 use rfsr_common::transport::{self, ipc, local, LearnerPort, Route, Sizing, WorkerPort};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
@@ -147,8 +147,8 @@ pub fn run(seconds: f64, link: Option<&str>) -> anyhow::Result<()> {
             woken.len(),
         );
         if link.is_some() {
-            let mut w: Vec<u64> = serde_json::from_slice(&out.stdout)
-                .context("the publisher's weights timings")?;
+            let mut w: Vec<u64> =
+                serde_json::from_slice(&out.stdout).context("the publisher's weights timings")?;
             w.sort_unstable();
             anyhow::ensure!(!w.is_empty(), "the publisher timed no weights");
             eprintln!(

@@ -34,7 +34,10 @@ pub fn run(
         build: build_id(option_env!("RFSR_GIT_COMMIT").filter(|c| !c.is_empty())),
         domain: None,
     };
-    eprintln!("joining the run at {connect} (up to {timeout:.0} s) as {}", opts.build);
+    eprintln!(
+        "joining the run at {connect} (up to {timeout:.0} s) as {}",
+        opts.build
+    );
     let mut opts = opts;
     let joined = loop {
         let joined = join(&opts, &stop, |r| {
@@ -49,9 +52,7 @@ pub fn run(
         });
         match joined {
             Err(LinkError::Worker(WorkerError::LearnerGone(run))) => {
-                eprintln!(
-                    "lost the learner of run {run}; joining it again (up to {timeout:.0} s)"
-                );
+                eprintln!("lost the learner of run {run}; joining it again (up to {timeout:.0} s)");
                 opts.run = Some(run);
             }
             other => break other?,
