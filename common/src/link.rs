@@ -424,6 +424,9 @@ struct HubState {
     slots: Vec<Slot>,
     /// Last accepted sequence per remote slot.
     acked: Vec<u64>,
+    /// Nonces whose liveliness vanished (a join that arrives after its
+    /// worker's token went would hold a slot forever).
+    gone: std::collections::HashSet<u64>,
     events: Vec<HubEvent>,
 }
 
@@ -469,6 +472,7 @@ impl Hub {
             slots: vec![Slot::Vacant; offer.count as usize],
             acked: vec![0; offer.count as usize],
             events: Vec::new(),
+            gone: Default::default(),
         }));
         let token = session
             .liveliness()
@@ -590,6 +594,7 @@ impl Hub {
 /// The worker with liveliness `nonce` vanished: its slot is vacant again.
 fn lose(state: &Mutex<HubState>, nonce: u64) {
     let mut s = state.lock().expect("hub state");
+    s.gone.insert(nonce);
     let found = s
         .slots
         .iter()
@@ -631,6 +636,9 @@ fn take_slot(s: &mut HubState, offer: &Offer, request: &JoinRequest) -> Result<J
             "the worker asks for run {run}, but run {} listens here",
             offer.run
         ));
+    }
+    if s.gone.contains(&request.nonce) {
+        return Err("this worker's liveliness vanished before its join was answered".into());
     }
     let mine = |x: &Slot| matches!(x, Slot::Taken { nonce, .. } if *nonce == request.nonce);
     if let Some(k) = s.slots.iter().position(mine) {
