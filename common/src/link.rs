@@ -783,7 +783,7 @@ pub fn join(
         remote: Some(RemoteSide {
             domain: domain.clone(),
             learner_alive,
-            session: Some(session.clone()),
+            session: session.clone(),
         }),
     };
     on_joined(&reply);

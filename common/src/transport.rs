@@ -507,6 +507,14 @@ impl<S: Service> WorkerPort<S> {
     ) -> Result<Self, TransportError> {
         check_run_id(run)?;
         let node = node::<S>(&worker_node_name(run, worker), domain)?;
+        // An event service of the worker's own domain: its port and the link's.
+        let own_events = |what: &str| -> Result<_, TransportError> {
+            event_service(&node, run, what)?
+                .max_notifiers(2)
+                .max_listeners(2)
+                .create()
+                .map_err(iox(format!("create the event service {what}")))
+        };
         let (rollouts, rollout_events, weights, weight_events) = match route {
             Route::Local => (
                 rollout_service(&node, run, route, 1, 1)?
@@ -527,19 +535,11 @@ impl<S: Service> WorkerPort<S> {
                 rollout_service(&node, run, route, 2, 4)?
                     .create()
                     .map_err(iox("create the remote rollout service"))?,
-                event_service(&node, run, "rollout-ready")?
-                    .max_notifiers(2)
-                    .max_listeners(2)
-                    .create()
-                    .map_err(iox("create the rollout event service"))?,
+                own_events("rollout-ready")?,
                 weights_service(&node, run, 2)?
                     .create()
                     .map_err(iox("create the weights service"))?,
-                event_service(&node, run, "weights-ready")?
-                    .max_notifiers(2)
-                    .max_listeners(2)
-                    .create()
-                    .map_err(iox("create the weights event service"))?,
+                own_events("weights-ready")?,
             ),
         };
         Ok(WorkerPort {

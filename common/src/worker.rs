@@ -189,8 +189,8 @@ pub struct RemoteSide {
     pub domain: iceoryx2::config::Config,
     /// Cleared when the learner's liveliness token vanishes.
     pub learner_alive: std::sync::Arc<AtomicBool>,
-    /// The session the worker's link runs on (none: the caller runs the link).
-    pub session: Option<zenoh::Session>,
+    /// The session the worker's link runs on.
+    pub session: zenoh::Session,
 }
 
 impl std::fmt::Debug for RemoteSide {
@@ -382,22 +382,14 @@ pub fn run_worker<S: Service>(
                 opts.worker,
                 layout.len(),
             )?;
-            let link = match &remote.session {
-                Some(session) => Some(
-                    crate::link::LinkThread::spawn::<S>(session, &remote.domain, &opts.run)
-                        .map_err(|e| WorkerError::Link(e.to_string()))?,
-                ),
-                None => None,
-            };
+            let link =
+                crate::link::LinkThread::spawn::<S>(&remote.session, &remote.domain, &opts.run)
+                    .map_err(|e| WorkerError::Link(e.to_string()))?;
             if let Some(a) = opts.acked {
                 producer.continue_after(a);
             }
-            (port, link)
+            (port, Some(link))
         }
-    };
-    let learner_alive = || match &opts.remote {
-        None => port.learner_alive(),
-        Some(r) => r.learner_alive.load(Ordering::SeqCst),
     };
     let per_version = p.max_policy_lag + 1;
     let mut version: Option<u64> = resumed.map(|r| r.0);
@@ -409,8 +401,10 @@ pub fn run_worker<S: Service>(
         // A remote worker stops at once when the learner's liveliness goes,
         // even if its connection comes back: the learner has given its slot
         // to whoever joins next.
-        if opts.remote.is_some() && !learner_alive() {
-            return Err(WorkerError::LearnerGone(opts.run.clone()));
+        if let Some(r) = &opts.remote {
+            if !r.learner_alive.load(Ordering::SeqCst) {
+                return Err(WorkerError::LearnerGone(opts.run.clone()));
+            }
         }
         let must_wait = !installed || published >= per_version;
         let timeout = if must_wait { POLL } else { Duration::ZERO };
@@ -434,7 +428,8 @@ pub fn run_worker<S: Service>(
             }
         }
         if !installed || published >= per_version {
-            if !learner_alive() {
+            // (A remote worker's learner was checked above.)
+            if opts.remote.is_none() && !port.learner_alive() {
                 return Err(WorkerError::LearnerGone(opts.run.clone()));
             }
             continue;
