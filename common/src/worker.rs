@@ -18,7 +18,8 @@
 //! continues from: a rollout lost mid-collection is collected again bit for bit
 //! (same state, streams and weights); one the learner holds is never collected
 //! twice; one that died between snapshot and send (the learner says what it
-//! accepted, `acked`) is replaced by the next.
+//! accepted, `acked`) is collected again from the snapshot before it (the
+//! previous file, kept for this), also bit for bit.
 
 use crate::config::{ConfigError, RunConfig};
 use crate::env::EnvError;
@@ -299,16 +300,46 @@ fn write_snapshot(dir: &Path, snap: &WorkerSnapshot) -> Result<(), WorkerError> 
         .map_err(|e| err(&latest, &crate::error_chain(&e)))
 }
 
-/// Finds the snapshot `start` asks for.
+/// Finds the snapshot `start` asks for. A restart (`Latest`) told what the
+/// learner accepted (`acked`) continues from the snapshot right after that
+/// rollout: the latest one, or the previous one when the worker died between
+/// writing the latest and sending its rollout (then the lost rollout is
+/// collected again from the state it was collected from, bit for bit).
 fn find_snapshot(
     dir: &Path,
     worker: u32,
     start: Start,
+    acked: Option<u64>,
 ) -> Result<Option<WorkerSnapshot>, WorkerError> {
     let [latest, prev] = snapshot_paths(dir, worker);
     match start {
         Start::Fresh => Ok(None),
-        Start::Latest => latest.exists().then(|| read_snapshot(&latest)).transpose(),
+        Start::Latest => {
+            let Some(newest) = latest
+                .exists()
+                .then(|| read_snapshot(&latest))
+                .transpose()?
+            else {
+                return Ok(None);
+            };
+            match acked {
+                Some(a) if newest.producer.sequence > a => {
+                    if prev.exists() {
+                        let before = read_snapshot(&prev)?;
+                        if before.producer.sequence == a {
+                            return Ok(Some(before));
+                        }
+                    }
+                    // The first rollout died unsent: the fresh start is the
+                    // state it was collected from.
+                    if a == 0 && newest.producer.sequence == 1 {
+                        return Ok(None);
+                    }
+                    Ok(Some(newest))
+                }
+                _ => Ok(Some(newest)),
+            }
+        }
         Start::AfterVersion(v) => {
             for path in [&latest, &prev] {
                 if path.exists() {
@@ -343,7 +374,7 @@ pub fn run_worker<S: Service>(
             path: dir.clone(),
             detail: e.to_string(),
         })?;
-        let found = find_snapshot(dir, opts.worker, opts.start)?;
+        let found = find_snapshot(dir, opts.worker, opts.start, opts.acked)?;
         // Starting over while the learner holds this worker's rollouts would
         // publish sequence numbers it has seen (dropped as duplicates): a hang.
         if let (None, Some(a @ 1..)) = (&found, opts.acked) {
@@ -357,8 +388,9 @@ pub fn run_worker<S: Service>(
         }
         if let Some(snap) = found {
             producer.restore(&snap.producer)?;
-            // A snapshot ahead of what the learner accepted belongs to a rollout
-            // that died between snapshot and send: publish on this version again.
+            // A snapshot still ahead of what the learner accepted (no snapshot
+            // of the state before the lost rollout): publish on this version
+            // again, the lost rollout replaced by the next.
             let lost = opts.acked.is_some_and(|a| snap.producer.sequence > a);
             let published = if lost { 0 } else { snap.published };
             resumed = Some((snap.producer.policy_version, published));
@@ -519,6 +551,45 @@ mod tests {
             assert_eq!(round_trip(&bare), bare);
         }
         assert!("after:x".parse::<Start>().is_err());
+    }
+
+    /// A restart told the learner's `acked` continues from the snapshot of that
+    /// rollout: the latest one when the learner holds it, the previous one when
+    /// the worker died between writing the latest and sending (so the lost
+    /// rollout is collected again from its own start), a fresh start when that
+    /// was the first rollout.
+    #[test]
+    fn restart_picks_the_snapshot_of_the_acked_rollout() {
+        let dir = std::env::temp_dir().join(format!("rfsr-snap-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let config = RunConfig::paper();
+        let producer = RolloutProducer::new(&config, 0, 0..1).unwrap();
+        let snap = |sequence: u64| {
+            let mut p = producer.snapshot();
+            p.sequence = sequence;
+            p.policy_version = sequence - 1;
+            WorkerSnapshot {
+                published: 1,
+                producer: p,
+            }
+        };
+        let seq_of = |acked| {
+            find_snapshot(&dir, 0, Start::Latest, acked)
+                .unwrap()
+                .map(|s| s.producer.sequence)
+        };
+        write_snapshot(&dir, &snap(1)).unwrap();
+        assert_eq!(seq_of(Some(1)), Some(1));
+        assert_eq!(seq_of(Some(0)), None, "the first rollout died unsent");
+        write_snapshot(&dir, &snap(2)).unwrap();
+        write_snapshot(&dir, &snap(3)).unwrap();
+        assert_eq!(seq_of(Some(3)), Some(3));
+        assert_eq!(seq_of(Some(2)), Some(2), "rollout 3 died unsent");
+        assert_eq!(seq_of(None), Some(3));
+        // Nothing of the state before: the latest, its rollout replaced.
+        assert_eq!(seq_of(Some(1)), Some(3));
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     /// The split covers every environment once, in order; a worker count that
