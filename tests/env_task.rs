@@ -291,14 +291,15 @@ fn randomized() -> RunConfig {
     c
 }
 
-fn run(seed: u64) -> Vec<u32> {
+fn run(seed: u64) -> Vec<u64> {
     let mut v = VecEnv::new(&randomized(), 0..4, seed).unwrap();
     let mut r = rfsr_tests::rng(99);
-    let mut trace: Vec<u32> = v.obs.iter().map(|x| x.to_bits()).collect();
+    let mut trace: Vec<u64> = v.obs.iter().map(|x| u64::from(x.to_bits())).collect();
     for _ in 0..100 {
         let a: Vec<f32> = (0..36).map(|_| r.random_range(-1.0..1.0)).collect();
         v.step(&a).unwrap();
-        trace.extend(v.obs.iter().chain(&v.rewards).map(|x| x.to_bits()));
+        trace.extend(v.obs.iter().map(|x| u64::from(x.to_bits())));
+        trace.extend(v.rewards.iter().map(|x| x.to_bits()));
     }
     trace
 }

@@ -596,7 +596,17 @@ impl RunConfig {
     /// file's) and made absolute, so that a copy of the config (a run folder's
     /// `config.toml`) names the same robot wherever it lies.
     pub fn from_file(path: impl AsRef<Path>) -> Result<RunConfig, ConfigError> {
-        let path = path.as_ref();
+        RunConfig::from_file_with(path.as_ref(), &mut |file| std::fs::read_to_string(file))
+    }
+
+    /// As [`RunConfig::from_file`], with the files read by `read` (configs
+    /// shipped inside a program, such as the Python package's, under a folder
+    /// of their own that exists nowhere: `physics.urdf` then names a file of
+    /// that folder too, for the caller to look up).
+    pub fn from_file_with(
+        path: &Path,
+        read: &mut dyn FnMut(&Path) -> std::io::Result<String>,
+    ) -> Result<RunConfig, ConfigError> {
         let mut chain = Vec::new();
         let mut next = Some(path.to_path_buf());
         while let Some(file) = next.take() {
@@ -609,7 +619,7 @@ impl RunConfig {
                     ),
                 });
             }
-            let text = std::fs::read_to_string(&file).map_err(|source| ConfigError::Io {
+            let text = read(&file).map_err(|source| ConfigError::Io {
                 path: file.clone(),
                 source,
             })?;

@@ -355,7 +355,7 @@ impl RolloutProducer {
             self.envs.step(&self.clipped)?;
             for e in 0..k {
                 let i = t * k + e;
-                out.rewards[i] = self.envs.rewards[e];
+                out.rewards[i] = self.envs.rewards[e] as f32;
                 out.terminated[i] = f32::from(u8::from(self.envs.terminated[e]));
                 out.truncated[i] = f32::from(u8::from(self.envs.truncated[e]));
                 if self.envs.truncated[e] {

@@ -92,13 +92,17 @@ impl Checkpoint {
     pub fn load(path: &Path) -> anyhow::Result<Checkpoint> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("unable to read the checkpoint {}", path.display()))?;
-        let c: Checkpoint = serde_json::from_str(&text)
-            .with_context(|| format!("{} is not an rfsr checkpoint", path.display()))?;
+        Checkpoint::from_json(&text, &path.display().to_string())
+    }
+
+    /// A checkpoint from its JSON text; `name` (its file, say) names it in errors.
+    pub fn from_json(text: &str, name: &str) -> anyhow::Result<Checkpoint> {
+        let c: Checkpoint = serde_json::from_str(text)
+            .with_context(|| format!("{name} is not an rfsr checkpoint"))?;
         let expected = Actor::new(&c.spec(), &Device::flex()).num_params();
         anyhow::ensure!(
             c.actor.len() == expected && c.obs_mean.len() == c.obs_dim && c.obs_var.len() == c.obs_dim,
-            "{} is inconsistent: {} actor parameters for a {}-{:?}-{} network (expected {expected})",
-            path.display(),
+            "{name} is inconsistent: {} actor parameters for a {}-{:?}-{} network (expected {expected})",
             c.actor.len(),
             c.obs_dim,
             c.hidden,

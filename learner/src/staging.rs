@@ -56,6 +56,15 @@ impl Staging {
         let model = Model::from_urdf_file(path)?;
         let robot = urdf_rs::read_file(path)
             .with_context(|| format!("unable to read {} for the staging figure", path.display()))?;
+        Staging::from_robot(config, model, &robot)
+    }
+
+    /// As [`Staging::new`] with the robot already read (`model` is `robot`'s).
+    pub fn from_robot(
+        config: &RunConfig,
+        model: Model,
+        robot: &urdf_rs::Robot,
+    ) -> anyhow::Result<Staging> {
         let visual = |link: &str| {
             robot
                 .links
@@ -213,6 +222,24 @@ impl Staging {
                 .map_err(err)?;
         }
         Ok(())
+    }
+
+    /// One frame as `width x height` RGB pixels, row-major from the top left
+    /// (3 bytes a pixel): what `rgb_array` rendering of the Python package shows.
+    pub fn render_rgb(
+        &mut self,
+        frame: &Frame,
+        width: u32,
+        height: u32,
+    ) -> anyhow::Result<Vec<u8>> {
+        let mut pixels = vec![0u8; width as usize * height as usize * 3];
+        {
+            let root = BitMapBackend::with_buffer(&mut pixels, (width, height)).into_drawing_area();
+            root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
+            self.draw(&root, frame, &format!("step {}", frame.step))?;
+            root.present().map_err(|e| anyhow::anyhow!("{e}"))?;
+        }
+        Ok(pixels)
     }
 
     /// Six snapshots (first, four evenly between, last) in one PNG.

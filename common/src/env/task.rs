@@ -211,8 +211,6 @@ impl Env {
                 config.action.joint_speed
             };
         }
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        rng.set_stream(stream);
         let state = State::neutral(&model);
         let neutral_q = state.q.clone();
         let ik = config
@@ -235,12 +233,20 @@ impl Env {
             steps: 0,
             errors: Errors::default(),
             tool_pose: Se3::identity(),
-            rng,
+            rng: ChaCha8Rng::seed_from_u64(seed),
             ik,
             neutral_q,
         };
+        env.reseed(seed, stream);
         env.reset();
         Ok(env)
+    }
+
+    /// Puts the random stream at the start of `(seed, stream)`: the next
+    /// [`Env::reset`] draws the first episode of `Env::new(config, seed, stream)`.
+    pub fn reseed(&mut self, seed: u64, stream: u64) {
+        self.rng = ChaCha8Rng::seed_from_u64(seed);
+        self.rng.set_stream(stream);
     }
 
     /// Starts a new episode: the paper's start, plus the config's randomization.

@@ -7,7 +7,8 @@
 //! same seed and index, same trajectory, bit for bit, whoever steps it.
 //! Stepping allocates nothing.
 
-use super::task::{obs_dim, Env, EnvError, EnvSnapshot, ACTION_DIM};
+use super::reward::Errors;
+use super::task::{Env, EnvError, EnvSnapshot, ACTION_DIM};
 use crate::config::RunConfig;
 use crate::Model;
 
@@ -45,11 +46,15 @@ pub struct VecEnv {
     /// `terminated[k] || truncated[k]` after the last step.
     pub final_obs: Vec<f32>,
     /// Rewards of the last step, `[K]`.
-    pub rewards: Vec<f32>,
+    pub rewards: Vec<f64>,
     /// Success on the last step, `[K]`.
     pub terminated: Vec<bool>,
     /// Step cap on the last step, `[K]`.
     pub truncated: Vec<bool>,
+    /// Success on the last step (a goal state), `[K]`.
+    pub success: Vec<bool>,
+    /// Errors after the last step, `[K]` (before any auto-reset).
+    pub errors: Vec<Errors>,
     /// Joint torques applied during the last step [N m], `[K, 9]`.
     pub torques: Vec<f64>,
     /// Episodes that ended on the last step.
@@ -66,11 +71,16 @@ impl VecEnv {
         seed: u64,
     ) -> Result<VecEnv, EnvError> {
         let model = Model::from_urdf_file(&config.physics.urdf)?;
-        let k = range.len();
         let envs = range
             .map(|g| Env::with_model(config, model.clone(), seed, g as u64))
             .collect::<Result<Vec<_>, _>>()?;
-        let d = obs_dim(config);
+        Ok(VecEnv::from_envs(envs))
+    }
+
+    /// A batch of given environments (of one config), observed as they are.
+    pub fn from_envs(envs: Vec<Env>) -> VecEnv {
+        let k = envs.len();
+        let d = envs.first().map_or(0, Env::obs_dim);
         let mut v = VecEnv {
             envs,
             obs_dim: d,
@@ -79,14 +89,32 @@ impl VecEnv {
             rewards: vec![0.0; k],
             terminated: vec![false; k],
             truncated: vec![false; k],
+            success: vec![false; k],
+            errors: vec![Errors::default(); k],
             torques: vec![0.0; k * ACTION_DIM],
             finished: Vec::with_capacity(k),
             returns: vec![0.0; k],
         };
-        for (i, env) in v.envs.iter().enumerate() {
-            env.observe(&mut v.obs[i * d..(i + 1) * d]);
+        v.observe_all();
+        v
+    }
+
+    fn observe_all(&mut self) {
+        let d = self.obs_dim;
+        for (i, env) in self.envs.iter().enumerate() {
+            env.observe(&mut self.obs[i * d..(i + 1) * d]);
         }
-        Ok(v)
+    }
+
+    /// Starts a new episode in every environment, after `reseed(i, env)` has
+    /// had its say on each (e.g. [`Env::reseed`]); running returns restart.
+    pub fn reset_all(&mut self, mut reseed: impl FnMut(usize, &mut Env)) {
+        for (i, env) in self.envs.iter_mut().enumerate() {
+            reseed(i, env);
+            env.reset();
+        }
+        self.returns.fill(0.0);
+        self.observe_all();
     }
 
     /// Number of environments.
@@ -147,9 +175,11 @@ impl VecEnv {
         let d = self.obs_dim;
         for (i, env) in self.envs.iter_mut().enumerate() {
             let info = env.step(&actions[i * ACTION_DIM..(i + 1) * ACTION_DIM])?;
-            self.rewards[i] = info.reward as f32;
+            self.rewards[i] = info.reward;
             self.terminated[i] = info.terminated;
             self.truncated[i] = info.truncated;
+            self.success[i] = info.success;
+            self.errors[i] = info.errors;
             self.torques[i * ACTION_DIM..(i + 1) * ACTION_DIM].copy_from_slice(&info.torques);
             self.returns[i] += info.reward;
             let row = i * d..(i + 1) * d;

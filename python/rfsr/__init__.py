@@ -1,0 +1,272 @@
+"""rfsr from Python: the rotation-floating space robot's task as Gymnasium
+environments, stepped by rfsr's Rust simulator, and its trained policies.
+
+- ``rfsr.Env(config, seed=None, render_mode=None)``: one environment, a
+  ``gymnasium.Env``. ``config`` is a shipped config's name (``rfsr.configs()``:
+  ``"paper"``, ``"robust"``, ``"precision"``, ...) or the path of a TOML file
+  (the keys of docs/CONFIG.md).
+- ``rfsr.VecEnv(config, num_envs, seed=None, threads=1)``: a
+  ``gymnasium.vector.VectorEnv`` stepping all environments in Rust in one call,
+  the GIL released, with same-step autoreset.
+- ``rfsr.Policy.load(path_or_name)``: a trained checkpoint (or a shipped
+  policy: ``"paper"``, ``"robust"``, ``"precision"``) as a callable from
+  observations to actions.
+
+Registered ids for ``gymnasium.make``: ``rfsr/Paper-v0``, ``rfsr/Robust-v0``,
+``rfsr/Precision-v0``.
+
+Units: actions are in [-1, 1] (3 wheel and 6 arm joint rate targets, scaled by
+``action.wheel_speed`` / ``action.joint_speed``); ``info["e_p"]`` is the
+end-effector position error [m], ``info["e_ee"]`` its orientation error
+[rad], ``info["e_b"]`` the base attitude error [rad]. One step is
+``physics.dt`` seconds (1/240 s in the paper's config).
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+from typing import Any, Optional, Union
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv as _GymVectorEnv
+
+from . import _rfsr
+
+__all__ = ["Env", "VecEnv", "Policy", "configs", "policies"]
+
+ACTION_DIM: int = _rfsr.ACTION_DIM
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+
+def configs() -> list[str]:
+    """Names of the configs shipped in the package (the repository's configs/)."""
+    return list(_rfsr.configs())
+
+
+def policies() -> list[str]:
+    """Names of the policies shipped in the package (assets/policies/)."""
+    return list(_rfsr.policies())
+
+
+def _config_arg(config: PathLike) -> str:
+    return str(config.__fspath__() if hasattr(config, "__fspath__") else config)
+
+
+def _seed_arg(seed: Optional[int]) -> int:
+    if seed is None:
+        return secrets.randbits(63)
+    seed = int(seed)
+    if not 0 <= seed < 2**64:
+        raise ValueError(f"seed must be in [0, 2**64), got {seed}")
+    return seed
+
+
+def _no_options(options: Optional[dict[str, Any]]) -> None:
+    if options:
+        raise ValueError(f"rfsr environments take no reset options, got {sorted(options)}")
+
+
+def _action_space(shape: tuple[int, ...]) -> spaces.Box:
+    return spaces.Box(-1.0, 1.0, shape=shape, dtype=np.float32)
+
+
+def _observation_space(shape: tuple[int, ...]) -> spaces.Box:
+    return spaces.Box(-np.inf, np.inf, shape=shape, dtype=np.float32)
+
+
+class Env(gymnasium.Env):
+    """One rfsr environment (see the module's doc for the arguments).
+
+    ``step`` returns ``(obs, reward, terminated, truncated, info)``;
+    *terminated*: the goal reached (``info["is_success"]``) or the base past
+    ``task.base_limit``; *truncated*: ``task.max_steps`` reached. ``info`` has
+    ``e_p``, ``e_ee``, ``e_b`` and ``is_success`` (also as ``success``).
+
+    Seeding: ``Env(config, seed=s)`` and ``reset(seed=s)`` start the episodes
+    of ``sim-worker replay --seed s`` (the same observations and rewards, bit
+    for bit); ``reset()`` without a seed goes on to the stream's next episode.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 240}
+
+    def __init__(
+        self,
+        config: PathLike = "paper",
+        seed: Optional[int] = None,
+        render_mode: Optional[str] = None,
+    ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode {render_mode!r} is not one of {self.metadata['render_modes']}")
+        self._env = _rfsr.Env(_config_arg(config), _seed_arg(seed))
+        self.render_mode = render_mode
+        self.metadata = {**self.metadata, "render_fps": round(1.0 / self._env.dt)}
+        self.observation_space = _observation_space((self._env.obs_dim,))
+        self.action_space = _action_space((ACTION_DIM,))
+
+    def reset(
+        self, *, seed: Optional[int] = None, options: Optional[dict[str, Any]] = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        _no_options(options)
+        obs = self._env.reset(None if seed is None else _seed_arg(seed))
+        return obs, {}
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        a = np.ascontiguousarray(action, dtype=np.float32)
+        obs, reward, terminated, truncated, e_p, e_ee, e_b, success = self._env.step(a)
+        info = {"e_p": e_p, "e_ee": e_ee, "e_b": e_b, "is_success": success, "success": success}
+        return obs, reward, terminated, truncated, info
+
+    def render(self) -> Optional[np.ndarray]:
+        if self.render_mode != "rgb_array":
+            return None
+        return self._env.render()
+
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        """The configuration ``q`` and velocity ``v`` (SPEC's order and units)."""
+        return self._env.state()
+
+    @property
+    def steps(self) -> int:
+        """Steps taken in the current episode."""
+        return self._env.steps
+
+    @property
+    def config_toml(self) -> str:
+        """The merged config as TOML."""
+        return self._env.config_toml()
+
+
+class VecEnv(_GymVectorEnv):
+    """``num_envs`` rfsr environments stepped in Rust in one call.
+
+    Environment ``i`` is seeded ``seed + i`` (as Gymnasium's own vector
+    environments seed theirs), so ``VecEnv(c, n, seed=s)`` steps exactly what
+    ``Env(c, seed=s + i)`` for ``i < n`` would. Autoreset mode: ``SAME_STEP``
+    (an ended episode resets within the step; its last observation is in
+    ``info["final_obs"]``, its errors in ``info["final_info"]``, each with the
+    ``_``-prefixed mask). ``info`` carries ``e_p``, ``e_ee``, ``e_b`` and
+    ``is_success`` arrays (the step's values, before any reset). Rewards are
+    float64. ``threads`` > 1 splits the batch over that many threads (results
+    do not depend on it).
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
+
+    def __init__(
+        self,
+        config: PathLike = "paper",
+        num_envs: int = 1,
+        seed: Optional[int] = None,
+        threads: int = 1,
+    ) -> None:
+        self._vec = _rfsr.VecEnv(_config_arg(config), int(num_envs), _seed_arg(seed), int(threads))
+        self.num_envs = self._vec.num_envs
+        d = self._vec.obs_dim
+        self.single_observation_space = _observation_space((d,))
+        self.single_action_space = _action_space((ACTION_DIM,))
+        self.observation_space = _observation_space((self.num_envs, d))
+        self.action_space = _action_space((self.num_envs, ACTION_DIM))
+        self.render_mode = None
+
+    def reset(
+        self, *, seed: Optional[int] = None, options: Optional[dict[str, Any]] = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        if seed is not None and not isinstance(seed, (int, np.integer)):
+            raise ValueError("VecEnv.reset takes one int seed (environment i gets seed + i)")
+        super().reset(seed=seed)
+        _no_options(options)
+        obs = self._vec.reset(None if seed is None else _seed_arg(seed))
+        return obs, {}
+
+    def step(
+        self, actions: Any
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        a = np.ascontiguousarray(actions, dtype=np.float32)
+        obs, rewards, terminated, truncated, e_p, e_ee, e_b, success, final_obs = self._vec.step(a)
+        infos: dict[str, Any] = {"e_p": e_p, "e_ee": e_ee, "e_b": e_b, "is_success": success}
+        if final_obs is not None:
+            for i in np.flatnonzero(terminated | truncated):
+                final = {
+                    "e_p": e_p[i],
+                    "e_ee": e_ee[i],
+                    "e_b": e_b[i],
+                    "is_success": success[i],
+                }
+                infos = self._add_info(infos, {"final_obs": final_obs[i], "final_info": final}, int(i))
+        return obs, rewards, terminated, truncated, infos
+
+    @property
+    def threads(self) -> int:
+        """Threads that step the batch."""
+        return self._vec.threads
+
+    @property
+    def config_toml(self) -> str:
+        """The merged config as TOML."""
+        return self._vec.config_toml()
+
+
+class Policy:
+    """A trained policy (``Policy.load``): ``policy(obs)`` gives the actions of
+    observations ``(obs_dim,)`` -> ``(9,)`` or ``(n, obs_dim)`` -> ``(n, 9)``.
+
+    Deterministic (default): the Gaussian's mean clamped to [-1, 1], exactly
+    what ``learner eval`` applies. ``deterministic=False`` samples
+    ``mean + exp(log_std) * N(0, 1)`` with ``rng`` (a ``numpy.random.Generator``),
+    clamped to [-1, 1].
+    """
+
+    def __init__(self, inner: Any) -> None:
+        self._policy = inner
+
+    @classmethod
+    def load(cls, path: PathLike) -> "Policy":
+        """A checkpoint file (``checkpoint.json``, ``best.json``, ``learner
+        export``'s output) or a shipped policy's name (``rfsr.policies()``)."""
+        return cls(_rfsr.Policy.load(_config_arg(path)))
+
+    @property
+    def obs_dim(self) -> int:
+        return self._policy.obs_dim
+
+    @property
+    def log_std(self) -> np.ndarray:
+        return self._policy.log_std
+
+    def __call__(
+        self,
+        obs: Any,
+        deterministic: bool = True,
+        rng: Optional[np.random.Generator] = None,
+    ) -> np.ndarray:
+        o = np.ascontiguousarray(obs, dtype=np.float32)
+        mean = self._policy.mean(o)
+        if not deterministic:
+            rng = rng if rng is not None else np.random.default_rng()
+            mean = np.clip(
+                mean + np.exp(self.log_std) * rng.standard_normal(mean.shape, dtype=np.float32),
+                -1.0,
+                1.0,
+            ).astype(np.float32)
+        return mean[0] if o.ndim == 1 else mean
+
+    def predict(self, obs: Any, deterministic: bool = True) -> tuple[np.ndarray, None]:
+        """stable-baselines3's ``predict`` signature: ``(actions, None)``."""
+        return self(obs, deterministic=deterministic), None
+
+
+_IDS = {"rfsr/Paper-v0": "paper", "rfsr/Robust-v0": "robust", "rfsr/Precision-v0": "precision"}
+
+for _id, _name in _IDS.items():
+    if _id not in gymnasium.registry:
+        gymnasium.register(
+            id=_id,
+            entry_point="rfsr:Env",
+            kwargs={"config": _name},
+            vector_entry_point="rfsr:VecEnv",
+        )

@@ -1,0 +1,665 @@
+//! `rfsr._rfsr`: the Rust half of the Python package `rfsr` (python/rfsr/):
+//! one environment ([`Env`]), a batch of them stepped in one call with the GIL
+//! released ([`VecEnv`]), and a trained policy ([`Policy`]). The Gymnasium
+//! classes in `rfsr/__init__.py` wrap these; everything physical is rfsr's own
+//! code (`rfsr-common`, and the learner's checkpoint, evaluation action and
+//! staging figure), so a step here is the step `sim-worker replay` and training
+//! take, bit for bit.
+//!
+//! Configs are named (`"paper"`, `"robust"`, ...: the repository's `configs/`,
+//! shipped inside the module with the robot and the trained policies) or given
+//! as a path to a TOML file. Every error of the Rust side arrives in Python as
+//! an exception carrying the Rust message: `ValueError` for bad input (config,
+//! shapes, NaN actions), `RuntimeError` for a physics failure.
+
+use learner::checkpoint::Checkpoint;
+use learner::staging::{Frame, Staging};
+use numpy::{
+    PyArray1, PyArray2, PyArray3, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods,
+};
+use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::prelude::*;
+use rayon::prelude::*;
+use rfsr_common::env::{Env as RustEnv, EnvError, RunConfig, VecEnv as RustVecEnv, ACTION_DIM};
+use rfsr_common::policy::Actor;
+use rfsr_common::rl::RunningNormalizer;
+use rfsr_common::Model;
+use std::path::{Component, Path, PathBuf};
+use std::sync::Arc;
+
+/// The folder the shipped files live under: it exists nowhere, so a config
+/// naming a file there can only be a shipped one.
+const SHIPPED: &str = "/rfsr-shipped";
+
+/// The repository's configs and robot, as they were when the module was built
+/// (path under [`SHIPPED`], text).
+const FILES: &[(&str, &str)] = &[
+    (
+        "configs/paper.toml",
+        include_str!("../../configs/paper.toml"),
+    ),
+    (
+        "configs/robust.toml",
+        include_str!("../../configs/robust.toml"),
+    ),
+    (
+        "configs/precision.toml",
+        include_str!("../../configs/precision.toml"),
+    ),
+    (
+        "configs/reward_log.toml",
+        include_str!("../../configs/reward_log.toml"),
+    ),
+    (
+        "configs/reward_norm.toml",
+        include_str!("../../configs/reward_norm.toml"),
+    ),
+    ("assets/rfsr.urdf", include_str!("../../assets/rfsr.urdf")),
+];
+
+/// The shipped policies (`assets/policies/`), by name.
+const POLICIES: &[(&str, &str)] = &[
+    ("paper", include_str!("../../assets/policies/paper.json")),
+    ("robust", include_str!("../../assets/policies/robust.json")),
+    (
+        "precision",
+        include_str!("../../assets/policies/precision.json"),
+    ),
+];
+
+fn value_error(e: impl std::fmt::Display) -> PyErr {
+    PyValueError::new_err(e.to_string())
+}
+
+/// Bad input (the action) is a `ValueError`; anything else a `RuntimeError`.
+fn env_error(e: EnvError) -> PyErr {
+    let message = rfsr_common::error_chain(&e);
+    match e {
+        EnvError::NonFiniteAction { .. } | EnvError::ActionLength { .. } => {
+            PyValueError::new_err(message)
+        }
+        _ => PyRuntimeError::new_err(message),
+    }
+}
+
+/// `a/b/../c` -> `a/c`, without touching the file system.
+fn lexical(path: &Path) -> PathBuf {
+    let mut out = PathBuf::new();
+    for c in path.components() {
+        match c {
+            Component::ParentDir => {
+                out.pop();
+            }
+            Component::CurDir => {}
+            other => out.push(other),
+        }
+    }
+    out
+}
+
+/// The text of a shipped file, if `path` names one.
+fn shipped(path: &Path) -> Option<&'static str> {
+    let rel = lexical(path);
+    let rel = rel.strip_prefix(SHIPPED).ok()?;
+    FILES
+        .iter()
+        .find(|(p, _)| Path::new(p) == rel)
+        .map(|(_, text)| *text)
+}
+
+/// The names of the shipped configs (`configs/<name>.toml`).
+fn config_names() -> Vec<&'static str> {
+    FILES
+        .iter()
+        .filter_map(|(p, _)| p.strip_prefix("configs/")?.strip_suffix(".toml"))
+        .collect()
+}
+
+/// A config and its robot (URDF text, shared by the environments of a batch).
+struct Setup {
+    config: RunConfig,
+    urdf: Arc<str>,
+    model: Model,
+}
+
+impl Setup {
+    /// `config`: a shipped config's name or a TOML file's path.
+    fn load(config: &str) -> PyResult<Setup> {
+        let is_name = !config.contains(['/', '\\', '.']);
+        let config = if is_name {
+            if !config_names().contains(&config) {
+                return Err(value_error(format!(
+                    "no shipped config '{config}' (shipped: {}); or give a path to a TOML file",
+                    config_names().join(", ")
+                )));
+            }
+            let path = Path::new(SHIPPED).join(format!("configs/{config}.toml"));
+            RunConfig::from_file_with(&path, &mut |file| {
+                shipped(file).map(str::to_owned).ok_or_else(|| {
+                    std::io::Error::new(std::io::ErrorKind::NotFound, "not a shipped file")
+                })
+            })
+        } else {
+            RunConfig::from_file(config)
+        }
+        .map_err(|e| value_error(rfsr_common::error_chain(&e)))?;
+        let path = &config.physics.urdf;
+        let urdf: Arc<str> = match shipped(path) {
+            Some(text) => text.into(),
+            None => std::fs::read_to_string(path)
+                .map_err(|e| {
+                    value_error(format!("unable to read the robot {}: {e}", path.display()))
+                })?
+                .into(),
+        };
+        let model =
+            Model::from_urdf_str(&urdf).map_err(|e| value_error(rfsr_common::error_chain(&e)))?;
+        Ok(Setup {
+            config,
+            urdf,
+            model,
+        })
+    }
+
+    fn env(&self, seed: u64) -> PyResult<RustEnv> {
+        RustEnv::with_model(&self.config, self.model.clone(), seed, 0).map_err(env_error)
+    }
+}
+
+/// The actions as a flat slice, checked to be `rows` rows of 9 (one row:
+/// shape `(9,)` or `(1, 9)`).
+fn action_rows<'a>(actions: &'a PyReadonlyArrayDyn<'_, f32>, rows: usize) -> PyResult<&'a [f32]> {
+    let shape = actions.shape();
+    let ok = match shape {
+        [n] => rows == 1 && *n == ACTION_DIM,
+        [r, n] => *r == rows && *n == ACTION_DIM,
+        _ => false,
+    };
+    if !ok {
+        return Err(value_error(format!(
+            "actions have shape {shape:?}, expected {}",
+            if rows == 1 {
+                format!("({ACTION_DIM},)")
+            } else {
+                format!("({rows}, {ACTION_DIM})")
+            }
+        )));
+    }
+    actions
+        .as_slice()
+        .map_err(|_| value_error("actions must be a contiguous array"))
+}
+
+/// One environment: the config's task, stepped one action at a time.
+#[pyclass(module = "rfsr._rfsr")]
+struct Env {
+    setup: Setup,
+    env: RustEnv,
+    seed: u64,
+    /// The first reset without a seed draws the construction seed's first
+    /// episode (the one `Env::new(config, seed, 0)` starts in).
+    first_reset: bool,
+    staging: Option<Staging>,
+}
+
+impl Env {
+    fn observation<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f32>> {
+        let out = PyArray1::<f32>::zeros(py, self.env.obs_dim(), false);
+        let mut w = out.readwrite();
+        self.env
+            .observe(w.as_slice_mut().expect("a new array is contiguous"));
+        drop(w);
+        out
+    }
+}
+
+#[pymethods]
+impl Env {
+    #[new]
+    fn new(config: &str, seed: u64) -> PyResult<Env> {
+        let setup = Setup::load(config)?;
+        let env = setup.env(seed)?;
+        Ok(Env {
+            setup,
+            env,
+            seed,
+            first_reset: true,
+            staging: None,
+        })
+    }
+
+    /// Starts an episode: from `seed`'s stream when given, else the next
+    /// episode of the current stream. Returns the observation.
+    #[pyo3(signature = (seed=None))]
+    fn reset<'py>(&mut self, py: Python<'py>, seed: Option<u64>) -> Bound<'py, PyArray1<f32>> {
+        let seed = seed.or(self.first_reset.then_some(self.seed));
+        if let Some(s) = seed {
+            self.seed = s;
+            self.env.reseed(s, 0);
+        }
+        self.first_reset = false;
+        self.env.reset();
+        self.observation(py)
+    }
+
+    /// One step: `(obs, reward, terminated, truncated, e_p, e_ee, e_b, success)`.
+    #[allow(clippy::type_complexity)]
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        action: PyReadonlyArrayDyn<'py, f32>,
+    ) -> PyResult<(
+        Bound<'py, PyArray1<f32>>,
+        f64,
+        bool,
+        bool,
+        f64,
+        f64,
+        f64,
+        bool,
+    )> {
+        let a = action_rows(&action, 1)?;
+        let info = self.env.step(a).map_err(env_error)?;
+        self.first_reset = false;
+        let e = info.errors;
+        Ok((
+            self.observation(py),
+            info.reward,
+            info.terminated,
+            info.truncated,
+            e.position,
+            e.orientation,
+            e.base,
+            info.success,
+        ))
+    }
+
+    /// The robot and target drawn as the staging figure draws them, as a
+    /// `(height, width, 3)` uint8 array.
+    #[pyo3(signature = (width=560, height=480))]
+    fn render<'py>(
+        &mut self,
+        py: Python<'py>,
+        width: u32,
+        height: u32,
+    ) -> PyResult<Bound<'py, PyArray3<u8>>> {
+        if self.staging.is_none() {
+            let robot = urdf_rs::read_from_string(&self.setup.urdf)
+                .map_err(|e| value_error(format!("unable to read the robot: {e}")))?;
+            let staging = Staging::from_robot(&self.setup.config, self.setup.model.clone(), &robot)
+                .map_err(|e| PyRuntimeError::new_err(format!("{e:#}")))?;
+            self.staging = Some(staging);
+        }
+        let (target, _) = self.env.target();
+        let frame = Frame {
+            step: self.env.steps(),
+            q: self.env.state().q.as_slice().to_vec(),
+            target: [target.x, target.y, target.z],
+        };
+        let staging = self.staging.as_mut().expect("just built");
+        let pixels = staging
+            .render_rgb(&frame, width, height)
+            .map_err(|e| PyRuntimeError::new_err(format!("{e:#}")))?;
+        PyArray1::from_vec(py, pixels).reshape([height as usize, width as usize, 3])
+    }
+
+    /// Length of the observation.
+    #[getter]
+    fn obs_dim(&self) -> usize {
+        self.env.obs_dim()
+    }
+
+    /// Step cap of an episode (`task.max_steps`).
+    #[getter]
+    fn max_steps(&self) -> u32 {
+        self.setup.config.task.max_steps
+    }
+
+    /// Duration of one step [s] (`physics.dt`).
+    #[getter]
+    fn dt(&self) -> f64 {
+        self.setup.config.physics.dt
+    }
+
+    /// Steps taken in the current episode.
+    #[getter]
+    fn steps(&self) -> u32 {
+        self.env.steps()
+    }
+
+    /// The configuration `q` (base position [m, world], base quaternion
+    /// (x, y, z, w), joint angles [rad]) and velocity `v` (base linear and
+    /// angular velocity, base frame; joint rates [rad/s]).
+    fn state<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>) {
+        let s = self.env.state();
+        (
+            PyArray1::from_slice(py, s.q.as_slice()),
+            PyArray1::from_slice(py, s.v.as_slice()),
+        )
+    }
+
+    /// The merged config as TOML.
+    fn config_toml(&self) -> PyResult<String> {
+        toml_of(&self.setup.config)
+    }
+}
+
+fn toml_of(config: &RunConfig) -> PyResult<String> {
+    toml::to_string(config).map_err(|e| PyRuntimeError::new_err(e.to_string()))
+}
+
+/// `num_envs` environments of one config, environment `i` seeded `seed + i`
+/// (as Gymnasium's vector environments seed theirs), stepped in one call
+/// without the GIL on `threads` threads (each steps a contiguous part). An
+/// episode that ends resets at once, in the same step (Gymnasium's same-step
+/// autoreset); the observation that ended it comes back beside.
+#[pyclass(module = "rfsr._rfsr")]
+struct VecEnv {
+    shards: Vec<RustVecEnv>,
+    num_envs: usize,
+    obs_dim: usize,
+    seed: u64,
+    first_reset: bool,
+    config: RunConfig,
+    /// The threads (none: the caller's thread steps the one shard).
+    pool: Option<rayon::ThreadPool>,
+}
+
+/// What one batch step returns: observations, rewards, terminated,
+/// truncated, e_p, e_ee, e_b, success, and the final observations of the
+/// episodes that ended (`None` if none did).
+type BatchStep<'py> = (
+    Bound<'py, PyArray2<f32>>,
+    Bound<'py, PyArray1<f64>>,
+    Bound<'py, PyArray1<bool>>,
+    Bound<'py, PyArray1<bool>>,
+    Bound<'py, PyArray1<f64>>,
+    Bound<'py, PyArray1<f64>>,
+    Bound<'py, PyArray1<f64>>,
+    Bound<'py, PyArray1<bool>>,
+    Option<Bound<'py, PyArray2<f32>>>,
+);
+
+impl VecEnv {
+    fn observations<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f32>> {
+        let out = PyArray2::<f32>::zeros(py, [self.num_envs, self.obs_dim], false);
+        let mut w = out.readwrite();
+        let dst = w.as_slice_mut().expect("a new array is contiguous");
+        let mut at = 0;
+        for s in &self.shards {
+            dst[at..at + s.obs.len()].copy_from_slice(&s.obs);
+            at += s.obs.len();
+        }
+        drop(w);
+        out
+    }
+}
+
+/// Copies each shard's per-environment values `get` into `dst`, in order.
+fn gather<'py, T: Copy + numpy::Element>(
+    py: Python<'py>,
+    shards: &[RustVecEnv],
+    n: usize,
+    get: impl Fn(&RustVecEnv, usize) -> T,
+) -> Bound<'py, PyArray1<T>> {
+    let mut v = Vec::with_capacity(n);
+    for s in shards {
+        v.extend((0..s.len()).map(|i| get(s, i)));
+    }
+    PyArray1::from_vec(py, v)
+}
+
+#[pymethods]
+impl VecEnv {
+    #[new]
+    #[pyo3(signature = (config, num_envs, seed, threads=1))]
+    fn new(config: &str, num_envs: usize, seed: u64, threads: usize) -> PyResult<VecEnv> {
+        if num_envs == 0 {
+            return Err(value_error("num_envs must be at least 1"));
+        }
+        if threads == 0 {
+            return Err(value_error("threads must be at least 1"));
+        }
+        let setup = Setup::load(config)?;
+        let threads = threads.min(num_envs);
+        let mut shards = Vec::with_capacity(threads);
+        for t in 0..threads {
+            let range = t * num_envs / threads..(t + 1) * num_envs / threads;
+            let envs = range
+                .map(|i| setup.env(seed.wrapping_add(i as u64)))
+                .collect::<PyResult<Vec<_>>>()?;
+            shards.push(RustVecEnv::from_envs(envs));
+        }
+        let pool = (threads > 1)
+            .then(|| rayon::ThreadPoolBuilder::new().num_threads(threads).build())
+            .transpose()
+            .map_err(|e| {
+                PyRuntimeError::new_err(format!("unable to start {threads} threads: {e}"))
+            })?;
+        Ok(VecEnv {
+            pool,
+            obs_dim: shards[0].obs_dim(),
+            shards,
+            num_envs,
+            seed,
+            first_reset: true,
+            config: setup.config,
+        })
+    }
+
+    /// Starts an episode in every environment (environment `i` from stream
+    /// `seed + i` when `seed` is given, else its next episode). Returns the
+    /// observations `(num_envs, obs_dim)`.
+    #[pyo3(signature = (seed=None))]
+    fn reset<'py>(&mut self, py: Python<'py>, seed: Option<u64>) -> Bound<'py, PyArray2<f32>> {
+        let seed = seed.or(self.first_reset.then_some(self.seed));
+        self.first_reset = false;
+        let mut first = 0u64;
+        for shard in &mut self.shards {
+            shard.reset_all(|i, env| {
+                if let Some(s) = seed {
+                    env.reseed(s.wrapping_add(first + i as u64), 0);
+                }
+            });
+            first += shard.len() as u64;
+        }
+        if let Some(s) = seed {
+            self.seed = s;
+        }
+        self.observations(py)
+    }
+
+    /// Steps every environment with its row of `actions` `(num_envs, 9)`.
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        actions: PyReadonlyArrayDyn<'py, f32>,
+    ) -> PyResult<BatchStep<'py>> {
+        let a = action_rows(&actions, self.num_envs)?;
+        // Every action is checked before any environment moves.
+        if let Some((index, &value)) = a.iter().enumerate().find(|(_, x)| !x.is_finite()) {
+            return Err(env_error(EnvError::NonFiniteAction { index, value }));
+        }
+        self.first_reset = false;
+        let shards = &mut self.shards;
+        let pool = &self.pool;
+        let result: Result<(), EnvError> = py.detach(|| match pool {
+            None => shards[0].step(a),
+            Some(pool) => {
+                let mut rest = a;
+                let mut work = Vec::with_capacity(shards.len());
+                for shard in shards.iter_mut() {
+                    let (mine, others) = rest.split_at(shard.len() * ACTION_DIM);
+                    rest = others;
+                    work.push((shard, mine));
+                }
+                pool.install(|| {
+                    work.into_par_iter()
+                        .map(|(shard, mine)| shard.step(mine))
+                        .collect()
+                })
+            }
+        });
+        result.map_err(env_error)?;
+        let n = self.num_envs;
+        let s = &self.shards;
+        let ended = s
+            .iter()
+            .any(|v| v.terminated.iter().zip(&v.truncated).any(|(a, b)| *a || *b));
+        let final_obs = ended.then(|| {
+            let out = PyArray2::<f32>::zeros(py, [n, self.obs_dim], false);
+            let mut w = out.readwrite();
+            let dst = w.as_slice_mut().expect("a new array is contiguous");
+            let mut at = 0;
+            for v in s {
+                dst[at..at + v.final_obs.len()].copy_from_slice(&v.final_obs);
+                at += v.final_obs.len();
+            }
+            drop(w);
+            out
+        });
+        Ok((
+            self.observations(py),
+            gather(py, s, n, |v, i| v.rewards[i]),
+            gather(py, s, n, |v, i| v.terminated[i]),
+            gather(py, s, n, |v, i| v.truncated[i]),
+            gather(py, s, n, |v, i| v.errors[i].position),
+            gather(py, s, n, |v, i| v.errors[i].orientation),
+            gather(py, s, n, |v, i| v.errors[i].base),
+            gather(py, s, n, |v, i| v.success[i]),
+            final_obs,
+        ))
+    }
+
+    /// Number of environments.
+    #[getter]
+    fn num_envs(&self) -> usize {
+        self.num_envs
+    }
+
+    /// Length of one observation.
+    #[getter]
+    fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+
+    /// Threads that step the batch.
+    #[getter]
+    fn threads(&self) -> usize {
+        self.shards.len()
+    }
+
+    /// The merged config as TOML.
+    fn config_toml(&self) -> PyResult<String> {
+        toml_of(&self.config)
+    }
+}
+
+/// A trained policy: its actor and observation normalizer.
+#[pyclass(module = "rfsr._rfsr", unsendable)]
+struct Policy {
+    actor: Actor,
+    norm: RunningNormalizer,
+    log_std: Vec<f32>,
+}
+
+#[pymethods]
+impl Policy {
+    /// A checkpoint file (`checkpoint.json`, `best.json`, `learner export`'s
+    /// output) or a shipped policy's name (`"paper"`, `"robust"`, `"precision"`).
+    #[staticmethod]
+    fn load(path: &str) -> PyResult<Policy> {
+        let checkpoint = match POLICIES.iter().find(|(name, _)| *name == path) {
+            Some((name, text)) => {
+                Checkpoint::from_json(text, &format!("the shipped policy {name}"))
+            }
+            None => Checkpoint::load(Path::new(path)),
+        }
+        .map_err(|e| value_error(format!("{e:#}")))?;
+        let actor = checkpoint.actor();
+        let log_std = actor
+            .log_std
+            .val()
+            .into_data()
+            .try_to_vec::<f32>()
+            .map_err(|e| PyRuntimeError::new_err(format!("{e:?}")))?;
+        Ok(Policy {
+            actor,
+            norm: checkpoint.normalizer(),
+            log_std,
+        })
+    }
+
+    /// The deterministic actions (the Gaussian's mean, clamped to [-1, 1]) of
+    /// observations `(obs_dim,)` or `(n, obs_dim)`, one row at a time exactly
+    /// as `learner eval` computes them.
+    fn mean<'py>(
+        &self,
+        py: Python<'py>,
+        obs: PyReadonlyArrayDyn<'py, f32>,
+    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let d = self.norm.mean.len();
+        let shape = obs.shape().to_vec();
+        let rows = match shape.as_slice() {
+            [n] if *n == d => 1,
+            [r, n] if *n == d => *r,
+            _ => {
+                return Err(value_error(format!(
+                    "observations have shape {shape:?}, expected ({d},) or (n, {d})"
+                )))
+            }
+        };
+        let flat = obs
+            .as_slice()
+            .map_err(|_| value_error("observations must be a contiguous array"))?;
+        let mut out = Vec::with_capacity(rows * ACTION_DIM);
+        let mut row = vec![0.0f32; d];
+        for r in 0..rows {
+            row.copy_from_slice(&flat[r * d..(r + 1) * d]);
+            out.extend(learner::eval::mean_action(
+                &self.actor,
+                &self.norm,
+                &mut row,
+            ));
+        }
+        PyArray1::from_vec(py, out).reshape([rows, ACTION_DIM])
+    }
+
+    /// Length of the observation the policy takes.
+    #[getter]
+    fn obs_dim(&self) -> usize {
+        self.norm.mean.len()
+    }
+
+    /// Log standard deviation of the Gaussian, per action.
+    #[getter]
+    fn log_std<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f32>> {
+        PyArray1::from_slice(py, &self.log_std)
+    }
+}
+
+/// The names of the shipped configs.
+#[pyfunction]
+fn configs() -> Vec<&'static str> {
+    config_names()
+}
+
+/// The names of the shipped policies.
+#[pyfunction]
+fn policies() -> Vec<&'static str> {
+    POLICIES.iter().map(|(n, _)| *n).collect()
+}
+
+#[pymodule]
+fn _rfsr(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<Env>()?;
+    m.add_class::<VecEnv>()?;
+    m.add_class::<Policy>()?;
+    m.add_function(wrap_pyfunction!(configs, m)?)?;
+    m.add_function(wrap_pyfunction!(policies, m)?)?;
+    m.add("ACTION_DIM", ACTION_DIM)?;
+    Ok(())
+}
