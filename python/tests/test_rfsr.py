@@ -5,6 +5,7 @@ raising the Rust message. Run from the repository (the cargo commands find the
 workspace from here); `.ci/run` runs it after the cargo tests."""
 
 import json
+import os
 import subprocess
 from pathlib import Path
 
@@ -20,14 +21,11 @@ IDS = ["rfsr/Paper-v0", "rfsr/Robust-v0", "rfsr/Precision-v0"]
 
 
 def cargo_run(package: str, *args: str) -> str:
-    """Runs one of the workspace's binaries (built by `cargo test` already)."""
-    out = subprocess.run(
-        ["cargo", "run", "-q", "-p", package, "--", *args],
-        cwd=REPO,
-        check=True,
-        capture_output=True,
-        text=True,
-    )
+    """Runs one of the workspace's binaries: the one `cargo test` built, in
+    `$RFSR_BIN_DIR` (scripts/test sets it), else through `cargo run`."""
+    bin_dir = os.environ.get("RFSR_BIN_DIR")
+    command = [str(Path(bin_dir) / package)] if bin_dir else ["cargo", "run", "-q", "-p", package, "--"]
+    out = subprocess.run([*command, *args], cwd=REPO, check=True, capture_output=True, text=True)
     return out.stdout
 
 
