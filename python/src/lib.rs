@@ -384,21 +384,32 @@ type BatchStep<'py> = (
 );
 
 impl VecEnv {
-    fn observations<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f32>> {
+    /// The shards' `[k, obs_dim]` buffers `rows` (observations or final
+    /// observations) stacked into one `(num_envs, obs_dim)` array.
+    fn stacked<'py>(
+        &self,
+        py: Python<'py>,
+        rows: impl Fn(&RustVecEnv) -> &[f32],
+    ) -> Bound<'py, PyArray2<f32>> {
         let out = PyArray2::<f32>::zeros(py, [self.num_envs, self.obs_dim], false);
         let mut w = out.readwrite();
         let dst = w.as_slice_mut().expect("a new array is contiguous");
         let mut at = 0;
         for s in &self.shards {
-            dst[at..at + s.obs.len()].copy_from_slice(&s.obs);
-            at += s.obs.len();
+            let src = rows(s);
+            dst[at..at + src.len()].copy_from_slice(src);
+            at += src.len();
         }
         drop(w);
         out
     }
+
+    fn observations<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f32>> {
+        self.stacked(py, |v| &v.obs)
+    }
 }
 
-/// Copies each shard's per-environment values `get` into `dst`, in order.
+/// Each shard's per-environment values `get`, in order, as one array.
 fn gather<'py, T: Copy + numpy::Element>(
     py: Python<'py>,
     shards: &[RustVecEnv],
@@ -506,21 +517,8 @@ impl VecEnv {
         result.map_err(env_error)?;
         let n = self.num_envs;
         let s = &self.shards;
-        let ended = s
-            .iter()
-            .any(|v| v.terminated.iter().zip(&v.truncated).any(|(a, b)| *a || *b));
-        let final_obs = ended.then(|| {
-            let out = PyArray2::<f32>::zeros(py, [n, self.obs_dim], false);
-            let mut w = out.readwrite();
-            let dst = w.as_slice_mut().expect("a new array is contiguous");
-            let mut at = 0;
-            for v in s {
-                dst[at..at + v.final_obs.len()].copy_from_slice(&v.final_obs);
-                at += v.final_obs.len();
-            }
-            drop(w);
-            out
-        });
+        let ended = s.iter().any(|v| !v.finished.is_empty());
+        let final_obs = ended.then(|| self.stacked(py, |v| &v.final_obs));
         Ok((
             self.observations(py),
             gather(py, s, n, |v, i| v.rewards[i]),
