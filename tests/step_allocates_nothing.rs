@@ -2,7 +2,7 @@
 //! allocate nothing once built (a counting global allocator sees zero allocations
 //! in 2 000 physics steps with saturating motors, both integrators, and in 500
 //! batch steps of 4 environments with auto-resets from wide, IK-checked
-//! randomized starts).
+//! randomized starts and the base-attitude safety layer acting).
 
 use rfsr_common::dynamics::{aba, crba, rnea};
 use rfsr_common::env::VecEnv;
@@ -88,6 +88,8 @@ fn step_and_algorithms_allocate_nothing() {
     // IK-checks targets).
     let mut c = rfsr_tests::wide_config();
     c.task.max_steps = 25;
+    // The safety layer on, tight enough to act.
+    c.action.base_shield = 0.05;
     c.validate().unwrap();
     let mut v = VecEnv::new(&c, 0..4, 5).unwrap();
     let actions = vec![0.4f32; 4 * 9];

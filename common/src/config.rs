@@ -313,6 +313,17 @@ section! {
         /// Arm joint rate target at action +-1. Assumption; configs/paper.toml
         /// sets 2 (docs/RESULTS.md §1).
         joint_speed: f64 = 1.0, "rad/s", |x| positive(*x), "> 0";
+        /// The base-attitude safety layer: each step's command is moved, where
+        /// needed, to the nearest one (the wheels first) whose base rate keeps
+        /// `d|e_B|/dt <= shield_gain (base_shield - |e_B|)` by momentum
+        /// conservation (`common/src/env/shield.rs`). inf: off
+        /// (the paper: the policy's command goes to the motors as it is).
+        base_shield: f64 = f64::INFINITY, "rad", |x| *x > 0.0, "> 0 or inf";
+        /// How fast the base error may approach `base_shield`.
+        shield_gain: f64 = 2.0, "1/s", |x| positive(*x), "> 0";
+        /// The arm's share of a correction against the wheels' (1: as much per
+        /// normalized action unit; 0: wheels only).
+        shield_arm_weight: f64 = 0.1, "-", |x| non_negative(*x), ">= 0";
     }
 }
 

@@ -83,6 +83,9 @@ pub struct Summary {
     pub episodes_base_over_threshold: usize,
     /// Mean final position error [m].
     pub mean_final_position_error: f64,
+    /// Fraction of all steps whose command the safety layer
+    /// (`action.base_shield`) changed (0 without it).
+    pub shielded_step_fraction: f64,
 }
 
 const HEADER: &str = "step,e_p,e_ee,e_b,ee_x,ee_y,ee_z,target_x,target_y,target_z,base_x,base_y,base_z,\
@@ -242,6 +245,7 @@ pub fn evaluate(
     }
     let (mut successes, mut steps_sum, mut max_base, mut final_pos) = (0usize, 0f64, 0f64, 0f64);
     let (mut worst_sum, mut over, mut clean) = (0f64, 0usize, 0usize);
+    let (mut all_steps, mut shielded) = (0u64, 0u64);
     let mut figures = Figures::default();
     let mut frames: Vec<crate::staging::Frame> = Vec::new();
     for ep in 0..episodes {
@@ -281,6 +285,8 @@ pub fn evaluate(
                 }
             }
             worst = worst.max(info.errors.base);
+            all_steps += 1;
+            shielded += u64::from(info.shield > 0.0);
             if let Some(w) = csv.as_mut() {
                 let tool = env.tool_pose().trans;
                 let (target, _) = env.target();
@@ -346,5 +352,6 @@ pub fn evaluate(
         mean_worst_base_angle: worst_sum / n,
         episodes_base_over_threshold: over,
         mean_final_position_error: final_pos / n,
+        shielded_step_fraction: shielded as f64 / all_steps.max(1) as f64,
     })
 }

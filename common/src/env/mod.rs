@@ -4,6 +4,7 @@
 mod baseline;
 mod ik;
 mod reward;
+mod shield;
 mod task;
 mod vec;
 
@@ -14,6 +15,7 @@ pub use crate::config::{
 pub use baseline::{BaselineController, BaselineGains};
 pub use ik::{solve_ik, IkErrors, IkResult, IkSolver};
 pub use reward::{penalty, reward, scheduled, Errors};
+pub use shield::{barrier, project, shield_action, Barrier, ShieldGains};
 pub use task::{
     obs_dim, target_rotation, Env, EnvError, EnvSnapshot, StepInfo, ACTION_DIM, PAPER_OBS_DIM,
 };

@@ -4,10 +4,11 @@
 //! scaled to wheel and joint rate targets, the physics step, the three errors,
 //! the observation and the reward, with *terminated* (success, or the base past
 //! `task.base_limit`) and *truncated* (step cap) kept apart. A step reads: check
-//! action → scale → physics → kinematics → errors → reward → done flags.
+//! action → safety layer (`action.base_shield`, opt-in) → scale → physics → kinematics → errors → reward → done flags.
 
 use super::ik::IkSolver;
 use super::reward::{reward, Errors};
+use super::shield::{barrier, shield_action, ShieldGains};
 use crate::config::{ObservationKind, RunConfig};
 use crate::dynamics::{forward_kinematics_velocity, frame_placement};
 use crate::physics::{PhysicsError, Simulator, State};
@@ -107,6 +108,9 @@ pub struct StepInfo {
     pub errors: Errors,
     /// Joint torques applied during the step [N m], model (URDF) order.
     pub torques: [f64; ACTION_DIM],
+    /// How much the safety layer (`action.base_shield`) changed the action
+    /// (L1, normalized units; 0 when it passed or is off).
+    pub shield: f64,
 }
 
 /// The tool orientation at the target: approach axis (tool x) along world +z,
@@ -333,7 +337,8 @@ impl Env {
     }
 
     /// Applies `action` (9 entries in [-1, 1]; clipped; NaN/inf rejected before
-    /// anything moves) for one physics step.
+    /// anything moves; then the safety layer where `action.base_shield` is set)
+    /// for one physics step.
     pub fn step(&mut self, action: &[f32]) -> Result<StepInfo, EnvError> {
         if action.len() != ACTION_DIM {
             return Err(EnvError::ActionLength { got: action.len() });
@@ -342,9 +347,11 @@ impl Env {
             return Err(EnvError::NonFiniteAction { index, value });
         }
         for k in 0..ACTION_DIM {
-            let a = f64::from(action[k]).clamp(-1.0, 1.0);
-            self.action[k] = a;
-            self.targets[self.action_joint[k]] = a * self.action_scale[k];
+            self.action[k] = f64::from(action[k]).clamp(-1.0, 1.0);
+        }
+        let shield = self.apply_shield();
+        for k in 0..ACTION_DIM {
+            self.targets[self.action_joint[k]] = self.action[k] * self.action_scale[k];
         }
         let mut torques = [0.0; ACTION_DIM];
         let applied = self.sim.step(&mut self.state, &self.targets)?;
@@ -377,7 +384,36 @@ impl Env {
             truncated,
             errors: self.errors,
             torques,
+            shield,
         })
+    }
+
+    /// The safety layer (`action.base_shield`) on `self.action`; the size of
+    /// its change (0 when off or when the command passed).
+    fn apply_shield(&mut self) -> f64 {
+        let a = &self.config.action;
+        if !a.base_shield.is_finite() {
+            return 0.0;
+        }
+        let gains = ShieldGains {
+            bound: a.base_shield,
+            gain: a.shield_gain,
+            arm_weight: a.shield_arm_weight,
+        };
+        let dt = self.config.physics.dt;
+        let (model, data) = self.sim.model_and_data();
+        let Some(b) = barrier(
+            model,
+            data,
+            &self.state,
+            &self.action_joint,
+            &self.action_scale,
+            dt,
+            &gains,
+        ) else {
+            return 0.0;
+        };
+        shield_action(&b, &mut self.action, &self.action_scale, &gains)
     }
 
     /// Length of the observation vector.

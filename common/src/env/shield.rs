@@ -1,0 +1,199 @@
+//! The base-attitude safety layer (`action.base_shield`): a one-step control
+//! barrier on the base attitude error, applied to the policy's rate commands
+//! before the motors see them.
+//!
+//! With the base attitude error `e` as a rotation vector (`|e|` = the task's
+//! base error [rad]), `d|e|/dt = ê · ω_b` exactly (ê is the rotation's own axis,
+//! the same in the base and the world frame). Momentum conservation gives the
+//! base's angular rate as an affine function of the nine commanded rates,
+//! `ω_b = c_ω - Σ_k W_ω,k r_k` (`W = M_bb⁻¹ M_bj`, `c = M_bb⁻¹ h_b`: what the
+//! baseline controller solves its wheels from). The layer keeps
+//!
+//! ```text
+//! ê · ω_b(r)  <=  γ (θ_s - |e|)          (γ = action.shield_gain, θ_s = action.base_shield)
+//! ```
+//!
+//! so `|e|` approaches `θ_s` no faster than exponentially and returns when past
+//! it. A command that satisfies it passes unchanged; one that does not is moved
+//! to the nearest command (weighted: the wheels first, the arm by
+//! `action.shield_arm_weight`) that does, within what each motor can reach in
+//! this step ([`project`]). What is left of an error is the model's: the motors
+//! are solved together and may fall short of the box used here.
+
+use super::task::ACTION_DIM;
+use crate::dynamics::{base_rotation, crba, Data};
+use crate::physics::State;
+use crate::Model;
+use nalgebra::Vector6;
+
+/// The constraint `Σ_k alpha_k r_k >= b` on the rates `r` [rad/s] and the box
+/// `lo <= r <= hi` each rate can reach.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Barrier {
+    /// Sensitivity of `-ê · ω_b` to each rate [1/1].
+    pub alpha: [f64; ACTION_DIM],
+    /// Required value of `Σ alpha r` [rad/s].
+    pub b: f64,
+    /// Lowest reachable rate of each entry [rad/s].
+    pub lo: [f64; ACTION_DIM],
+    /// Highest reachable rate of each entry [rad/s].
+    pub hi: [f64; ACTION_DIM],
+}
+
+/// The rates nearest to `r0` (clamped into the box first) in the metric
+/// `Σ (r_k - r0_k)² / d_k` that satisfy the barrier, or `None` when the clamped
+/// `r0` already does. When no rates in the box satisfy it, the ones that come
+/// closest (every entry at the bound that helps, where `d_k > 0`).
+///
+/// The minimizer is `r(λ) = clamp(r0 + λ d ⊙ alpha)` for the smallest `λ >= 0`
+/// with `alpha · r(λ) >= b`; `alpha · r(λ)` is piecewise linear and
+/// nondecreasing in λ, so walking its breakpoints finds λ exactly. Allocates
+/// nothing.
+pub fn project(
+    barrier: &Barrier,
+    r0: &[f64; ACTION_DIM],
+    d: &[f64; ACTION_DIM],
+) -> Option<[f64; ACTION_DIM]> {
+    let Barrier { alpha, b, lo, hi } = barrier;
+    let start: [f64; ACTION_DIM] = std::array::from_fn(|k| r0[k].clamp(lo[k], hi[k]));
+    let dot = |r: &[f64; ACTION_DIM]| (0..ACTION_DIM).map(|k| alpha[k] * r[k]).sum::<f64>();
+    let mut value = dot(&start);
+    if value >= *b {
+        return None;
+    }
+    let dir: [f64; ACTION_DIM] = std::array::from_fn(|k| d[k] * alpha[k]);
+    // Where each entry reaches the bound it moves toward (infinite: never moves).
+    let reach: [f64; ACTION_DIM] = std::array::from_fn(|k| {
+        if dir[k] > 0.0 {
+            (hi[k] - start[k]) / dir[k]
+        } else if dir[k] < 0.0 {
+            (lo[k] - start[k]) / dir[k]
+        } else {
+            f64::INFINITY
+        }
+    });
+    let mut breaks = reach;
+    breaks.sort_by(f64::total_cmp);
+    let mut lambda0 = 0.0f64;
+    for &lambda1 in breaks.iter().take_while(|l| l.is_finite()) {
+        let lambda1 = lambda1.max(lambda0);
+        // On [lambda0, lambda1] the entries not yet at their bound move.
+        let slope: f64 = (0..ACTION_DIM)
+            .filter(|&k| reach[k] > lambda0)
+            .map(|k| alpha[k] * dir[k])
+            .sum();
+        if slope > 0.0 && value + slope * (lambda1 - lambda0) >= *b {
+            let lambda = lambda0 + (*b - value) / slope;
+            return Some(std::array::from_fn(|k| {
+                (start[k] + lambda * dir[k]).clamp(lo[k], hi[k])
+            }));
+        }
+        value += slope * (lambda1 - lambda0);
+        lambda0 = lambda1;
+    }
+    // Infeasible: every entry that helps at the bound it moves toward.
+    Some(std::array::from_fn(|k| {
+        if dir[k] > 0.0 {
+            hi[k]
+        } else if dir[k] < 0.0 {
+            lo[k]
+        } else {
+            start[k]
+        }
+    }))
+}
+
+/// Settings of the layer (from `[action]`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ShieldGains {
+    /// `θ_s`: the attitude error the layer holds the base below [rad].
+    pub bound: f64,
+    /// `γ`: how fast the error may approach the bound [1/s].
+    pub gain: f64,
+    /// Weight of the arm's rates against the wheels' in the projection
+    /// (normalized action units; wheels 1).
+    pub arm_weight: f64,
+}
+
+/// The barrier at `state` for commands to the joints `joints` (model joint
+/// index, body - 1, action order) with rate scales `scales` [rad/s at action 1],
+/// steps of `dt` [s]. `None` while the base is level (no error axis).
+///
+/// Each rate's box is what its motor can reach at the end of the step: the
+/// scale, the joint's velocity limit, its position limits (as the simulator
+/// clamps targets) and `v ± effort dt / M_kk` (the joint's own inertia: the
+/// coupled motors reach at least this much).
+pub fn barrier(
+    model: &Model,
+    data: &mut Data,
+    state: &State,
+    joints: &[usize; ACTION_DIM],
+    scales: &[f64; ACTION_DIM],
+    dt: f64,
+    gains: &ShieldGains,
+) -> Option<Barrier> {
+    let axis_angle = base_rotation(state.q.as_slice()).scaled_axis();
+    let angle = axis_angle.norm();
+    if angle < 1e-9 {
+        return None;
+    }
+    let axis = axis_angle / angle;
+    let m = crba(model, data, state.q.as_slice());
+    let chol = m.fixed_view::<6, 6>(0, 0).into_owned().cholesky()?;
+    let h_b: Vector6<f64> = m.fixed_rows::<6>(0) * &state.v;
+    let c = chol.solve(&h_b);
+    let mut barrier = Barrier {
+        alpha: [0.0; ACTION_DIM],
+        b: axis.dot(&c.fixed_rows::<3>(3)) - gains.gain * (gains.bound - angle),
+        lo: [0.0; ACTION_DIM],
+        hi: [0.0; ACTION_DIM],
+    };
+    for (k, &j) in joints.iter().enumerate() {
+        let body = &model.bodies[j + 1];
+        let iv = body.idx_v;
+        let w = chol.solve(&m.fixed_view::<6, 1>(0, iv).into_owned());
+        barrier.alpha[k] = axis.dot(&w.fixed_rows::<3>(3));
+        let l = &body.limits;
+        let q = state.q[body.idx_q];
+        let v = state.v[iv];
+        let reach = l.effort * dt / m[(iv, iv)];
+        let lo = (-scales[k])
+            .max(-l.velocity)
+            .max(((l.lower - q) / dt).min(0.0))
+            .max(v - reach);
+        let hi = scales[k]
+            .min(l.velocity)
+            .min(((l.upper - q) / dt).max(0.0))
+            .min(v + reach);
+        barrier.lo[k] = lo;
+        barrier.hi[k] = hi.max(lo);
+    }
+    Some(barrier)
+}
+
+/// Applies the layer to the clipped action `action` (in place): returns the
+/// size of the change (L1, normalized action units; 0 when it passed).
+pub fn shield_action(
+    barrier: &Barrier,
+    action: &mut [f64; ACTION_DIM],
+    scales: &[f64; ACTION_DIM],
+    gains: &ShieldGains,
+) -> f64 {
+    let r0: [f64; ACTION_DIM] = std::array::from_fn(|k| action[k] * scales[k]);
+    let d: [f64; ACTION_DIM] = std::array::from_fn(|k| {
+        scales[k] * scales[k] * if k < 3 { 1.0 } else { gains.arm_weight }
+    });
+    let Some(r) = project(barrier, &r0, &d) else {
+        return 0.0;
+    };
+    let mut change = 0.0;
+    for k in 0..ACTION_DIM {
+        let start = r0[k].clamp(barrier.lo[k], barrier.hi[k]);
+        if r[k] != start {
+            let a = (r[k] / scales[k]).clamp(-1.0, 1.0);
+            change += (a - action[k]).abs();
+            action[k] = a;
+        }
+    }
+    change
+}
