@@ -1,7 +1,8 @@
 //! The policies under assets/policies/ load with the configs they were trained on
 //! and do what docs/RESULTS.md says: the paper policy reaches the goal from the
 //! paper's start within the thresholds, the base never past 0.15 rad; the robust
-//! policy succeeds from wide randomized starts with the base held. A change to
+//! policy succeeds from wide randomized starts with the base held, the shielded
+//! one without a single step past 0.15 rad. A change to
 //! the physics, the environment or the network code that breaks them fails here.
 
 use learner::eval::{evaluate, starts, Controller};
@@ -52,4 +53,22 @@ fn robust_policy_succeeds_from_wide_randomized_starts() {
     eprintln!("{s:?}");
     assert!(s.clean_success_rate >= 0.95, "{s:?}");
     assert!(s.mean_steps_to_goal < 500.0, "{s:?}");
+}
+
+/// docs/RESULTS.md: the shielded policy (`configs/shielded.toml`: the robust
+/// starts with the base-attitude safety layer at 0.12 rad) on the 1000 wide
+/// starts of seeds 5 000 000 + k: 99.1 % success, no episode with the base past
+/// 0.15 rad (0.121 rad at most); here the first 100 (measured: 98 %, 0.1202 rad).
+#[test]
+fn shielded_policy_holds_the_base_from_wide_randomized_starts() {
+    let cfg = RunConfig::from_file(root().join("configs/shielded.toml")).unwrap();
+    assert!(cfg.randomized() && cfg.action.base_shield == 0.12);
+    let policy =
+        Controller::from_checkpoint(&root().join("assets/policies/shielded.json")).unwrap();
+    let s = evaluate(&starts(cfg, true), &policy, 100, 5_000_000, None).unwrap();
+    eprintln!("{s:?}");
+    assert_eq!(s.episodes_base_over_threshold, 0, "{s:?}");
+    assert!(s.max_base_angle < 0.125, "{s:?}");
+    assert!(s.success_rate >= 0.95, "{s:?}");
+    assert!(s.mean_steps_to_goal < 450.0, "{s:?}");
 }

@@ -9,11 +9,12 @@ environments, stepped by rfsr's Rust simulator, and its trained policies.
   ``gymnasium.vector.VectorEnv`` stepping all environments in Rust in one call,
   the GIL released, with same-step autoreset.
 - ``rfsr.Policy.load(path_or_name)``: a trained checkpoint (or a shipped
-  policy: ``"paper"``, ``"robust"``, ``"precision"``) as a callable from
-  observations to actions.
+  policy: ``"paper"``, ``"robust"``, ``"precision"``, ``"shielded"``) as a
+  callable from observations to actions.
 
 Registered ids for ``gymnasium.make``: ``rfsr/Paper-v0``, ``rfsr/Robust-v0``,
-``rfsr/Precision-v0``.
+``rfsr/Precision-v0``, ``rfsr/Shielded-v0`` (the robust starts with the
+base-attitude safety layer, ``action.base_shield``).
 
 Units: actions are in [-1, 1] (3 wheel and 6 arm joint rate targets, scaled by
 ``action.wheel_speed`` / ``action.joint_speed``); ``info["e_p"]`` is the
@@ -260,7 +261,12 @@ class Policy:
         return self(obs, deterministic=deterministic), None
 
 
-_IDS = {"rfsr/Paper-v0": "paper", "rfsr/Robust-v0": "robust", "rfsr/Precision-v0": "precision"}
+_IDS = {
+    "rfsr/Paper-v0": "paper",
+    "rfsr/Robust-v0": "robust",
+    "rfsr/Precision-v0": "precision",
+    "rfsr/Shielded-v0": "shielded",
+}
 
 for _id, _name in _IDS.items():
     if _id not in gymnasium.registry:

@@ -47,6 +47,10 @@ const FILES: &[(&str, &str)] = &[
         include_str!("../../configs/precision.toml"),
     ),
     (
+        "configs/shielded.toml",
+        include_str!("../../configs/shielded.toml"),
+    ),
+    (
         "configs/reward_log.toml",
         include_str!("../../configs/reward_log.toml"),
     ),
@@ -64,6 +68,10 @@ const POLICIES: &[(&str, &str)] = &[
     (
         "precision",
         include_str!("../../assets/policies/precision.json"),
+    ),
+    (
+        "shielded",
+        include_str!("../../assets/policies/shielded.json"),
     ),
 ];
 
@@ -567,7 +575,8 @@ struct Policy {
 #[pymethods]
 impl Policy {
     /// A checkpoint file (`checkpoint.json`, `best.json`, `learner export`'s
-    /// output) or a shipped policy's name (`"paper"`, `"robust"`, `"precision"`).
+    /// output) or a shipped policy's name (`"paper"`, `"robust"`, `"precision"`,
+    /// `"shielded"`).
     #[staticmethod]
     fn load(path: &str) -> PyResult<Policy> {
         let checkpoint = match POLICIES.iter().find(|(name, _)| *name == path) {
