@@ -88,9 +88,14 @@ pub struct Summary {
     pub shielded_step_fraction: f64,
 }
 
+/// Columns of the per-episode CSV: the errors [m, rad], tool and target
+/// position [m, world], base position [m] and quaternion, the controller's
+/// action `a*` (as it came out of the policy or the baseline), the joint
+/// torques `tau*` [N m] and angles `q*` [rad] (URDF order), and the command
+/// the motors got `u*` (clipped, after the safety layer).
 const HEADER: &str = "step,e_p,e_ee,e_b,ee_x,ee_y,ee_z,target_x,target_y,target_z,base_x,base_y,base_z,\
 base_qx,base_qy,base_qz,base_qw,a0,a1,a2,a3,a4,a5,a6,a7,a8,tau0,tau1,tau2,tau3,tau4,tau5,tau6,tau7,tau8,\
-q0,q1,q2,q3,q4,q5,q6,q7,q8";
+q0,q1,q2,q3,q4,q5,q6,q7,q8,u0,u1,u2,u3,u4,u5,u6,u7,u8";
 
 /// Time series of one episode for the paper's figures 4-9.
 #[derive(Default)]
@@ -309,6 +314,8 @@ pub fn evaluate(
                 row.extend_from_slice(&info.torques);
                 // Joint angles [rad], URDF order (wheels, then the arm).
                 row.extend_from_slice(&q.as_slice()[7..]);
+                // The command the motors got: clipped, after the safety layer.
+                row.extend_from_slice(env.applied_action());
                 let line: Vec<String> = row.iter().map(|x| format!("{x}")).collect();
                 writeln!(w, "{}", line.join(","))?;
             }

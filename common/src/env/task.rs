@@ -513,6 +513,12 @@ impl Env {
         self.errors
     }
 
+    /// The last step's command as the motors got it: the action clipped to
+    /// [-1, 1], after the safety layer (`action.base_shield`) where it is on.
+    pub fn applied_action(&self) -> &[f64; ACTION_DIM] {
+        &self.action
+    }
+
     /// Steps taken in this episode.
     pub fn steps(&self) -> u32 {
         self.steps
