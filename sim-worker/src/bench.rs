@@ -79,12 +79,14 @@ fn step_ns(model: &Model, config: PhysicsConfig, budget: Duration) -> f64 {
     })
 }
 
-/// One environment of the paper's config stepped with uniform random actions
-/// (drawn beforehand, so the figure is the environment's): step + observation +
-/// reward, resets included.
-fn env_step_ns(budget: Duration) -> anyhow::Result<f64> {
+/// One environment of `config` stepped with uniform random actions (drawn
+/// beforehand, so the figure is the environment's): step + observation +
+/// reward, resets included. Returns the time per step [ns] and the share of
+/// steps whose command the safety layer changed.
+fn env_step_ns(config: &RunConfig, budget: Duration) -> anyhow::Result<(f64, f64)> {
     use rand::{Rng, SeedableRng};
-    let mut env = Env::new(&RunConfig::paper(), 0, 0)?;
+    let mut env = Env::new(config, 0, 0)?;
+    let (mut steps, mut shielded) = (0u64, 0u64);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
     let actions: Vec<f32> = (0..4096 * ACTION_DIM)
         .map(|_| rng.random_range(-1.0..1.0))
@@ -97,6 +99,8 @@ fn env_step_ns(budget: Duration) -> anyhow::Result<f64> {
         k += 1;
         match env.step(black_box(a)) {
             Ok(info) => {
+                steps += 1;
+                shielded += u64::from(info.shield > 0.0);
                 if info.terminated || info.truncated {
                     env.reset();
                 }
@@ -108,7 +112,7 @@ fn env_step_ns(budget: Duration) -> anyhow::Result<f64> {
     });
     match failure {
         Some(e) => Err(e.into()),
-        None => Ok(ns),
+        None => Ok((ns, shielded as f64 / steps.max(1) as f64)),
     }
 }
 
@@ -225,8 +229,15 @@ pub fn run(urdf: Option<&Path>, seconds: f64) -> anyhow::Result<()> {
         budget,
     );
     eprintln!("bench: step {step:.0} ns (without momentum correction {step_plain:.0} ns, rk4 {step_rk4:.0} ns)");
-    let env_ns = env_step_ns(budget)?;
+    let (env_ns, _) = env_step_ns(&RunConfig::paper(), budget)?;
     eprintln!("bench: env step {env_ns:.0} ns (random actions, with observation and reward)");
+    let mut shielded = RunConfig::paper();
+    shielded.action.base_shield = 0.12;
+    let (shield_ns, share) = env_step_ns(&shielded, budget)?;
+    eprintln!(
+        "bench: env step with the safety layer at 0.12 rad {shield_ns:.0} ns ({:.0} % of the steps corrected)",
+        share * 100.0
+    );
     let m = crba(&model, &mut data, q).clone();
     let (llt15_faer, llt15_nalgebra) = llt_ns::<15>(&m, budget);
     let (llt9_faer, llt9_nalgebra) = llt_ns::<9>(&m, budget);
@@ -243,6 +254,7 @@ pub fn run(urdf: Option<&Path>, seconds: f64) -> anyhow::Result<()> {
         "step_ns": step,
         "physics_steps_per_s": 1e9 / step,
         "env_steps_per_s": 1e9 / env_ns,
+        "env_steps_per_s_shielded": 1e9 / shield_ns,
         "step_no_momentum_correction_ns": step_plain,
         "step_rk4_ns": step_rk4,
         "llt15_faer_ns": llt15_faer,
