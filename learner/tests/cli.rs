@@ -73,7 +73,17 @@ fn train_then_eval_the_checkpoint_and_the_baseline() {
     let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
     let row: Vec<&str> = csv.lines().nth(1).unwrap().split(',').collect();
     assert_eq!(header.len(), row.len());
-    assert_eq!(header.last(), Some(&"q8"), "joint angles in the trajectory");
+    let col = |name: &str| header.iter().position(|h| *h == name).expect(name);
+    assert_eq!(col("q8"), col("q0") + 8, "joint angles in the trajectory");
+    assert_eq!(header.last(), Some(&"u8"), "the applied command last");
+    // Without the safety layer the motors get the action, clipped.
+    for line in csv.lines().skip(1) {
+        let v: Vec<f64> = line.split(',').map(|x| x.parse().unwrap()).collect();
+        for k in 0..9 {
+            let (a, u) = (v[col("a0") + k], v[col("u0") + k]);
+            assert_eq!(a.clamp(-1.0, 1.0), u, "{line}");
+        }
+    }
     for f in [
         "fig4_ee_position",
         "fig5_ee_euler",
