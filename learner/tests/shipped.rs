@@ -57,8 +57,9 @@ fn robust_policy_succeeds_from_wide_randomized_starts() {
 
 /// docs/RESULTS.md: the shielded policy (`configs/shielded.toml`: the robust
 /// starts with the base-attitude safety layer at 0.12 rad) on the 1000 wide
-/// starts of seeds 5 000 000 + k: 99.1 % success, no episode with the base past
-/// 0.15 rad (0.121 rad at most); here the first 100 (measured: 98 %, 0.1202 rad).
+/// starts of seeds 5 000 000 + k: 99.8 % success, no episode with the base past
+/// 0.15 rad (0.122 rad at most); here the first 100 (measured: 100 %, 253
+/// steps, 0.1200 rad).
 #[test]
 fn shielded_policy_holds_the_base_from_wide_randomized_starts() {
     let cfg = RunConfig::from_file(root().join("configs/shielded.toml")).unwrap();
@@ -70,5 +71,5 @@ fn shielded_policy_holds_the_base_from_wide_randomized_starts() {
     assert_eq!(s.episodes_base_over_threshold, 0, "{s:?}");
     assert!(s.max_base_angle < 0.125, "{s:?}");
     assert!(s.success_rate >= 0.95, "{s:?}");
-    assert!(s.mean_steps_to_goal < 450.0, "{s:?}");
+    assert!(s.mean_steps_to_goal < 350.0, "{s:?}");
 }
