@@ -85,7 +85,10 @@ class Env(gymnasium.Env):
     ``step`` returns ``(obs, reward, terminated, truncated, info)``;
     *terminated*: the goal reached (``info["is_success"]``) or the base past
     ``task.base_limit``; *truncated*: ``task.max_steps`` reached. ``info`` has
-    ``e_p``, ``e_ee``, ``e_b`` and ``is_success`` (also as ``success``).
+    ``e_p``, ``e_ee``, ``e_b``, ``is_success`` (also as ``success``) and
+    ``shield``: how much the base-attitude safety layer (``action.base_shield``,
+    on in ``"shielded"``) changed the command (L1, action units; 0 when it
+    passed or is off).
 
     Seeding: ``Env(config, seed=s)`` and ``reset(seed=s)`` start the episodes
     of ``sim-worker replay --seed s`` (the same observations and rewards, bit
@@ -118,8 +121,15 @@ class Env(gymnasium.Env):
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         a = np.ascontiguousarray(action, dtype=np.float32)
-        obs, reward, terminated, truncated, e_p, e_ee, e_b, success = self._env.step(a)
-        info = {"e_p": e_p, "e_ee": e_ee, "e_b": e_b, "is_success": success, "success": success}
+        obs, reward, terminated, truncated, e_p, e_ee, e_b, success, shield = self._env.step(a)
+        info = {
+            "e_p": e_p,
+            "e_ee": e_ee,
+            "e_b": e_b,
+            "is_success": success,
+            "success": success,
+            "shield": shield,
+        }
         return obs, reward, terminated, truncated, info
 
     def render(self) -> Optional[np.ndarray]:
@@ -150,8 +160,8 @@ class VecEnv(_GymVectorEnv):
     ``Env(c, seed=s + i)`` for ``i < n`` would. Autoreset mode: ``SAME_STEP``
     (an ended episode resets within the step; its last observation is in
     ``info["final_obs"]``, its errors in ``info["final_info"]``, each with the
-    ``_``-prefixed mask). ``info`` carries ``e_p``, ``e_ee``, ``e_b`` and
-    ``is_success`` arrays (the step's values, before any reset). Rewards are
+    ``_``-prefixed mask). ``info`` carries ``e_p``, ``e_ee``, ``e_b``,
+    ``is_success`` and ``shield`` arrays (the step's values, before any reset). Rewards are
     float64. ``threads`` > 1 splits the batch over that many threads (results
     do not depend on it).
     """
@@ -188,8 +198,16 @@ class VecEnv(_GymVectorEnv):
         self, actions: Any
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         a = np.ascontiguousarray(actions, dtype=np.float32)
-        obs, rewards, terminated, truncated, e_p, e_ee, e_b, success, final_obs = self._vec.step(a)
-        infos: dict[str, Any] = {"e_p": e_p, "e_ee": e_ee, "e_b": e_b, "is_success": success}
+        obs, rewards, terminated, truncated, e_p, e_ee, e_b, success, shield, final_obs = self._vec.step(
+            a
+        )
+        infos: dict[str, Any] = {
+            "e_p": e_p,
+            "e_ee": e_ee,
+            "e_b": e_b,
+            "is_success": success,
+            "shield": shield,
+        }
         if final_obs is not None:
             for i in np.flatnonzero(terminated | truncated):
                 final = {
@@ -197,6 +215,7 @@ class VecEnv(_GymVectorEnv):
                     "e_ee": e_ee[i],
                     "e_b": e_b[i],
                     "is_success": success[i],
+                    "shield": shield[i],
                 }
                 infos = self._add_info(infos, {"final_obs": final_obs[i], "final_info": final}, int(i))
         return obs, rewards, terminated, truncated, infos

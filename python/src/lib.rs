@@ -250,7 +250,8 @@ impl Env {
         self.observation(py)
     }
 
-    /// One step: `(obs, reward, terminated, truncated, e_p, e_ee, e_b, success)`.
+    /// One step: `(obs, reward, terminated, truncated, e_p, e_ee, e_b, success,
+    /// shield)` (shield: how much the safety layer changed the command).
     #[allow(clippy::type_complexity)]
     fn step<'py>(
         &mut self,
@@ -265,6 +266,7 @@ impl Env {
         f64,
         f64,
         bool,
+        f64,
     )> {
         let a = action_rows(&action, 1)?;
         let info = self.env.step(a).map_err(env_error)?;
@@ -279,6 +281,7 @@ impl Env {
             e.orientation,
             e.base,
             info.success,
+            info.shield,
         ))
     }
 
@@ -377,8 +380,8 @@ struct VecEnv {
 }
 
 /// What one batch step returns: observations, rewards, terminated,
-/// truncated, e_p, e_ee, e_b, success, and the final observations of the
-/// episodes that ended (`None` if none did).
+/// truncated, e_p, e_ee, e_b, success, shield, and the final observations of
+/// the episodes that ended (`None` if none did).
 type BatchStep<'py> = (
     Bound<'py, PyArray2<f32>>,
     Bound<'py, PyArray1<f64>>,
@@ -388,6 +391,7 @@ type BatchStep<'py> = (
     Bound<'py, PyArray1<f64>>,
     Bound<'py, PyArray1<f64>>,
     Bound<'py, PyArray1<bool>>,
+    Bound<'py, PyArray1<f64>>,
     Option<Bound<'py, PyArray2<f32>>>,
 );
 
@@ -536,6 +540,7 @@ impl VecEnv {
             gather(py, s, n, |v, i| v.errors[i].orientation),
             gather(py, s, n, |v, i| v.errors[i].base),
             gather(py, s, n, |v, i| v.success[i]),
+            gather(py, s, n, |v, i| v.shield[i]),
             final_obs,
         ))
     }

@@ -93,7 +93,8 @@ def test_fixed_actions_match_sim_worker_replay(tmp_path, config, seed):
 
 @pytest.mark.parametrize("threads", [1, 3])
 def test_vecenv_equals_single_envs(tmp_path, threads):
-    config = short_config(tmp_path, "robust", max_steps=60)
+    # The shielded config: the wide starts with the safety layer acting.
+    config = short_config(tmp_path, "shielded", max_steps=60)
     n, seed = 5, 40
     vec = rfsr.VecEnv(config, n, seed=seed, threads=threads)
     assert vec.threads == threads
@@ -102,7 +103,7 @@ def test_vecenv_equals_single_envs(tmp_path, threads):
     singles = [e.reset(seed=seed + i)[0] for i, e in enumerate(envs)]
     np.testing.assert_array_equal(obs, np.stack(singles))
     rng = np.random.default_rng(1)
-    ended = 0
+    ended = shielded = 0
     for _ in range(150):
         actions = rng.uniform(-1, 1, size=(n, 9)).astype(np.float32)
         obs, rewards, term, trunc, info = vec.step(actions)
@@ -111,6 +112,8 @@ def test_vecenv_equals_single_envs(tmp_path, threads):
             o, r, te, tr, inf = e.step(actions[i])
             assert (rewards[i], term[i], trunc[i]) == (r, te, tr)
             assert (info["e_p"][i], info["e_b"][i], info["is_success"][i]) == (inf["e_p"], inf["e_b"], inf["is_success"])
+            assert info["shield"][i] == inf["shield"]
+            shielded += inf["shield"] > 0
             if te or tr:
                 ended += 1
                 assert info["_final_obs"][i]
@@ -119,6 +122,30 @@ def test_vecenv_equals_single_envs(tmp_path, threads):
                 o, _ = e.reset()
             np.testing.assert_array_equal(obs[i], o)
     assert ended >= n, "episodes ended and were reset"
+    assert shielded > 0, "the safety layer acted"
+
+
+def test_shield_holds_the_base_and_reports_its_change():
+    """A full-rate arm swing: without the layer the base runs into the robust
+    config's 0.13 rad limit, with it the base stays within 0.122 rad
+    (tests/shield.rs, from Python), and ``info["shield"]`` says when it acted
+    (never without it)."""
+    worst = {}
+    for name in ["robust", "shielded"]:
+        env = rfsr.Env(name, seed=3)
+        env.reset()
+        w, changes = 0.0, []
+        for k in range(600):
+            a = np.zeros(9, np.float32)
+            a[3:] = 1.0 if (k // 150) % 2 == 0 else -1.0
+            _, _, terminated, truncated, info = env.step(a)
+            w = max(w, info["e_b"])
+            changes.append(info["shield"])
+            if terminated or truncated:
+                break
+        worst[name] = (w, max(changes))
+    assert worst["robust"][0] > 0.125 and worst["robust"][1] == 0.0, worst
+    assert worst["shielded"][0] <= 0.122 and worst["shielded"][1] > 0.0, worst
 
 
 def test_vecenv_make_vec():

@@ -30,7 +30,7 @@ use nalgebra::Vector6;
 /// `lo <= r <= hi` each rate can reach.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Barrier {
-    /// Sensitivity of `-ê · ω_b` to each rate [1/1].
+    /// Sensitivity of `-ê · ω_b` to each rate (dimensionless).
     pub alpha: [f64; ACTION_DIM],
     /// Required value of `Σ alpha r` [rad/s].
     pub b: f64,

@@ -57,6 +57,9 @@ pub struct VecEnv {
     pub errors: Vec<Errors>,
     /// Joint torques applied during the last step [N m], `[K, 9]`.
     pub torques: Vec<f64>,
+    /// How much the safety layer changed each last command (see
+    /// [`StepInfo::shield`](super::StepInfo::shield)), `[K]`.
+    pub shield: Vec<f64>,
     /// Episodes that ended on the last step.
     pub finished: Vec<EpisodeStats>,
     returns: Vec<f64>,
@@ -92,6 +95,7 @@ impl VecEnv {
             success: vec![false; k],
             errors: vec![Errors::default(); k],
             torques: vec![0.0; k * ACTION_DIM],
+            shield: vec![0.0; k],
             finished: Vec::with_capacity(k),
             returns: vec![0.0; k],
         };
@@ -180,6 +184,7 @@ impl VecEnv {
             self.truncated[i] = info.truncated;
             self.success[i] = info.success;
             self.errors[i] = info.errors;
+            self.shield[i] = info.shield;
             self.torques[i * ACTION_DIM..(i + 1) * ACTION_DIM].copy_from_slice(&info.torques);
             self.returns[i] += info.reward;
             let row = i * d..(i + 1) * d;
