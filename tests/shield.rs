@@ -106,11 +106,16 @@ fn shield_holds_the_base_where_the_command_would_not() {
     c.validate().unwrap();
     let (free, none) = worst_base(&c);
     assert_eq!(none, 0.0, "off by default");
-    assert!(free > 0.15, "without the layer the base passes the bound: {free}");
+    assert!(
+        free > 0.15,
+        "without the layer the base passes the bound: {free}"
+    );
     c.action.base_shield = 0.12;
     c.validate().unwrap();
     let (held, shielded) = worst_base(&c);
-    eprintln!("worst base error: {free:.3} rad free, {held:.4} rad shielded (total change {shielded:.1})");
+    eprintln!(
+        "worst base error: {free:.3} rad free, {held:.4} rad shielded (total change {shielded:.1})"
+    );
     assert!(held <= 0.122, "shielded: {held}");
     assert!(shielded > 0.0);
 }

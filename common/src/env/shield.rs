@@ -180,9 +180,8 @@ pub fn shield_action(
     gains: &ShieldGains,
 ) -> f64 {
     let r0: [f64; ACTION_DIM] = std::array::from_fn(|k| action[k] * scales[k]);
-    let d: [f64; ACTION_DIM] = std::array::from_fn(|k| {
-        scales[k] * scales[k] * if k < 3 { 1.0 } else { gains.arm_weight }
-    });
+    let d: [f64; ACTION_DIM] =
+        std::array::from_fn(|k| scales[k] * scales[k] * if k < 3 { 1.0 } else { gains.arm_weight });
     let Some(r) = project(barrier, &r0, &d) else {
         return 0.0;
     };
