@@ -244,6 +244,18 @@ pub struct JointLimits {
     pub effort: f64,
 }
 
+impl JointLimits {
+    /// The rates [rad/s] a motor may target at angle `q` [rad] for a step of
+    /// `dt` [s]: within the velocity limit, and not crossing a position limit
+    /// in the step. The range always holds 0.
+    pub fn rate_range(&self, q: f64, dt: f64) -> (f64, f64) {
+        (
+            (-self.velocity).max(((self.lower - q) / dt).min(0.0)),
+            self.velocity.min(((self.upper - q) / dt).max(0.0)),
+        )
+    }
+}
+
 /// One rigid body of the flattened tree (a movable link plus every link fixed to it).
 #[derive(Clone, Debug)]
 pub struct Body {

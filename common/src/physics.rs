@@ -527,8 +527,8 @@ impl Simulator {
         for (k, body) in model.bodies[1..].iter().enumerate() {
             let l = &body.limits;
             let q = state.q[body.idx_q];
-            let target = targets[k].clamp(-l.velocity, l.velocity);
-            let target = target.clamp(((l.lower - q) / dt).min(0.0), ((l.upper - q) / dt).max(0.0));
+            let (lo, hi) = l.rate_range(q, dt);
+            let target = targets[k].clamp(lo, hi);
             motors.a_star[k] = (target - state.v[body.idx_v]) / dt;
             motors.lo[k] = -l.effort;
             motors.hi[k] = l.effort;

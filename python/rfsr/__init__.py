@@ -79,6 +79,11 @@ def _observation_space(shape: tuple[int, ...]) -> spaces.Box:
     return spaces.Box(-np.inf, np.inf, shape=shape, dtype=np.float32)
 
 
+def _info(e_p: Any, e_ee: Any, e_b: Any, success: Any, shield: Any) -> dict[str, Any]:
+    """A step's ``info``: the three errors, success, the safety layer's change."""
+    return {"e_p": e_p, "e_ee": e_ee, "e_b": e_b, "is_success": success, "shield": shield}
+
+
 class Env(gymnasium.Env):
     """One rfsr environment (see the module's doc for the arguments).
 
@@ -122,14 +127,8 @@ class Env(gymnasium.Env):
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         a = np.ascontiguousarray(action, dtype=np.float32)
         obs, reward, terminated, truncated, e_p, e_ee, e_b, success, shield = self._env.step(a)
-        info = {
-            "e_p": e_p,
-            "e_ee": e_ee,
-            "e_b": e_b,
-            "is_success": success,
-            "success": success,
-            "shield": shield,
-        }
+        info = _info(e_p, e_ee, e_b, success, shield)
+        info["success"] = success
         return obs, reward, terminated, truncated, info
 
     def render(self) -> Optional[np.ndarray]:
@@ -201,22 +200,10 @@ class VecEnv(_GymVectorEnv):
         obs, rewards, terminated, truncated, e_p, e_ee, e_b, success, shield, final_obs = self._vec.step(
             a
         )
-        infos: dict[str, Any] = {
-            "e_p": e_p,
-            "e_ee": e_ee,
-            "e_b": e_b,
-            "is_success": success,
-            "shield": shield,
-        }
+        infos = _info(e_p, e_ee, e_b, success, shield)
         if final_obs is not None:
             for i in np.flatnonzero(terminated | truncated):
-                final = {
-                    "e_p": e_p[i],
-                    "e_ee": e_ee[i],
-                    "e_b": e_b[i],
-                    "is_success": success[i],
-                    "shield": shield[i],
-                }
+                final = _info(e_p[i], e_ee[i], e_b[i], success[i], shield[i])
                 infos = self._add_info(infos, {"final_obs": final_obs[i], "final_info": final}, int(i))
         return obs, rewards, terminated, truncated, infos
 

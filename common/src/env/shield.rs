@@ -21,7 +21,7 @@
 //! are solved together and may fall short of the box used here.
 
 use super::task::ACTION_DIM;
-use crate::dynamics::{base_rotation, crba, Data};
+use crate::dynamics::{base_rotation, crba_from_placements, Data};
 use crate::physics::State;
 use crate::Model;
 use nalgebra::Vector6;
@@ -62,14 +62,22 @@ pub fn project(
         return None;
     }
     let dir: [f64; ACTION_DIM] = std::array::from_fn(|k| d[k] * alpha[k]);
-    // Where each entry reaches the bound it moves toward (infinite: never moves).
-    let reach: [f64; ACTION_DIM] = std::array::from_fn(|k| {
+    // The bound each entry moves toward (its start if it does not move), and
+    // the λ at which it gets there (infinite: never moves).
+    let end: [f64; ACTION_DIM] = std::array::from_fn(|k| {
         if dir[k] > 0.0 {
-            (hi[k] - start[k]) / dir[k]
+            hi[k]
         } else if dir[k] < 0.0 {
-            (lo[k] - start[k]) / dir[k]
+            lo[k]
         } else {
+            start[k]
+        }
+    });
+    let reach: [f64; ACTION_DIM] = std::array::from_fn(|k| {
+        if dir[k] == 0.0 {
             f64::INFINITY
+        } else {
+            (end[k] - start[k]) / dir[k]
         }
     });
     let mut breaks = reach;
@@ -92,15 +100,7 @@ pub fn project(
         lambda0 = lambda1;
     }
     // Infeasible: every entry that helps at the bound it moves toward.
-    Some(std::array::from_fn(|k| {
-        if dir[k] > 0.0 {
-            hi[k]
-        } else if dir[k] < 0.0 {
-            lo[k]
-        } else {
-            start[k]
-        }
-    }))
+    Some(end)
 }
 
 /// Settings of the layer (from `[action]`).
@@ -120,9 +120,13 @@ pub struct ShieldGains {
 /// steps of `dt` [s]. `None` while the base is level (no error axis).
 ///
 /// Each rate's box is what its motor can reach at the end of the step: the
-/// scale, the joint's velocity limit, its position limits (as the simulator
-/// clamps targets) and `v ± effort dt / M_kk` (the joint's own inertia: the
-/// coupled motors reach at least this much).
+/// scale, the joint's velocity and position limits (`JointLimits::rate_range`,
+/// as the simulator clamps targets) and `v ± effort dt / M_kk` (the joint's own
+/// inertia: the coupled motors reach at least this much).
+///
+/// `data` must hold the kinematics of `state` (placements and world inertias,
+/// as [`Env`](super::Env) keeps them after every step, reset and restore): the
+/// mass matrix is built from them without running forward kinematics again.
 pub fn barrier(
     model: &Model,
     data: &mut Data,
@@ -138,7 +142,8 @@ pub fn barrier(
         return None;
     }
     let axis = axis_angle / angle;
-    let m = crba(model, data, state.q.as_slice());
+    crba_from_placements(model, data);
+    let m = &data.mass_matrix;
     let chol = m.fixed_view::<6, 6>(0, 0).into_owned().cholesky()?;
     let h_b: Vector6<f64> = m.fixed_rows::<6>(0) * &state.v;
     let c = chol.solve(&h_b);
@@ -157,14 +162,9 @@ pub fn barrier(
         let q = state.q[body.idx_q];
         let v = state.v[iv];
         let reach = l.effort * dt / m[(iv, iv)];
-        let lo = (-scales[k])
-            .max(-l.velocity)
-            .max(((l.lower - q) / dt).min(0.0))
-            .max(v - reach);
-        let hi = scales[k]
-            .min(l.velocity)
-            .min(((l.upper - q) / dt).max(0.0))
-            .min(v + reach);
+        let (lo, hi) = l.rate_range(q, dt);
+        let lo = lo.max(-scales[k]).max(v - reach);
+        let hi = hi.min(scales[k]).min(v + reach);
         barrier.lo[k] = lo;
         barrier.hi[k] = hi.max(lo);
     }
