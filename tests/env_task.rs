@@ -243,6 +243,50 @@ fn extended_observation_carries_the_target() {
     assert!((p - Vector3::new(-0.25, 0.6, 1.25)).amax() <= 0.05);
 }
 
+/// `observation.tool_errors`: the last 6 entries are the target's offset and
+/// rotation seen from the tool, consistent with the world-frame errors: the
+/// offset rotated back into the world is target - tool, the norms are the
+/// position and orientation errors, and applying the rotation vector to the
+/// tool's orientation gives the target's. Checked along a random motion.
+#[test]
+fn tool_errors_are_the_target_seen_from_the_tool() {
+    let mut c = randomized();
+    c.observation.tool_errors = true;
+    c.validate().unwrap();
+    let mut env = Env::new(&c, 5, 1).unwrap();
+    let d = env.obs_dim();
+    assert_eq!(d, 20 + 7 + 6);
+    let mut o = vec![0.0f32; d];
+    let mut r = rfsr_tests::rng(7);
+    for step in 0..120 {
+        if step % 40 == 0 {
+            env.reset();
+        }
+        let [p, w] = env.tool_errors();
+        let tool = env.tool_pose();
+        let (target, target_rot) = env.target();
+        let e = env.errors();
+        assert!((tool.rot * p - (target - tool.trans)).norm() < 1e-12);
+        assert!((p.norm() - e.position).abs() < 1e-12);
+        assert!(
+            (w.norm() - e.orientation).abs() < 1e-9,
+            "{} {}",
+            w.norm(),
+            e.orientation
+        );
+        let reached =
+            rfsr_common::spatial::quaternion_of(&tool.rot) * UnitQuaternion::from_scaled_axis(w);
+        assert!(reached.angle_to(&target_rot) < 1e-9);
+        env.observe(&mut o);
+        for k in 0..3 {
+            assert_eq!(o[d - 6 + k], p[k] as f32);
+            assert_eq!(o[d - 3 + k], w[k] as f32);
+        }
+        let a: Vec<f32> = (0..9).map(|_| r.random_range(-1.0..1.0)).collect();
+        env.step(&a).unwrap();
+    }
+}
+
 #[test]
 fn terminated_and_truncated_stay_distinct() {
     let mut c = paper();

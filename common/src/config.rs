@@ -100,6 +100,10 @@ fn non_negative(x: f64) -> bool {
     x.is_finite() && x >= 0.0
 }
 
+fn stages_descending(x: &[f64]) -> bool {
+    x.iter().all(|m| m.is_finite() && *m > 1.0) && x.windows(2).all(|w| w[1] < w[0])
+}
+
 fn angle_up_to_pi(x: f64) -> bool {
     non_negative(x) && x <= std::f64::consts::PI
 }
@@ -285,6 +289,18 @@ section! {
         /// ends the episode, terminated without success, paying
         /// `reward.base_limit_penalty`. inf: no bound (the paper).
         base_limit: f64 = f64::INFINITY, "rad", |x| *x > 0.0, "> 0 or inf";
+        /// A tolerance curriculum (opt-in): multiples of the three success
+        /// thresholds above, loosest first, each > 1 and below the one before.
+        /// Training starts at the first multiple; when an evaluation during
+        /// training (`ppo.eval_every`, which must be on) reaches
+        /// `stage_advance` success at the current stage, the workers move to
+        /// the next with the next weights; after the last multiple comes the
+        /// thresholds themselves (the final stage). `best.json` is the best
+        /// evaluation of the highest stage reached. Empty: none (the paper).
+        success_stages: Vec<f64> = Vec::new(), "-", |x| stages_descending(x), "each finite and > 1, each below the one before";
+        /// The in-training evaluation's success rate that moves the curriculum
+        /// (`success_stages`) to its next stage.
+        stage_advance: f64 = 0.9, "-", |x| *x > 0.0 && *x <= 1.0, "in (0, 1]";
         /// Episode cap; reaching it truncates (not terminates). Paper: 5000.
         max_steps: u32 = 5000, "steps", |x| *x >= 1, ">= 1";
         /// The URDF frame that is the tool.
@@ -301,6 +317,44 @@ section! {
             "wrist_3_joint",
         ]
         .map(String::from), "-", |_| true, "joints of the robot";
+    }
+}
+
+impl TaskSection {
+    /// Stages of the tolerance curriculum: one per `success_stages` entry, then
+    /// the thresholds themselves (1 without a curriculum).
+    pub fn stages(&self) -> usize {
+        self.success_stages.len() + 1
+    }
+
+    /// The multiple of the success thresholds at curriculum stage `stage`
+    /// (1 at the final stage and beyond).
+    pub fn stage_scale(&self, stage: usize) -> f64 {
+        self.success_stages.get(stage).copied().unwrap_or(1.0)
+    }
+
+    /// The success thresholds (position [m], tool orientation [rad], base
+    /// attitude [rad]) at curriculum stage `stage`.
+    pub fn success_thresholds(&self, stage: usize) -> [f64; 3] {
+        let m = self.stage_scale(stage);
+        [
+            self.success_position * m,
+            self.success_orientation * m,
+            self.success_base * m,
+        ]
+    }
+
+    /// This task with stage `stage`'s thresholds as its own and no curriculum:
+    /// what the evaluation during training runs at that stage.
+    pub fn at_stage(&self, stage: usize) -> TaskSection {
+        let [p, o, b] = self.success_thresholds(stage);
+        TaskSection {
+            success_position: p,
+            success_orientation: o,
+            success_base: b,
+            success_stages: Vec::new(),
+            ..self.clone()
+        }
     }
 }
 
@@ -399,6 +453,12 @@ section! {
         joint_rates: bool = false, "-", |_| true, "true or false";
         /// Extended only: append the 3 wheel speeds.
         wheel_speeds: bool = false, "-", |_| true, "true or false";
+        /// Extended only: append the tool's errors in its own frame: the
+        /// target position minus the tool's [m] (3), then the rotation from the
+        /// tool to the target orientation as a rotation vector [rad] (3; its
+        /// norm is the orientation error). Their differences are what precision
+        /// needs; the rest of the observation gives them only in world terms.
+        tool_errors: bool = false, "-", |_| true, "true or false";
     }
 }
 
@@ -690,12 +750,18 @@ impl RunConfig {
         self.observation.check_ranges()?;
         self.ppo.check_ranges()?;
         let o = &self.observation;
-        let extras = o.joint_rates || o.wheel_speeds;
+        let extras = o.joint_rates || o.wheel_speeds || o.tool_errors;
         check(
             o.kind == ObservationKind::Extended || !extras,
             "observation.joint_rates",
             extras,
             "only with observation.kind = \"extended\"",
+        )?;
+        check(
+            self.task.success_stages.is_empty() || self.ppo.eval_every > 0,
+            "task.success_stages",
+            &self.task.success_stages,
+            "empty unless ppo.eval_every > 0 (the evaluations during training move the stages)",
         )?;
         let s = &self.reset;
         let randomized_target = s.target_position_noise > 0.0 || s.target_orientation_noise > 0.0;

@@ -288,6 +288,12 @@ impl RolloutProducer {
         self.set_policy(load_flat_parameters(template, actor), normalizer, version);
     }
 
+    /// The environments succeed at curriculum stage `stage` from the next step
+    /// on (`task.success_stages`; the stage travels with the weights).
+    pub fn set_stage(&mut self, stage: usize) {
+        self.envs.set_stage(stage);
+    }
+
     /// The state the next rollout starts from.
     pub fn snapshot(&self) -> ProducerSnapshot {
         ProducerSnapshot {

@@ -62,8 +62,9 @@ pub struct WeightsHeader {
     pub obs_dim: u32,
     /// 1: the run is over, workers exit.
     pub stop: u32,
-    /// Padding to a multiple of 8 bytes.
-    pub reserved: u32,
+    /// The tolerance curriculum's stage the workers' environments succeed at
+    /// (`task.success_stages`; 0 without one).
+    pub stage: u32,
 }
 
 /// Weights as a worker installs them.
@@ -73,6 +74,8 @@ pub struct Weights {
     pub version: u64,
     /// The learner asks the workers to exit.
     pub stop: bool,
+    /// The curriculum stage to succeed at ([`WeightsHeader::stage`]).
+    pub stage: u32,
     /// Actor parameters in visit order.
     pub actor: Vec<f32>,
     /// The normalizer the actor was trained with.
@@ -346,10 +349,12 @@ impl<S: Service> LearnerPort<S> {
         })
     }
 
-    /// Publishes `actor` and `normalizer` as policy `version` (`stop`: workers exit).
+    /// Publishes `actor` and `normalizer` as policy `version`, to act at
+    /// curriculum stage `stage` (`stop`: workers exit).
     pub fn publish_weights(
         &self,
         version: u64,
+        stage: u32,
         actor: &[f32],
         normalizer: &RunningNormalizer,
         stop: bool,
@@ -365,7 +370,7 @@ impl<S: Service> LearnerPort<S> {
             actor_len: actor.len() as u32,
             obs_dim: d as u32,
             stop: u32::from(stop),
-            reserved: 0,
+            stage,
         };
         let out = sample.payload_mut();
         let (a, rest) = out.split_at_mut(actor.len());
@@ -604,6 +609,7 @@ impl<S: Service> WorkerPort<S> {
             Weights {
                 version: h.version,
                 stop: h.stop != 0,
+                stage: h.stage,
                 actor: p[..n].iter().map(|&x| x as f32).collect(),
                 normalizer: RunningNormalizer {
                     mean: p[n..n + d].to_vec(),
@@ -739,12 +745,12 @@ mod tests {
                 clip: 10.0,
             };
             let actor = [1.5f32, -0.0, f32::MIN_POSITIVE];
-            learner.publish_weights(4, &actor, &norm, false).unwrap();
+            learner.publish_weights(4, 2, &actor, &norm, false).unwrap();
             let w = worker
                 .receive_weights(Duration::from_secs(1))
                 .unwrap()
                 .expect("weights arrive");
-            assert_eq!((w.version, w.stop), (4, false));
+            assert_eq!((w.version, w.stage, w.stop), (4, 2, false));
             assert_eq!(
                 w.actor.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
                 actor.iter().map(|x| x.to_bits()).collect::<Vec<_>>()

@@ -455,6 +455,7 @@ pub fn run_worker<S: Service>(
                     published = 0;
                 }
                 producer.set_flat_policy(template.clone(), &w.actor, w.normalizer, w.version);
+                producer.set_stage(w.stage as usize);
                 version = Some(w.version);
                 installed = true;
             }

@@ -75,6 +75,10 @@ pub struct EvalRecord {
     /// `task.base_bound` at any step (NaN in runs from before it was logged).
     #[serde(rename = "eval/clean_success_rate", deserialize_with = "nan_if_null")]
     pub clean_success_rate: f64,
+    /// The tolerance curriculum's stage it ran at (`task.success_stages`; 0
+    /// without one; NaN in runs from before it was logged, read as 0).
+    #[serde(rename = "eval/stage", deserialize_with = "nan_if_null")]
+    pub stage: f64,
 }
 
 impl Default for EvalRecord {
@@ -85,6 +89,7 @@ impl Default for EvalRecord {
             mean_steps: f64::NAN,
             max_base_angle: f64::NAN,
             clean_success_rate: f64::NAN,
+            stage: f64::NAN,
         }
     }
 }
@@ -95,13 +100,24 @@ impl EvalRecord {
         self.success_rate.is_finite()
     }
 
-    /// Whether this evaluation beats `other`: a higher clean success rate
-    /// (the base held throughout), then a higher success rate, then fewer
-    /// steps to the goal.
+    /// The curriculum stage it ran at (0 where not logged).
+    pub fn stage(&self) -> usize {
+        if self.stage.is_finite() {
+            self.stage as usize
+        } else {
+            0
+        }
+    }
+
+    /// Whether this evaluation beats `other`: a later curriculum stage (its
+    /// thresholds are tighter), then a higher clean success rate (the base
+    /// held throughout), then a higher success rate, then fewer steps to the
+    /// goal.
     pub fn beats(&self, other: &EvalRecord) -> bool {
         let or = |x: f64, missing: f64| if x.is_finite() { x } else { missing };
         let key = |e: &EvalRecord| {
             (
+                e.stage() as f64,
                 or(e.clean_success_rate, -1.0),
                 e.success_rate,
                 -or(e.mean_steps, f64::INFINITY),

@@ -18,7 +18,7 @@ use crate::storage::{Assembled, Counters, RolloutStore};
 use crate::supervisor::{build_commit, new_run_id, write_run_info, Launch, Supervisor};
 use anyhow::Context;
 use burn::module::Module;
-use rfsr_common::config::RunConfig;
+use rfsr_common::config::{RunConfig, TaskSection};
 use rfsr_common::env::{obs_dim, ACTION_DIM};
 use rfsr_common::link::{build_id, Hub, HubEvent, Offer};
 use rfsr_common::policy::flat_parameters;
@@ -638,11 +638,13 @@ impl<S: Service> Runner<'_, S> {
         }
     }
 
-    /// Publishes the current policy (version = updates done), or stop.
+    /// Publishes the current policy (version = updates done) and the
+    /// curriculum stage to act at, or stop.
     fn publish(&self, state: &RunState, stop: bool) -> anyhow::Result<()> {
         let actor = flat_parameters(&state.ppo.model.actor.valid());
+        let stage = curriculum_stage(&state.history, &self.config.task) as u32;
         self.port
-            .publish_weights(state.update as u64, &actor, &state.norm, stop)?;
+            .publish_weights(state.update as u64, stage, &actor, &state.norm, stop)?;
         self.published.set(Instant::now());
         Ok(())
     }
@@ -673,7 +675,10 @@ impl<S: Service> Runner<'_, S> {
     /// a new best is written to `best.json` in the run folder. Runs before
     /// this update's record joins the history.
     fn evaluate(&mut self, state: &RunState) -> anyhow::Result<EvalRecord> {
-        let (config, episodes) = evaluation(self.config);
+        let (mut config, episodes) = evaluation(self.config);
+        let task = &self.config.task;
+        let stage = curriculum_stage(&state.history, task);
+        config.task = config.task.at_stage(stage);
         let policy = Controller::Policy(state.ppo.model.actor.valid(), state.norm.clone());
         let seed = self.config.ppo.eval_seed;
         let s = crate::eval::evaluate(&config, &policy, episodes, seed, None)
@@ -683,20 +688,35 @@ impl<S: Service> Runner<'_, S> {
             mean_steps: s.mean_steps_to_goal,
             max_base_angle: s.max_base_angle,
             clean_success_rate: s.clean_success_rate,
+            stage: stage as f64,
         };
         let best = best_eval(&state.history);
         if e.beats(&best.map_or_else(EvalRecord::default, |(_, b)| b)) {
             if let Some(dir) = self.opts.run_dir.as_deref() {
                 state.policy().save(&dir.join("best.json"))?;
             }
+            let at = if task.stages() > 1 {
+                format!(" at curriculum stage {stage}")
+            } else {
+                String::new()
+            };
             say(&self.bar, format!(
-                "eval at update {}: success {:.2} ({:.2} with the base held), mean steps {:.0}, max base angle {:.3} rad: best so far{}",
+                "eval at update {}{at}: success {:.2} ({:.2} with the base held), mean steps {:.0}, max base angle {:.3} rad: best so far{}",
                 state.update,
                 e.success_rate,
                 e.clean_success_rate,
                 e.mean_steps,
                 e.max_base_angle,
                 if self.opts.run_dir.is_some() { " (best.json)" } else { "" }
+            ));
+        }
+        let next = stage_after(&e, task);
+        if next > stage {
+            let [p, o, b] = task.success_thresholds(next);
+            say(&self.bar, format!(
+                "curriculum: success {:.2} at stage {stage}; the workers now succeed within {p} m, {o} rad (tool), {b} rad (base): stage {next} of {}",
+                e.success_rate,
+                task.stages() - 1
             ));
         }
         Ok(e)
@@ -742,6 +762,27 @@ pub fn evaluation(config: &RunConfig) -> (RunConfig, usize) {
         1
     };
     (crate::eval::starts(config.clone(), randomized), episodes)
+}
+
+/// The tolerance curriculum's stage (`task.success_stages`) the policy after
+/// `history` acts at: the last evaluation's stage, or the next one where that
+/// evaluation reached `task.stage_advance` (at most the final stage); 0 before
+/// the first evaluation and without a curriculum. Derived from the history, so
+/// `--resume` continues at the stage the run was at.
+pub fn curriculum_stage(history: &[UpdateRecord], task: &TaskSection) -> usize {
+    history
+        .iter()
+        .rev()
+        .map(|r| r.eval)
+        .find(EvalRecord::ran)
+        .map_or(0, |e| stage_after(&e, task))
+}
+
+/// The stage after evaluation `e`: one further where it reached
+/// `task.stage_advance`, at most the final one.
+fn stage_after(e: &EvalRecord, task: &TaskSection) -> usize {
+    let advanced = usize::from(e.success_rate >= task.stage_advance);
+    (e.stage() + advanced).min(task.stages() - 1)
 }
 
 /// The best evaluation in `history` (the earliest of equals) and its update.

@@ -99,6 +99,60 @@ fn training_stops_on_a_plateau_when_asked() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// `task.success_stages`: the run starts at the loosest thresholds, moves a
+/// stage on after each evaluation that reaches `task.stage_advance`, and the
+/// workers' episodes end by the stage's thresholds. At 1000x and 500x the
+/// paper's (150 m and 75 m) every step succeeds, so every evaluation passes and
+/// each training step ends an episode; at the thresholds themselves no episode
+/// of this short cap succeeds, so episodes end only at the cap. `best.json` is
+/// from the final stage although its success is lower.
+#[test]
+fn the_tolerance_curriculum_tightens_on_passed_evaluations() {
+    let updates = 5;
+    let (dir, out) = run("curriculum", updates, |c| {
+        c.reset.joint_noise = 0.0;
+        c.task.success_stages = vec![1000.0, 500.0];
+        c.task.stage_advance = 0.9;
+        c.ppo.eval_every = 1;
+        c.ppo.eval_episodes = 2;
+    });
+    let history = read_history(&dir, updates).unwrap();
+    let stages: Vec<usize> = history.iter().map(|r| r.eval.stage()).collect();
+    assert_eq!(stages, vec![0, 1, 2, 2, 2]);
+    assert_eq!(history[0].eval.success_rate, 1.0);
+    assert_eq!(history[1].eval.success_rate, 1.0);
+    assert_eq!(history[2].eval.success_rate, 0.0);
+    // Episodes finished per update: 4 envs x 64 steps, each a 1-step success
+    // at stages 0 and 1; at the final stage only the 100-step cap ends them.
+    let episodes: Vec<u64> = std::iter::once(0)
+        .chain(history.iter().map(|r| r.episodes))
+        .collect::<Vec<_>>()
+        .windows(2)
+        .map(|w| w[1] - w[0])
+        .collect();
+    assert_eq!(&episodes[..2], &[256, 256]);
+    assert!(episodes[2..].iter().all(|&n| n <= 8), "{episodes:?}");
+    let (best, e) = best_eval(&history).unwrap();
+    assert_eq!(e.stage(), 2);
+    assert!(best >= 3);
+    assert_eq!(out.updates, updates);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A curriculum without evaluations to move it is refused.
+#[test]
+fn a_curriculum_needs_evaluations() {
+    let mut c = support::small_config(100, 64, 4, 13);
+    c.task.success_stages = vec![4.0, 2.0];
+    c.ppo.eval_every = 0;
+    let text = c.validate().unwrap_err().to_string();
+    assert!(text.contains("task.success_stages"), "{text}");
+    c.ppo.eval_every = 1;
+    c.task.success_stages = vec![2.0, 4.0];
+    let text = c.validate().unwrap_err().to_string();
+    assert!(text.contains("below the one before"), "{text}");
+}
+
 #[test]
 fn a_training_seed_among_the_evaluation_seeds_is_refused() {
     let mut c = support::small_config(100, 64, 4, 13);

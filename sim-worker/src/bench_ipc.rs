@@ -96,7 +96,7 @@ pub fn run(seconds: f64, link: Option<&str>) -> anyhow::Result<()> {
                     break;
                 }
                 norm.count = now_ns() as f64;
-                port.publish_weights(version, &actor, &norm, false)?;
+                port.publish_weights(version, 0, &actor, &norm, false)?;
                 version += 1;
                 let mut n = 0;
                 let deadline = Instant::now() + Duration::from_secs(10);
@@ -112,7 +112,7 @@ pub fn run(seconds: f64, link: Option<&str>) -> anyhow::Result<()> {
                     // subscription (zenoh keeps no history): send them again.
                     if link.is_some() && last_publish.elapsed() > Duration::from_secs(1) {
                         norm.count = now_ns() as f64;
-                        port.publish_weights(version - 1, &actor, &norm, false)?;
+                        port.publish_weights(version - 1, 0, &actor, &norm, false)?;
                         last_publish = Instant::now();
                     }
                     n += if poll {
@@ -129,7 +129,7 @@ pub fn run(seconds: f64, link: Option<&str>) -> anyhow::Result<()> {
         let _warm_up = measure(false)?; // the child connects, pages are mapped
         let polled = measure(true)?;
         let woken = measure(false)?;
-        port.publish_weights(version, &actor, &norm, true)?;
+        port.publish_weights(version, 0, &actor, &norm, true)?;
         let out = child.wait_with_output()?;
         let median = |t: &[u64]| t[t.len() / 2];
         let mbps = |t: &[u64]| (l.len() * 4) as f64 / (median(t) as f64 / 1e9) / 1e6;

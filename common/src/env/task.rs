@@ -172,6 +172,9 @@ pub struct Env {
     ik: Option<Box<IkSolver>>,
     /// The model's neutral configuration (the reset starts from it).
     neutral_q: nalgebra::DVector<f64>,
+    /// Success thresholds: position [m], tool orientation [rad], base
+    /// attitude [rad] (the config's, or a curriculum stage's: [`Env::set_stage`]).
+    success: [f64; 3],
 }
 
 impl Env {
@@ -240,6 +243,7 @@ impl Env {
             rng: ChaCha8Rng::seed_from_u64(seed),
             ik,
             neutral_q,
+            success: config.task.success_thresholds(usize::MAX),
         };
         env.reseed(seed, stream);
         env.reset();
@@ -360,9 +364,8 @@ impl Env {
         self.update_errors();
         let t = &self.config.task;
         let e = &self.errors;
-        let success = e.position < t.success_position
-            && e.orientation < t.success_orientation
-            && e.base < t.success_base;
+        let [sp, so, sb] = self.success;
+        let success = e.position < sp && e.orientation < so && e.base < sb;
         let violated = !success && e.base > t.base_limit;
         let terminated = success || violated;
         let truncated = !terminated && self.steps >= t.max_steps;
@@ -416,6 +419,19 @@ impl Env {
         shield_action(&b, &mut self.action, &self.action_scale, &gains)
     }
 
+    /// Succeeds at curriculum stage `stage`'s thresholds (`task.success_stages`;
+    /// the final stage, the config's own thresholds, is where a new
+    /// environment starts; training workers take the stage with the weights).
+    pub fn set_stage(&mut self, stage: usize) {
+        self.success = self.config.task.success_thresholds(stage);
+    }
+
+    /// The success thresholds in force: position [m], tool orientation
+    /// [rad], base attitude [rad].
+    pub fn success_thresholds(&self) -> [f64; 3] {
+        self.success
+    }
+
     /// Length of the observation vector.
     pub fn obs_dim(&self) -> usize {
         obs_dim(&self.config)
@@ -425,7 +441,8 @@ impl Env {
     /// base quaternion (x, y, z, w; w >= 0), 6 arm joint angles [rad], tool
     /// position [m, world], tool quaternion (x, y, z, w; w >= 0), base angular
     /// velocity [rad/s, base frame]; extended: target position and quaternion,
-    /// then optionally arm joint rates and wheel speeds [rad/s].
+    /// then optionally arm joint rates and wheel speeds [rad/s] and the tool
+    /// errors in the tool frame ([`Env::tool_errors`]).
     pub fn observe(&self, out: &mut [f32]) {
         let model = self.sim.model();
         let q = &self.state.q;
@@ -457,7 +474,22 @@ impl Env {
             if o.wheel_speeds {
                 (0..3).for_each(|j| put(v[model.bodies[self.action_joint[j] + 1].idx_v]));
             }
+            if o.tool_errors {
+                let [p, r] = self.tool_errors();
+                p.iter().chain(r.iter()).for_each(|&x| put(x));
+            }
         }
+    }
+
+    /// The tool's errors in the tool frame: the target position minus the
+    /// tool's [m], and the rotation from the tool's orientation to the
+    /// target's as a rotation vector [rad] (norm = [`Errors::orientation`]).
+    pub fn tool_errors(&self) -> [Vector3<f64>; 2] {
+        let rot = &self.tool_pose.rot;
+        let position = rot.transpose() * (self.target_position - self.tool_pose.trans);
+        let tool = quaternion_of(rot);
+        let rotation = (tool.inverse() * self.target_rotation).scaled_axis();
+        [position, rotation]
     }
 
     /// What the next steps depend on (see [`EnvSnapshot`]).
@@ -575,6 +607,7 @@ pub fn obs_dim(config: &RunConfig) -> usize {
                 + 7
                 + if o.joint_rates { 6 } else { 0 }
                 + if o.wheel_speeds { 3 } else { 0 }
+                + if o.tool_errors { 6 } else { 0 }
         }
     }
 }

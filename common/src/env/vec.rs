@@ -141,6 +141,12 @@ impl VecEnv {
         &self.envs
     }
 
+    /// Every environment succeeds at curriculum stage `stage`'s thresholds
+    /// ([`Env::set_stage`]).
+    pub fn set_stage(&mut self, stage: usize) {
+        self.envs.iter_mut().for_each(|e| e.set_stage(stage));
+    }
+
     /// What the next steps depend on.
     pub fn snapshot(&self) -> VecEnvSnapshot {
         VecEnvSnapshot {
