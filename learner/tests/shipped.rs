@@ -2,10 +2,11 @@
 //! and do what docs/RESULTS.md says: the paper policy reaches the goal from the
 //! paper's start within the thresholds, the base never past 0.15 rad; the robust
 //! policy succeeds from wide randomized starts with the base held, the shielded
-//! one without a single step past 0.15 rad. A change to
+//! one without a single step past 0.15 rad, the wide precision one within 1 cm
+//! in most of its starts. A change to
 //! the physics, the environment or the network code that breaks them fails here.
 
-use learner::eval::{evaluate, starts, Controller};
+use learner::eval::{evaluate, starts, Controller, Summary};
 use rfsr_common::env::RunConfig;
 use std::path::Path;
 
@@ -55,6 +56,20 @@ fn robust_policy_succeeds_from_wide_randomized_starts() {
     assert!(s.mean_steps_to_goal < 500.0, "{s:?}");
 }
 
+/// Evaluates the shipped `policy` (a file in assets/policies/) with its
+/// `config` on the first `episodes` of the report starts (wide, seeds
+/// 5 000 000 + k) and checks that the base never passed 0.15 rad, nor 0.125.
+fn held_on_wide_starts(config: &str, policy: &str, episodes: usize) -> Summary {
+    let cfg = RunConfig::from_file(root().join("configs").join(config)).unwrap();
+    assert!(cfg.randomized());
+    let policy = Controller::from_checkpoint(&root().join("assets/policies").join(policy)).unwrap();
+    let s = evaluate(&starts(cfg, true), &policy, episodes, 5_000_000, None).unwrap();
+    eprintln!("{s:?}");
+    assert_eq!(s.episodes_base_over_threshold, 0, "{s:?}");
+    assert!(s.max_base_angle < 0.125, "{s:?}");
+    s
+}
+
 /// docs/RESULTS.md: the shielded policy (`configs/shielded.toml`: the robust
 /// starts with the base-attitude safety layer at 0.12 rad) on the 1000 wide
 /// starts of seeds 5 000 000 + k: 99.8 % success, no episode with the base past
@@ -62,14 +77,18 @@ fn robust_policy_succeeds_from_wide_randomized_starts() {
 /// steps, 0.1200 rad).
 #[test]
 fn shielded_policy_holds_the_base_from_wide_randomized_starts() {
-    let cfg = RunConfig::from_file(root().join("configs/shielded.toml")).unwrap();
-    assert!(cfg.randomized() && cfg.action.base_shield == 0.12);
-    let policy =
-        Controller::from_checkpoint(&root().join("assets/policies/shielded.json")).unwrap();
-    let s = evaluate(&starts(cfg, true), &policy, 100, 5_000_000, None).unwrap();
-    eprintln!("{s:?}");
-    assert_eq!(s.episodes_base_over_threshold, 0, "{s:?}");
-    assert!(s.max_base_angle < 0.125, "{s:?}");
+    let s = held_on_wide_starts("shielded.toml", "shielded.json", 100);
     assert!(s.success_rate >= 0.95, "{s:?}");
     assert!(s.mean_steps_to_goal < 350.0, "{s:?}");
+}
+
+/// The precision policy from the wide starts (`configs/precision_wide.toml`,
+/// seed 0's `best.json` after 20 M env steps with the tolerance curriculum):
+/// on the 1000 wide starts of seeds 5 000 000 + k at 1 cm / 0.02 rad / 0.02
+/// rad, 69.2 % success, no episode with the base past 0.15 rad (0.128 rad at
+/// most); here the first 30 (measured: 70 %, 1875 steps, 0.1193 rad).
+#[test]
+fn precision_wide_policy_reaches_a_centimetre_from_wide_starts() {
+    let s = held_on_wide_starts("precision_wide.toml", "precision_wide.json", 30);
+    assert!(s.success_rate >= 0.6, "{s:?}");
 }

@@ -51,6 +51,10 @@ const FILES: &[(&str, &str)] = &[
         include_str!("../../configs/shielded.toml"),
     ),
     (
+        "configs/precision_wide.toml",
+        include_str!("../../configs/precision_wide.toml"),
+    ),
+    (
         "configs/reward_log.toml",
         include_str!("../../configs/reward_log.toml"),
     ),
@@ -72,6 +76,10 @@ const POLICIES: &[(&str, &str)] = &[
     (
         "shielded",
         include_str!("../../assets/policies/shielded.json"),
+    ),
+    (
+        "precision_wide",
+        include_str!("../../assets/policies/precision_wide.json"),
     ),
 ];
 
