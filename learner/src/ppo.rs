@@ -571,6 +571,9 @@ impl Ppo {
             }
         }
         stats.learning_rate = self.lr;
+        if self.fused.is_some() {
+            sweep_autodiff_graph(&self.device);
+        }
         if count > 0 {
             let k = count as f64;
             stats.policy_loss = (sums[0] / k) as f32;
@@ -580,6 +583,16 @@ impl Ppo {
         }
         stats
     }
+}
+
+/// burn's autodiff frees the graph entries of dropped tensors only while it
+/// runs a `backward`; the fused path never runs one, so the parameter leaves
+/// each Adam step makes piled up (the learner grew ~3 MB an update of 8192
+/// samples, ~0.4 GB a million env steps). A backward on a one-element graph of
+/// its own runs that sweep; the networks are not touched.
+fn sweep_autodiff_graph(device: &Device) {
+    let x = Tensor::<1>::zeros([1], device).require_grad();
+    let _ = x.sum().backward();
 }
 
 /// A module's gradients in visit order, flat (tests).
