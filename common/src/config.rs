@@ -327,16 +327,11 @@ impl TaskSection {
         self.success_stages.len() + 1
     }
 
-    /// The multiple of the success thresholds at curriculum stage `stage`
-    /// (1 at the final stage and beyond).
-    pub fn stage_scale(&self, stage: usize) -> f64 {
-        self.success_stages.get(stage).copied().unwrap_or(1.0)
-    }
-
     /// The success thresholds (position [m], tool orientation [rad], base
-    /// attitude [rad]) at curriculum stage `stage`.
+    /// attitude [rad]) at curriculum stage `stage`: the stage's multiple of
+    /// the `success_*` values (1 at the final stage).
     pub fn success_thresholds(&self, stage: usize) -> [f64; 3] {
-        let m = self.stage_scale(stage);
+        let m = self.success_stages.get(stage).copied().unwrap_or(1.0);
         [
             self.success_position * m,
             self.success_orientation * m,

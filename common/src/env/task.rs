@@ -243,7 +243,8 @@ impl Env {
             rng: ChaCha8Rng::seed_from_u64(seed),
             ik,
             neutral_q,
-            success: config.task.success_thresholds(usize::MAX),
+            // The final stage: the config's own thresholds.
+            success: config.task.success_thresholds(config.task.stages() - 1),
         };
         env.reseed(seed, stream);
         env.reset();
@@ -424,12 +425,6 @@ impl Env {
     /// environment starts; training workers take the stage with the weights).
     pub fn set_stage(&mut self, stage: usize) {
         self.success = self.config.task.success_thresholds(stage);
-    }
-
-    /// The success thresholds in force: position [m], tool orientation
-    /// [rad], base attitude [rad].
-    pub fn success_thresholds(&self) -> [f64; 3] {
-        self.success
     }
 
     /// Length of the observation vector.
