@@ -104,6 +104,12 @@ enum Command {
         /// Folder for the per-episode CSV trajectories.
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Succeed at this stage of the config's tolerance curriculum
+        /// (`task.success_stages`; 0 the loosest, the last the config's own
+        /// thresholds, the default): what the evaluation during training ran
+        /// at when it logged `eval/stage` = this.
+        #[arg(long)]
+        stage: Option<usize>,
     },
 }
 
@@ -223,8 +229,20 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             seed,
             randomize,
             out,
+            stage,
         } => {
-            let cfg = learner::eval::starts(RunConfig::from_file(&config)?, randomize);
+            let mut cfg = learner::eval::starts(RunConfig::from_file(&config)?, randomize);
+            if let Some(k) = stage {
+                let stages = cfg.task.stages();
+                anyhow::ensure!(
+                    k < stages,
+                    "unable to evaluate at --stage {k}: the stages of {} are 0..={} \
+                     (task.success_stages, then its own thresholds)",
+                    config.display(),
+                    stages - 1
+                );
+                cfg.task = cfg.task.at_stage(k);
+            }
             let who =
                 learner::eval::Controller::named(checkpoint.as_deref(), controller.as_deref())?;
             let summary = learner::eval::evaluate(&cfg, &who, episodes, seed, out.as_deref())?;

@@ -753,7 +753,8 @@ fn say(bar: &indicatif::ProgressBar, line: String) {
 /// What an evaluation during training runs: the config's own starts
 /// (randomized where it randomizes them) and its episode count, one episode on
 /// a fixed start. `learner eval --config <run>/config.toml --seed <eval_seed>
-/// --episodes N [--randomize] --checkpoint <run>/best.json` runs the same.
+/// --episodes N [--randomize] [--stage <eval/stage>] --checkpoint
+/// <run>/best.json` runs the same.
 pub fn evaluation(config: &RunConfig) -> (RunConfig, usize) {
     let randomized = config.randomized();
     let episodes = if randomized {

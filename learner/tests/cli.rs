@@ -165,3 +165,46 @@ fn bad_input_is_one_clear_error() {
     assert_ne!(code, 0);
     assert!(err.contains("magic"), "{err}");
 }
+
+/// `eval --stage K` succeeds at curriculum stage K's thresholds: the baseline
+/// from the fixed start of configs/precision_wide.toml (stages 15x, 8x, 4x,
+/// 2x, then 1 cm / 0.02 rad itself) reaches stage 0 (0.15 m, 0.3 rad) sooner
+/// than the final stage, which is the default; a stage the config does not
+/// have is one clear error naming the config and its stages.
+#[test]
+fn eval_at_a_curriculum_stage() {
+    let run = |extra: &[&str]| {
+        let mut args = vec![
+            "eval",
+            "--controller",
+            "baseline",
+            "--config",
+            "configs/precision_wide.toml",
+        ];
+        args.extend_from_slice(extra);
+        let (code, out, err) = learner(&args);
+        assert_eq!(code, 0, "{err}");
+        last_json(&out)
+    };
+    let loose = run(&["--stage", "0"]);
+    let last = run(&["--stage", "4"]);
+    assert_eq!(run(&[]), last, "the default is the config's own thresholds");
+    assert_eq!(loose["success_rate"], 1.0);
+    assert_eq!(last["success_rate"], 1.0);
+    let steps = |v: &serde_json::Value| v["mean_steps_to_goal"].as_f64().unwrap();
+    assert!(steps(&loose) < steps(&last), "{loose} {last}");
+    let (code, _, err) = learner(&[
+        "eval",
+        "--controller",
+        "baseline",
+        "--config",
+        "configs/precision_wide.toml",
+        "--stage",
+        "5",
+    ]);
+    assert_ne!(code, 0);
+    assert!(
+        err.contains("--stage 5") && err.contains("precision_wide.toml") && err.contains("0..=4"),
+        "{err}"
+    );
+}
