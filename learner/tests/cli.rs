@@ -173,7 +173,7 @@ fn bad_input_is_one_clear_error() {
 /// have is one clear error naming the config and its stages.
 #[test]
 fn eval_at_a_curriculum_stage() {
-    let run = |extra: &[&str]| {
+    let eval = |extra: &[&str]| {
         let mut args = vec![
             "eval",
             "--controller",
@@ -182,7 +182,10 @@ fn eval_at_a_curriculum_stage() {
             "configs/precision_wide.toml",
         ];
         args.extend_from_slice(extra);
-        let (code, out, err) = learner(&args);
+        learner(&args)
+    };
+    let run = |extra: &[&str]| {
+        let (code, out, err) = eval(extra);
         assert_eq!(code, 0, "{err}");
         last_json(&out)
     };
@@ -193,15 +196,7 @@ fn eval_at_a_curriculum_stage() {
     assert_eq!(last["success_rate"], 1.0);
     let steps = |v: &serde_json::Value| v["mean_steps_to_goal"].as_f64().unwrap();
     assert!(steps(&loose) < steps(&last), "{loose} {last}");
-    let (code, _, err) = learner(&[
-        "eval",
-        "--controller",
-        "baseline",
-        "--config",
-        "configs/precision_wide.toml",
-        "--stage",
-        "5",
-    ]);
+    let (code, _, err) = eval(&["--stage", "5"]);
     assert_ne!(code, 0);
     assert!(
         err.contains("--stage 5") && err.contains("precision_wide.toml") && err.contains("0..=4"),
