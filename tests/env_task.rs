@@ -455,3 +455,60 @@ fn base_limit_terminates_without_success() {
         assert!(k < 2000, "the wheels turn the base past 0.02 rad");
     }
 }
+
+/// `action.near_gain`: the rate targets of action 1 are the config's speeds
+/// times `near_gain + (1 - near_gain) min(1, d / near_radius)`, `d` the
+/// largest error in multiples of the success thresholds; a gain that is
+/// (nearly) constant moves the robot as the same action scaled by it does
+/// (tolerance 1e-9 over 200 steps); and the baseline, which reads the
+/// scales, still solves the task under it.
+#[test]
+fn near_target_gain_scales_the_command() {
+    let mut c = paper();
+    c.action.near_gain = 0.25;
+    c.validate().unwrap();
+    let env = Env::new(&c, 0, 0).unwrap();
+    let (e, t) = (env.errors(), &c.task);
+    let d = (e.position / t.success_position)
+        .max(e.orientation / t.success_orientation)
+        .max(e.base / t.success_base);
+    assert!(
+        d < c.action.near_radius,
+        "the start is inside the radius: {d}"
+    );
+    let gain = 0.25 + 0.75 * d / c.action.near_radius;
+    let full = [60.0, 60.0, 60.0, 2.0, 2.0, 2.0, 2.0, 2.0, 2.0];
+    for (s, f) in env.action_scales().iter().zip(full) {
+        assert!((s - f * gain).abs() < 1e-12, "{s} vs {f} x {gain}");
+    }
+    assert_eq!(Env::new(&paper(), 0, 0).unwrap().action_scales(), &full);
+
+    // Constant gain (a radius so large that d / radius stays below 1e-6).
+    c.action.near_radius = 1e9;
+    let mut gained = Env::new(&c, 0, 0).unwrap();
+    let mut free = Env::new(&paper(), 0, 0).unwrap();
+    let a = [0.3f32, -0.2, 0.1, 0.5, -0.4, 0.6, 0.2, -0.3, 0.4];
+    let scaled = a.map(|x| x * 0.25);
+    for _ in 0..200 {
+        gained.step(&a).unwrap();
+        free.step(&scaled).unwrap();
+    }
+    let (g, f) = (gained.state(), free.state());
+    let gap = (&g.q - &f.q).abs().max().max((&g.v - &f.v).abs().max());
+    assert!(gap < 1e-9, "state gap {gap:.2e}");
+    assert!(
+        (&g.q - &Env::new(&paper(), 0, 0).unwrap().state().q)
+            .abs()
+            .max()
+            > 0.01
+    );
+
+    c.action.near_radius = 10.0;
+    let mut env = Env::new(&c, 0, 0).unwrap();
+    let mut ctl = BaselineController::new(&env, BaselineGains::default());
+    let success = (0..5000).any(|_| {
+        let a = ctl.action(&mut env);
+        env.step(&a).unwrap().success
+    });
+    assert!(success, "the baseline reaches the goal under the gain");
+}

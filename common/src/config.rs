@@ -373,6 +373,15 @@ section! {
         /// The arm's share of a correction against the wheels' (1: as much per
         /// normalized action unit; 0: wheels only).
         shield_arm_weight: f64 = 0.1, "-", |x| non_negative(*x), ">= 0";
+        /// The command gain at the target: every rate target is scaled by
+        /// `near_gain + (1 - near_gain) min(1, d / near_radius)`, `d` the
+        /// largest of the tool's position, tool's orientation and base's errors
+        /// in multiples of the task's (final) success thresholds, so that the
+        /// same action moves the robot less near the target. 1: off (the paper).
+        near_gain: f64 = 1.0, "-", |x| *x > 0.0 && *x <= 1.0, "in (0, 1]";
+        /// Where the near-target gain starts to fall, in multiples of the
+        /// success thresholds.
+        near_radius: f64 = 10.0, "-", |x| positive(*x), "> 0";
     }
 }
 
