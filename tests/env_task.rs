@@ -6,11 +6,13 @@
 
 use nalgebra::{UnitQuaternion, Vector3};
 use rand::Rng;
+use rfsr_common::dynamics::{center_of_mass, forward_kinematics};
 use rfsr_common::env::{
-    solve_ik, BaselineController, BaselineGains, ConfigError, Env, EnvError, ObservationKind,
-    RunConfig, VecEnv,
+    solve_ik, BaselineController, BaselineGains, ConfigError, Env, EnvError, IkSolver,
+    ObservationKind, RunConfig, VecEnv,
 };
 use rfsr_common::spatial::Se3;
+use rfsr_common::Data;
 use std::path::Path;
 
 fn paper() -> RunConfig {
@@ -430,6 +432,71 @@ fn reachable_targets_are_reached_and_spread() {
     assert!(unchecked > 0, "the check filters something");
 }
 
+/// A fresh free-floating solve (`IkSolver::solve_free_floating`: the base
+/// upright and moved so that the centre of mass stays put, 500 iterations a
+/// round): whether it reaches `env`'s target within 1 mm and 0.01 rad, and
+/// how far the base moved [m].
+fn reaches_free_floating(env: &Env) -> (bool, f64) {
+    let (p, r) = env.target();
+    let model = env.model();
+    let mut ik = IkSolver::new(model, &env.action_joints()[3..]);
+    let q0 = &env.state().q;
+    let target = Se3::from_quaternion(&r, p);
+    let e = ik.solve_free_floating(
+        model,
+        q0,
+        [0.0, 0.0, 0.0, 1.0],
+        env.tool_frame(),
+        &target,
+        0.05,
+        500,
+        10,
+    );
+    let q = ik.q();
+    // The centre of mass stayed where it was (the rounds stop within 0.1 mm)
+    // and the base is upright.
+    let com = |q: &nalgebra::DVector<f64>| {
+        let mut data = Data::new(model);
+        forward_kinematics(model, &mut data, q.as_slice());
+        center_of_mass(model, &data)
+    };
+    assert!(
+        (com(q) - com(q0)).norm() < 1e-4,
+        "{}",
+        (com(q) - com(q0)).norm()
+    );
+    assert!(
+        (q.rows(3, 4) - nalgebra::DVector::from_row_slice(&[0.0, 0.0, 0.0, 1.0])).amax() < 1e-12
+    );
+    let moved = (q.rows(0, 3) - q0.rows(0, 3)).norm();
+    (e.position < 1e-3 && e.orientation < 0.01, moved)
+}
+
+/// `reset.free_floating_reach`: the arm's reach with the base pushed back as
+/// it reaches out is smaller than with the base held: some targets the
+/// fixed-base check keeps are out of it; with the free-floating check every
+/// start's target is reached by a separate free-floating solve, whose base
+/// moved (by centimetres) and whose centre of mass stayed where it was.
+#[test]
+fn free_floating_reach_is_smaller_and_checked() {
+    let held = wide(true);
+    let out = (0..40)
+        .filter(|&seed| !reaches_free_floating(&Env::new(&held, seed, 0).unwrap()).0)
+        .count();
+    eprintln!("fixed-base-checked wide targets out of the free-floating reach: {out} / 40");
+    assert!(out > 0, "the free-floating reach is smaller");
+    let mut c = wide(true);
+    c.reset.free_floating_reach = true;
+    let mut farthest = 0.0f64;
+    for seed in 0..40 {
+        let (reached, moved) = reaches_free_floating(&Env::new(&c, seed, 0).unwrap());
+        assert!(reached, "seed {seed}: the checked target is reached");
+        farthest = farthest.max(moved);
+    }
+    eprintln!("base moved up to {farthest:.3} m");
+    assert!(farthest > 0.01, "the base is pushed back: {farthest}");
+}
+
 /// `task.base_limit`: a step that takes the base past it ends the episode,
 /// terminated but not a success, and pays `reward.base_limit_penalty` once on
 /// top of the step's reward; without the limit the same step goes on.
@@ -454,61 +521,4 @@ fn base_limit_terminates_without_success() {
         assert_eq!(a.reward, b.reward);
         assert!(k < 2000, "the wheels turn the base past 0.02 rad");
     }
-}
-
-/// `action.near_gain`: the rate targets of action 1 are the config's speeds
-/// times `near_gain + (1 - near_gain) min(1, d / near_radius)`, `d` the
-/// largest error in multiples of the success thresholds; a gain that is
-/// (nearly) constant moves the robot as the same action scaled by it does
-/// (tolerance 1e-9 over 200 steps); and the baseline, which reads the
-/// scales, still solves the task under it.
-#[test]
-fn near_target_gain_scales_the_command() {
-    let mut c = paper();
-    c.action.near_gain = 0.25;
-    c.validate().unwrap();
-    let env = Env::new(&c, 0, 0).unwrap();
-    let (e, t) = (env.errors(), &c.task);
-    let d = (e.position / t.success_position)
-        .max(e.orientation / t.success_orientation)
-        .max(e.base / t.success_base);
-    assert!(
-        d < c.action.near_radius,
-        "the start is inside the radius: {d}"
-    );
-    let gain = 0.25 + 0.75 * d / c.action.near_radius;
-    let full = [60.0, 60.0, 60.0, 2.0, 2.0, 2.0, 2.0, 2.0, 2.0];
-    for (s, f) in env.action_scales().iter().zip(full) {
-        assert!((s - f * gain).abs() < 1e-12, "{s} vs {f} x {gain}");
-    }
-    assert_eq!(Env::new(&paper(), 0, 0).unwrap().action_scales(), &full);
-
-    // Constant gain (a radius so large that d / radius stays below 1e-6).
-    c.action.near_radius = 1e9;
-    let mut gained = Env::new(&c, 0, 0).unwrap();
-    let mut free = Env::new(&paper(), 0, 0).unwrap();
-    let a = [0.3f32, -0.2, 0.1, 0.5, -0.4, 0.6, 0.2, -0.3, 0.4];
-    let scaled = a.map(|x| x * 0.25);
-    for _ in 0..200 {
-        gained.step(&a).unwrap();
-        free.step(&scaled).unwrap();
-    }
-    let (g, f) = (gained.state(), free.state());
-    let gap = (&g.q - &f.q).abs().max().max((&g.v - &f.v).abs().max());
-    assert!(gap < 1e-9, "state gap {gap:.2e}");
-    assert!(
-        (&g.q - &Env::new(&paper(), 0, 0).unwrap().state().q)
-            .abs()
-            .max()
-            > 0.01
-    );
-
-    c.action.near_radius = 10.0;
-    let mut env = Env::new(&c, 0, 0).unwrap();
-    let mut ctl = BaselineController::new(&env, BaselineGains::default());
-    let success = (0..5000).any(|_| {
-        let a = ctl.action(&mut env);
-        env.step(&a).unwrap().success
-    });
-    assert!(success, "the baseline reaches the goal under the gain");
 }

@@ -2,7 +2,8 @@
 //! allocate nothing once built (a counting global allocator sees zero allocations
 //! in 2 000 physics steps with saturating motors, both integrators, and in 500
 //! batch steps of 4 environments with auto-resets from wide, IK-checked
-//! randomized starts and the base-attitude safety layer acting).
+//! randomized starts (the fixed-base and the free-floating check) and the
+//! base-attitude safety layer acting).
 
 use rfsr_common::dynamics::{aba, crba, rnea};
 use rfsr_common::env::VecEnv;
@@ -85,27 +86,30 @@ fn step_and_algorithms_allocate_nothing() {
         );
     }
     // The batch step with auto-resets every 25 steps (each reset draws and
-    // IK-checks targets).
-    let mut c = rfsr_tests::wide_config();
-    c.task.max_steps = 25;
-    // The safety layer on, tight enough to act.
-    c.action.base_shield = 0.05;
-    c.validate().unwrap();
-    let mut v = VecEnv::new(&c, 0..4, 5).unwrap();
-    let actions = vec![0.4f32; 4 * 9];
-    v.step(&actions).unwrap();
-    let before = ALLOCATIONS.load(Ordering::SeqCst);
-    let mut episodes = 0;
-    for _ in 0..500 {
+    // IK-checks targets): the fixed-base check, then the free-floating one.
+    for free_floating in [false, true] {
+        let mut c = rfsr_tests::wide_config();
+        c.task.max_steps = 25;
+        // The safety layer on, tight enough to act.
+        c.action.base_shield = 0.05;
+        c.reset.free_floating_reach = free_floating;
+        c.validate().unwrap();
+        let mut v = VecEnv::new(&c, 0..4, 5).unwrap();
+        let actions = vec![0.4f32; 4 * 9];
         v.step(&actions).unwrap();
-        episodes += v.finished.len();
+        let before = ALLOCATIONS.load(Ordering::SeqCst);
+        let mut episodes = 0;
+        for _ in 0..500 {
+            v.step(&actions).unwrap();
+            episodes += v.finished.len();
+        }
+        let after = ALLOCATIONS.load(Ordering::SeqCst);
+        assert_eq!(episodes, 80, "resets happened");
+        assert_eq!(
+            after - before,
+            0,
+            "{} allocations in 500 batch steps (free-floating check: {free_floating})",
+            after - before
+        );
     }
-    let after = ALLOCATIONS.load(Ordering::SeqCst);
-    assert_eq!(episodes, 80, "resets happened");
-    assert_eq!(
-        after - before,
-        0,
-        "{} allocations in 500 batch steps",
-        after - before
-    );
 }

@@ -373,15 +373,6 @@ section! {
         /// The arm's share of a correction against the wheels' (1: as much per
         /// normalized action unit; 0: wheels only).
         shield_arm_weight: f64 = 0.1, "-", |x| non_negative(*x), ">= 0";
-        /// The command gain at the target: every rate target is scaled by
-        /// `near_gain + (1 - near_gain) min(1, d / near_radius)`, `d` the
-        /// largest of the tool's position, tool's orientation and base's errors
-        /// in multiples of the task's (final) success thresholds, so that the
-        /// same action moves the robot less near the target. 1: off (the paper).
-        near_gain: f64 = 1.0, "-", |x| *x > 0.0 && *x <= 1.0, "in (0, 1]";
-        /// Where the near-target gain starts to fall, in multiples of the
-        /// success thresholds.
-        near_radius: f64 = 10.0, "-", |x| positive(*x), "> 0";
     }
 }
 
@@ -444,6 +435,14 @@ section! {
         /// applied) and kept when the tool gets within 1 mm and 0.01 rad; else a
         /// new one is drawn (after 100 misses the nominal target is used).
         reachable_targets: bool = false, "-", |_| true, "true or false";
+        /// With `reachable_targets`: check each target for the free-floating
+        /// robot instead, the base at its desired attitude and moved where
+        /// momentum conservation puts it (the centre of mass of the start
+        /// fixed; `IkSolver::solve_free_floating`, at most 10 rounds). An arm
+        /// reaching out pushes the base back (by up to 0.16 m from the wide
+        /// starts), so a target at the edge of the fixed-base reach is out of
+        /// the free-floating one. false: the fixed-base check (as before).
+        free_floating_reach: bool = false, "-", |_| true, "true or false";
     }
 }
 

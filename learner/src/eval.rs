@@ -110,9 +110,7 @@ fn euler_deg(q: &nalgebra::UnitQuaternion<f64>) -> [f64; 3] {
 }
 
 impl Figures {
-    /// One row: `env` after the step, `action` and the rate targets of
-    /// action 1 (`scales`) it was commanded with.
-    fn record(&mut self, env: &Env, action: &[f32; ACTION_DIM], scales: &[f64; ACTION_DIM]) {
+    fn record(&mut self, env: &Env, action: &[f32; ACTION_DIM]) {
         let t = f64::from(env.steps()) * env.config().physics.dt;
         let tool = env.tool_pose();
         let (target, target_rot) = env.target();
@@ -128,7 +126,7 @@ impl Figures {
         row[13..16].copy_from_slice(&q.as_slice()[..3]);
         row[16..19].copy_from_slice(&euler_deg(&base));
         for k in 0..ACTION_DIM {
-            row[19 + k] = f64::from(action[k]) * scales[k];
+            row[19 + k] = f64::from(action[k]) * env.action_scales()[k];
         }
         self.rows.push(row);
     }
@@ -278,10 +276,9 @@ pub fn evaluate(
                     mean_action(actor, norm, &mut obs)
                 }
             };
-            let scales = *env.action_scales();
             let info = env.step(&action)?;
             if ep == 0 && out.is_some() {
-                figures.record(&env, &action, &scales);
+                figures.record(&env, &action);
                 let done = info.terminated || info.truncated;
                 if env.steps() % 10 == 1 || done {
                     let (target, _) = env.target();

@@ -1,10 +1,14 @@
 //! Inverse kinematics of the arm by damped least squares on the model's frame
 //! Jacobian, with the base held where it is (a kinematic question: can the tool
-//! reach a pose from this base placement). [`IkSolver`] keeps its buffers, so a
-//! solve allocates nothing (the environment checks sampled targets with it on
-//! every reset); [`solve_ik`] is the one-off form.
+//! reach a pose from this base placement), and its free-floating form, where
+//! the base moves as momentum conservation moves it (the robot's centre of
+//! mass stays put). [`IkSolver`] keeps its buffers, so a solve allocates
+//! nothing (the environment checks sampled targets with it on every reset);
+//! [`solve_ik`] is the one-off form.
 
-use crate::dynamics::{forward_kinematics, frame_jacobian, frame_placement, ReferenceFrame};
+use crate::dynamics::{
+    center_of_mass, forward_kinematics, frame_jacobian, frame_placement, ReferenceFrame,
+};
 use crate::spatial::{Motion, Se3};
 use crate::{Data, Model};
 use nalgebra::{DMatrix, DVector, Matrix6, Vector6};
@@ -47,6 +51,8 @@ pub struct IkSolver {
     /// Joint steps [rad].
     step: Vec<f64>,
     q: DVector<f64>,
+    /// The free-floating solve's start of each round.
+    start: DVector<f64>,
 }
 
 impl IkSolver {
@@ -60,6 +66,7 @@ impl IkSolver {
             idx_q: joints.iter().map(|&k| model.bodies[k + 1].idx_q).collect(),
             step: vec![0.0; joints.len()],
             q: DVector::zeros(model.nq),
+            start: DVector::zeros(model.nq),
         }
     }
 
@@ -130,6 +137,48 @@ impl IkSolver {
             }
             it += 1;
         }
+    }
+
+    /// [`IkSolver::solve`] for a free-floating robot at rest: the base turned
+    /// to attitude `base` (x, y, z, w) and moved so that the robot's centre
+    /// of mass stays where it is at `q0` (with no linear momentum the centre
+    /// of mass cannot move, so an arm reaching out pushes the base back).
+    /// Alternates an arm solve with the base moved under it until the centre
+    /// of mass is within 0.1 mm of its place (at most `rounds` solves); the
+    /// errors are those with the base where the last round put it.
+    #[allow(clippy::too_many_arguments)]
+    pub fn solve_free_floating(
+        &mut self,
+        model: &Model,
+        q0: &DVector<f64>,
+        base: [f64; 4],
+        frame: usize,
+        target: &Se3,
+        lambda: f64,
+        max_iterations: usize,
+        rounds: usize,
+    ) -> IkErrors {
+        forward_kinematics(model, &mut self.data, q0.as_slice());
+        let com = center_of_mass(model, &self.data);
+        // Out of `self` while `solve` borrows it (an empty vector: no allocation).
+        let mut start = std::mem::replace(&mut self.start, DVector::zeros(0));
+        start.copy_from(q0);
+        start.rows_mut(3, 4).copy_from_slice(&base);
+        let mut e = self.solve(model, &start, frame, target, lambda, max_iterations);
+        for _ in 1..rounds.max(1) {
+            forward_kinematics(model, &mut self.data, self.q.as_slice());
+            let shift = com - center_of_mass(model, &self.data);
+            if shift.norm() < 1e-4 {
+                break;
+            }
+            start.copy_from(&self.q);
+            for k in 0..3 {
+                start[k] += shift[k];
+            }
+            e = self.solve(model, &start, frame, target, lambda, max_iterations);
+        }
+        self.start = start;
+        e
     }
 }
 

@@ -157,10 +157,7 @@ pub struct Env {
     tool: usize,
     /// Model joint index (0-based, body - 1) of each action entry.
     action_joint: [usize; ACTION_DIM],
-    /// Rate target [rad/s] of action 1 for each action entry (the config's).
-    full_scale: [f64; ACTION_DIM],
-    /// The same in the current state: `full_scale` times the near-target
-    /// gain (`action.near_gain`; updated with the errors).
+    /// Rate target [rad/s] of action 1 for each action entry.
     action_scale: [f64; ACTION_DIM],
     targets: [f64; ACTION_DIM],
     target_position: Vector3<f64>,
@@ -234,7 +231,6 @@ impl Env {
             state,
             tool,
             action_joint,
-            full_scale: action_scale,
             action_scale,
             targets: [0.0; ACTION_DIM],
             target_position: Vector3::zeros(),
@@ -303,14 +299,13 @@ impl Env {
             }
             let r = random_rotation(&mut self.rng, c.reset.target_orientation_noise) * nominal.1;
             let reachable = self.ik.as_mut().is_none_or(|ik| {
-                let e = ik.solve(
-                    model,
-                    &s.q,
-                    self.tool,
-                    &Se3::from_quaternion(&r, p),
-                    0.05,
-                    200,
-                );
+                let target = Se3::from_quaternion(&r, p);
+                let e = if c.reset.free_floating_reach {
+                    let upright = [0.0, 0.0, 0.0, 1.0];
+                    ik.solve_free_floating(model, &s.q, upright, self.tool, &target, 0.05, 200, 10)
+                } else {
+                    ik.solve(model, &s.q, self.tool, &target, 0.05, 200)
+                };
                 e.position < 1e-3 && e.orientation < 0.01
             });
             if reachable {
@@ -343,27 +338,6 @@ impl Env {
             base: base_rot.angle(),
             base_rate: self.state.v.fixed_rows::<3>(3).norm(),
         };
-        let gain = self.near_gain();
-        for k in 0..ACTION_DIM {
-            self.action_scale[k] = self.full_scale[k] * gain;
-        }
-    }
-
-    /// The near-target command gain in the current state (`action.near_gain`,
-    /// `action.near_radius`; 1 when off or far from the target): the largest
-    /// of the errors in multiples of the config's success thresholds (the
-    /// final stage's, so that the gain does not move with the curriculum).
-    fn near_gain(&self) -> f64 {
-        let a = &self.config.action;
-        if a.near_gain >= 1.0 {
-            return 1.0;
-        }
-        let t = &self.config.task;
-        let e = &self.errors;
-        let d = (e.position / t.success_position)
-            .max(e.orientation / t.success_orientation)
-            .max(e.base / t.success_base);
-        a.near_gain + (1.0 - a.near_gain) * (d / a.near_radius).min(1.0)
     }
 
     /// Applies `action` (9 entries in [-1, 1]; clipped; NaN/inf rejected before
@@ -596,9 +570,7 @@ impl Env {
         &self.action_joint
     }
 
-    /// Rate target [rad/s] at action 1 for each action entry in the current
-    /// state (the config's `wheel_speed` and `joint_speed`, times the
-    /// near-target gain where `action.near_gain` is set).
+    /// Rate target [rad/s] at action 1 for each action entry.
     pub fn action_scales(&self) -> &[f64; ACTION_DIM] {
         &self.action_scale
     }
