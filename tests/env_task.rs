@@ -9,7 +9,7 @@ use rand::Rng;
 use rfsr_common::dynamics::{center_of_mass, forward_kinematics};
 use rfsr_common::env::{
     solve_ik, BaselineController, BaselineGains, ConfigError, Env, EnvError, IkSolver,
-    ObservationKind, RunConfig, VecEnv,
+    ObservationKind, RunConfig, VecEnv, UPRIGHT,
 };
 use rfsr_common::spatial::Se3;
 use rfsr_common::Data;
@@ -442,16 +442,7 @@ fn reaches_free_floating(env: &Env) -> (bool, f64) {
     let mut ik = IkSolver::new(model, &env.action_joints()[3..]);
     let q0 = &env.state().q;
     let target = Se3::from_quaternion(&r, p);
-    let e = ik.solve_free_floating(
-        model,
-        q0,
-        [0.0, 0.0, 0.0, 1.0],
-        env.tool_frame(),
-        &target,
-        0.05,
-        500,
-        10,
-    );
+    let e = ik.solve_free_floating(model, q0, UPRIGHT, env.tool_frame(), &target, 0.05, 500, 10);
     let q = ik.q();
     // The centre of mass stayed where it was (the rounds stop within 0.1 mm)
     // and the base is upright.
@@ -460,14 +451,9 @@ fn reaches_free_floating(env: &Env) -> (bool, f64) {
         forward_kinematics(model, &mut data, q.as_slice());
         center_of_mass(model, &data)
     };
-    assert!(
-        (com(q) - com(q0)).norm() < 1e-4,
-        "{}",
-        (com(q) - com(q0)).norm()
-    );
-    assert!(
-        (q.rows(3, 4) - nalgebra::DVector::from_row_slice(&[0.0, 0.0, 0.0, 1.0])).amax() < 1e-12
-    );
+    let drift = (com(q) - com(q0)).norm();
+    assert!(drift < 1e-4, "{drift}");
+    assert!((q.rows(3, 4) - nalgebra::DVector::from_row_slice(&UPRIGHT)).amax() < 1e-12);
     let moved = (q.rows(0, 3) - q0.rows(0, 3)).norm();
     (e.position < 1e-3 && e.orientation < 0.01, moved)
 }

@@ -37,6 +37,9 @@ pub struct IkErrors {
     pub iterations: usize,
 }
 
+/// The base attitude (x, y, z, w) the task asks for: the identity.
+pub const UPRIGHT: [f64; 4] = [0.0, 0.0, 0.0, 1.0];
+
 /// Damped least squares for a fixed set of joints, with its buffers.
 #[derive(Clone, Debug)]
 pub struct IkSolver {

@@ -6,7 +6,7 @@
 //! `task.base_limit`) and *truncated* (step cap) kept apart. A step reads: check
 //! action → safety layer (`action.base_shield`, opt-in) → scale → physics → kinematics → errors → reward → done flags.
 
-use super::ik::IkSolver;
+use super::ik::{IkSolver, UPRIGHT};
 use super::reward::{reward, Errors};
 use super::shield::{barrier, shield_action, ShieldGains};
 use crate::config::{ObservationKind, RunConfig};
@@ -301,8 +301,7 @@ impl Env {
             let reachable = self.ik.as_mut().is_none_or(|ik| {
                 let target = Se3::from_quaternion(&r, p);
                 let e = if c.reset.free_floating_reach {
-                    let upright = [0.0, 0.0, 0.0, 1.0];
-                    ik.solve_free_floating(model, &s.q, upright, self.tool, &target, 0.05, 200, 10)
+                    ik.solve_free_floating(model, &s.q, UPRIGHT, self.tool, &target, 0.05, 200, 10)
                 } else {
                     ik.solve(model, &s.q, self.tool, &target, 0.05, 200)
                 };
