@@ -508,3 +508,50 @@ fn base_limit_terminates_without_success() {
         assert!(k < 2000, "the wheels turn the base past 0.02 rad");
     }
 }
+
+/// `action.repeat = n` is `n` physics steps with the command held: the same
+/// states bit for bit as `n` single steps, their rewards summed, the worst base
+/// error over them, and the episode ending at the physics step that ends it
+/// (the cap, here, which counts physics steps).
+#[test]
+fn action_repeat_holds_the_command_for_its_physics_steps() {
+    let mut c = randomized();
+    c.action.base_shield = 0.12;
+    c.task.max_steps = 30;
+    let mut held = c.clone();
+    held.action.repeat = 4;
+    held.validate().unwrap();
+    let mut single = Env::new(&c, 3, 0).unwrap();
+    let mut repeated = Env::new(&held, 3, 0).unwrap();
+    let mut r = rfsr_tests::rng(5);
+    for call in 1..=8u32 {
+        let a: [f32; 9] = std::array::from_fn(|_| r.random_range(-1.0..1.0));
+        let b = repeated.step(&a).unwrap();
+        let (mut reward, mut worst, mut shield) = (0.0, 0.0f64, 0.0);
+        let mut last = None;
+        for _ in 0..4 {
+            let s = single.step(&a).unwrap();
+            reward += s.reward;
+            worst = worst.max(s.errors.base);
+            shield += s.shield;
+            let done = s.terminated || s.truncated;
+            last = Some(s);
+            if done {
+                break;
+            }
+        }
+        let s = last.unwrap();
+        assert_eq!(repeated.state(), single.state(), "call {call}");
+        assert_eq!(repeated.steps(), single.steps());
+        assert_eq!(b.reward, reward);
+        assert_eq!((b.worst_base, b.shield), (worst, shield));
+        assert_eq!(b.errors.base, s.errors.base);
+        assert_eq!((b.terminated, b.truncated), (s.terminated, s.truncated));
+        // 30 is not a multiple of 4: the eighth call stops after two.
+        assert_eq!(b.truncated, call == 8, "call {call}");
+        assert_eq!(repeated.steps(), (4 * call).min(30));
+    }
+    held.action.repeat = 0;
+    let err = held.validate().unwrap_err().to_string();
+    assert!(err.contains("action.repeat"), "{err}");
+}

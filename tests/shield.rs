@@ -88,7 +88,7 @@ fn worst_base(c: &rfsr_common::config::RunConfig) -> (f64, f64) {
         let mut r = rfsr_tests::rng(seed);
         for k in 0..600 {
             let info = env.step(&swing(k, &mut r)).unwrap();
-            worst = worst.max(info.errors.base);
+            worst = worst.max(info.worst_base);
             shielded += info.shield;
         }
     }

@@ -86,13 +86,16 @@ fn step_and_algorithms_allocate_nothing() {
         );
     }
     // The batch step with auto-resets every 25 steps (each reset draws and
-    // IK-checks targets): the fixed-base check, then the free-floating one.
+    // IK-checks targets): the fixed-base check, then the free-floating one
+    // with each command held for 5 physics steps (`action.repeat`).
     for free_floating in [false, true] {
+        let repeat = if free_floating { 5 } else { 1 };
         let mut c = rfsr_tests::wide_config();
         c.task.max_steps = 25;
         // The safety layer on, tight enough to act.
         c.action.base_shield = 0.05;
         c.reset.free_floating_reach = free_floating;
+        c.action.repeat = repeat;
         c.validate().unwrap();
         let mut v = VecEnv::new(&c, 0..4, 5).unwrap();
         let actions = vec![0.4f32; 4 * 9];
@@ -104,7 +107,7 @@ fn step_and_algorithms_allocate_nothing() {
             episodes += v.finished.len();
         }
         let after = ALLOCATIONS.load(Ordering::SeqCst);
-        assert_eq!(episodes, 80, "resets happened");
+        assert_eq!(episodes, 80 * repeat as usize, "resets happened");
         assert_eq!(
             after - before,
             0,

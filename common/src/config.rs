@@ -373,6 +373,14 @@ section! {
         /// The arm's share of a correction against the wheels' (1: as much per
         /// normalized action unit; 0: wheels only).
         shield_arm_weight: f64 = 0.1, "-", |x| non_negative(*x), ">= 0";
+        /// Physics steps each command is held for (a zero-order hold, MuJoCo's
+        /// `frame_skip`, rsl_rl's decimation): one `Env::step` runs this many
+        /// physics steps, checks success and the base limit after each (the
+        /// episode ends at the first that meets either), and returns the sum
+        /// of their rewards. Step counts (`task.max_steps`, evaluation's mean
+        /// steps) stay in physics steps; `ppo.n_steps` and `ppo.total_steps`
+        /// count commands. Paper: 1 (a command every 1/240 s).
+        repeat: u32 = 1, "physics steps", |x| *x >= 1, ">= 1";
     }
 }
 

@@ -163,8 +163,8 @@ impl RolloutLayout {
     }
 }
 
-/// A standard normal sample (Box-Muller).
-fn normal(rng: &mut impl Rng) -> f32 {
+/// A standard normal sample (Box-Muller): the workers' exploration noise.
+pub fn normal(rng: &mut impl Rng) -> f32 {
     let u1: f64 = rng.random_range(f64::EPSILON..1.0);
     let u2: f64 = rng.random();
     ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32

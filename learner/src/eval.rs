@@ -1,13 +1,17 @@
-//! `learner eval`: runs a trained policy (deterministic: the Gaussian's mean) or
-//! the model-based baseline for N episodes on the same starts, writes one CSV
-//! trajectory per episode and returns the summary.
+//! `learner eval`: runs a trained policy (deterministic: the Gaussian's mean;
+//! or sampled from the Gaussian, as in training) or the model-based baseline
+//! for N episodes on the same starts, writes one CSV trajectory per episode and
+//! returns the summary.
 
 use crate::checkpoint::Checkpoint;
 use anyhow::Context;
 use burn::prelude::*;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 use rfsr_common::env::{BaselineController, BaselineGains, Env, RunConfig, ACTION_DIM};
 use rfsr_common::policy::Actor;
 use rfsr_common::rl::RunningNormalizer;
+use rfsr_common::rollout::normal;
 use std::io::Write;
 use std::path::Path;
 
@@ -15,6 +19,11 @@ use std::path::Path;
 pub enum Controller {
     /// A trained policy and its normalizer.
     Policy(Actor, RunningNormalizer),
+    /// A trained policy sampling its actions as the workers do in training
+    /// (the mean plus `exp(log_std)` times standard normal noise; SB3's
+    /// `deterministic=False`), from a random stream of each episode's seed:
+    /// reproducible.
+    Sampled(Actor, RunningNormalizer),
     /// The model-based baseline.
     Baseline,
 }
@@ -59,6 +68,19 @@ impl Controller {
     pub fn from_checkpoint(path: &Path) -> anyhow::Result<Controller> {
         let c = Checkpoint::load(path)?;
         Ok(Controller::Policy(c.actor(), c.normalizer()))
+    }
+
+    /// The same policy sampling its actions (`learner eval --stochastic`);
+    /// the baseline has nothing to sample.
+    pub fn sampled(self) -> anyhow::Result<Controller> {
+        match self {
+            Controller::Policy(actor, norm) | Controller::Sampled(actor, norm) => {
+                Ok(Controller::Sampled(actor, norm))
+            }
+            Controller::Baseline => {
+                anyhow::bail!("the baseline is deterministic: --stochastic needs a --checkpoint")
+            }
+        }
     }
 }
 
@@ -215,13 +237,18 @@ impl Figures {
 /// A policy's deterministic action: the actor's mean on `obs` (raw; normalized
 /// in place by `norm`), clamped to the action range [-1, 1].
 pub fn mean_action(actor: &Actor, norm: &RunningNormalizer, obs: &mut [f32]) -> [f32; ACTION_DIM] {
+    let mean = policy_mean(actor, norm, obs);
+    std::array::from_fn(|j| mean[j].clamp(-1.0, 1.0))
+}
+
+/// The Gaussian's mean for `obs` (normalized in place), unclipped.
+fn policy_mean(actor: &Actor, norm: &RunningNormalizer, obs: &mut [f32]) -> Vec<f32> {
     norm.normalize(obs);
     let t = Tensor::<2>::from_data(
         TensorData::new(obs.to_vec(), [1, obs.len()]),
         &Device::flex(),
     );
-    let mean = actor.mean(t).into_data().try_to_vec::<f32>().expect("f32");
-    std::array::from_fn(|j| mean[j].clamp(-1.0, 1.0))
+    actor.mean(t).into_data().try_to_vec::<f32>().expect("f32")
 }
 
 /// Runs `episodes` episodes with seeds `seed, seed+1, ...` (same starts for any
@@ -234,7 +261,7 @@ pub fn evaluate(
     seed: u64,
     out: Option<&Path>,
 ) -> anyhow::Result<Summary> {
-    if let Controller::Policy(_, norm) = controller {
+    if let Controller::Policy(_, norm) | Controller::Sampled(_, norm) = controller {
         let want = rfsr_common::env::obs_dim(config);
         anyhow::ensure!(
             norm.mean.len() == want,
@@ -253,11 +280,24 @@ pub fn evaluate(
     let (mut all_steps, mut shielded) = (0u64, 0u64);
     let mut figures = Figures::default();
     let mut frames: Vec<crate::staging::Frame> = Vec::new();
+    let mut next_frame = 1;
+    let log_std = match controller {
+        Controller::Sampled(actor, _) => actor
+            .log_std
+            .val()
+            .into_data()
+            .try_to_vec::<f32>()
+            .expect("f32"),
+        _ => Vec::new(),
+    };
     for ep in 0..episodes {
         let mut env =
             Env::new(config, seed + ep as u64, 0).context("unable to build the environment")?;
         let mut baseline = BaselineController::new(&env, BaselineGains::default());
         let mut obs = vec![0.0f32; env.obs_dim()];
+        // The sampled policy's noise: its own stream of the episode's seed.
+        let mut noise = ChaCha8Rng::seed_from_u64(seed + ep as u64);
+        noise.set_stream(1);
         let mut worst = env.errors().base;
         let mut csv = match out {
             Some(dir) => Some(std::io::BufWriter::new(std::fs::File::create(
@@ -275,12 +315,21 @@ pub fn evaluate(
                     env.observe(&mut obs);
                     mean_action(actor, norm, &mut obs)
                 }
+                Controller::Sampled(actor, norm) => {
+                    env.observe(&mut obs);
+                    let mean = policy_mean(actor, norm, &mut obs);
+                    std::array::from_fn(|j| {
+                        (mean[j] + log_std[j].exp() * normal(&mut noise)).clamp(-1.0, 1.0)
+                    })
+                }
             };
             let info = env.step(&action)?;
             if ep == 0 && out.is_some() {
                 figures.record(&env, &action);
                 let done = info.terminated || info.truncated;
-                if env.steps() % 10 == 1 || done {
+                // A frame every 10 physics steps (from the first), and the last.
+                if env.steps() >= next_frame || done {
+                    next_frame = env.steps() + 10;
                     let (target, _) = env.target();
                     frames.push(crate::staging::Frame {
                         step: env.steps(),
@@ -289,7 +338,7 @@ pub fn evaluate(
                     });
                 }
             }
-            worst = worst.max(info.errors.base);
+            worst = worst.max(info.worst_base);
             all_steps += 1;
             shielded += u64::from(info.shield > 0.0);
             if let Some(w) = csv.as_mut() {

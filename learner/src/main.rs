@@ -110,6 +110,11 @@ enum Command {
         /// at when it logged `eval/stage` = this.
         #[arg(long)]
         stage: Option<usize>,
+        /// Sample the policy's actions from its Gaussian, as in training
+        /// (SB3's `deterministic=False`; reproducible for a seed), instead of
+        /// taking its mean.
+        #[arg(long, conflicts_with = "controller")]
+        stochastic: bool,
     },
 }
 
@@ -230,6 +235,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             randomize,
             out,
             stage,
+            stochastic,
         } => {
             let mut cfg = learner::eval::starts(RunConfig::from_file(&config)?, randomize);
             if let Some(k) = stage {
@@ -243,8 +249,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 );
                 cfg.task = cfg.task.at_stage(k);
             }
-            let who =
+            let mut who =
                 learner::eval::Controller::named(checkpoint.as_deref(), controller.as_deref())?;
+            if stochastic {
+                who = who.sampled()?;
+            }
             let summary = learner::eval::evaluate(&cfg, &who, episodes, seed, out.as_deref())?;
             println!("{}", serde_json::to_string(&summary)?);
             Ok(())

@@ -176,3 +176,45 @@ fn evaluation_runs_without_the_base_limit() {
     assert_eq!((s.success_rate, s.clean_success_rate), (1.0, 1.0), "{s:?}");
     assert!(s.max_base_angle > 0.001 && s.max_base_angle < 0.15, "{s:?}");
 }
+
+/// `learner eval --stochastic` (`Controller::Sampled`) samples the policy's
+/// Gaussian from a stream of each episode's seed: the same seed gives the
+/// same figures; with the log-std at -30 (noise below f32's resolution of the
+/// mean) it is the deterministic policy exactly; at 0 it is not.
+#[test]
+fn sampled_evaluation_is_reproducible_and_reduces_to_the_mean() {
+    use burn::module::Param;
+    use burn::prelude::*;
+    use rfsr_common::policy::{ActorCritic, NetworkSpec};
+    use rfsr_common::rl::RunningNormalizer;
+    let mut c = RunConfig::paper();
+    c.task.max_steps = 60;
+    c.validate().unwrap();
+    let spec = NetworkSpec::of(&c);
+    let device = Device::flex();
+    let actor = ActorCritic::seeded(&spec, &device, 3).actor;
+    let norm = RunningNormalizer::new(spec.obs_dim, c.ppo.obs_clip);
+    let with_log_std = |value: f32| {
+        let mut a = actor.clone();
+        a.log_std = Param::from_tensor(Tensor::from_data(
+            TensorData::new(vec![value; spec.act_dim], [spec.act_dim]),
+            &device,
+        ));
+        a
+    };
+    let figures = |who: &Controller| {
+        let s = evaluate(&starts(c.clone(), true), who, 2, 40, None).unwrap();
+        serde_json::to_string(&s).unwrap()
+    };
+    let mean = figures(&Controller::Policy(actor.clone(), norm.clone()));
+    let noisy = Controller::Policy(with_log_std(0.0), norm.clone())
+        .sampled()
+        .unwrap();
+    assert_eq!(figures(&noisy), figures(&noisy), "same seed, same figures");
+    assert_ne!(figures(&noisy), mean, "the noise changes the episodes");
+    let quiet = Controller::Policy(with_log_std(-30.0), norm.clone())
+        .sampled()
+        .unwrap();
+    assert_eq!(figures(&quiet), mean);
+    assert!(Controller::Baseline.sampled().is_err());
+}

@@ -106,11 +106,15 @@ pub struct StepInfo {
     pub truncated: bool,
     /// Errors after the step.
     pub errors: Errors,
-    /// Joint torques applied during the step [N m], model (URDF) order.
+    /// Joint torques applied during the (last) physics step [N m], model (URDF) order.
     pub torques: [f64; ACTION_DIM],
     /// How much the safety layer (`action.base_shield`) changed the action
-    /// (L1, normalized units; 0 when it passed or is off).
+    /// (L1, normalized units, summed over the step's `action.repeat` physics
+    /// steps; 0 when it passed or is off).
     pub shield: f64,
+    /// The largest base attitude error [rad] after any of the step's physics
+    /// steps (`errors.base` is the last one's; equal when `action.repeat` = 1).
+    pub worst_base: f64,
 }
 
 /// The tool orientation at the target: approach axis (tool x) along world +z,
@@ -340,8 +344,9 @@ impl Env {
     }
 
     /// Applies `action` (9 entries in [-1, 1]; clipped; NaN/inf rejected before
-    /// anything moves; then the safety layer where `action.base_shield` is set)
-    /// for one physics step.
+    /// anything moves) for `action.repeat` physics steps, each with the safety
+    /// layer where `action.base_shield` is set; the episode ends at the first
+    /// physics step that succeeds, passes the base limit or reaches the cap.
     pub fn step(&mut self, action: &[f32]) -> Result<StepInfo, EnvError> {
         if action.len() != ACTION_DIM {
             return Err(EnvError::ActionLength { got: action.len() });
@@ -349,16 +354,41 @@ impl Env {
         if let Some((index, &value)) = action.iter().enumerate().find(|(_, a)| !a.is_finite()) {
             return Err(EnvError::NonFiniteAction { index, value });
         }
-        for k in 0..ACTION_DIM {
-            self.action[k] = f64::from(action[k]).clamp(-1.0, 1.0);
+        let command: [f64; ACTION_DIM] =
+            std::array::from_fn(|k| f64::from(action[k]).clamp(-1.0, 1.0));
+        let mut info = StepInfo {
+            reward: 0.0,
+            terminated: false,
+            success: false,
+            truncated: false,
+            errors: self.errors,
+            torques: [0.0; ACTION_DIM],
+            shield: 0.0,
+            worst_base: 0.0,
+        };
+        for _ in 0..self.config.action.repeat {
+            self.physics_step(&command, &mut info)?;
+            if info.terminated || info.truncated {
+                break;
+            }
         }
-        let shield = self.apply_shield();
+        Ok(info)
+    }
+
+    /// One physics step of [`Env::step`] with `command` (clipped), its
+    /// outcome added to `info`.
+    fn physics_step(
+        &mut self,
+        command: &[f64; ACTION_DIM],
+        info: &mut StepInfo,
+    ) -> Result<(), EnvError> {
+        self.action = *command;
+        info.shield += self.apply_shield();
         for k in 0..ACTION_DIM {
             self.targets[self.action_joint[k]] = self.action[k] * self.action_scale[k];
         }
-        let mut torques = [0.0; ACTION_DIM];
         let applied = self.sim.step(&mut self.state, &self.targets)?;
-        torques.copy_from_slice(&applied[..ACTION_DIM]);
+        info.torques.copy_from_slice(&applied[..ACTION_DIM]);
         self.steps += 1;
         self.update_errors();
         let t = &self.config.task;
@@ -366,9 +396,7 @@ impl Env {
         let [sp, so, sb] = self.success;
         let success = e.position < sp && e.orientation < so && e.base < sb;
         let violated = !success && e.base > t.base_limit;
-        let terminated = success || violated;
-        let truncated = !terminated && self.steps >= t.max_steps;
-        let mut r = reward(
+        info.reward += reward(
             &self.config.reward,
             e,
             &self.action,
@@ -376,18 +404,15 @@ impl Env {
             success,
         );
         if violated {
-            r -= self.config.reward.base_limit_penalty;
+            info.reward -= self.config.reward.base_limit_penalty;
         }
         self.prev_action = self.action;
-        Ok(StepInfo {
-            reward: r,
-            terminated,
-            success,
-            truncated,
-            errors: self.errors,
-            torques,
-            shield,
-        })
+        info.success = success;
+        info.terminated = success || violated;
+        info.truncated = !info.terminated && self.steps >= t.max_steps;
+        info.errors = self.errors;
+        info.worst_base = info.worst_base.max(e.base);
+        Ok(())
     }
 
     /// The safety layer (`action.base_shield`) on `self.action`; the size of
