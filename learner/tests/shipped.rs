@@ -82,14 +82,16 @@ fn shielded_policy_holds_the_base_from_wide_randomized_starts() {
     assert!(s.mean_steps_to_goal < 350.0, "{s:?}");
 }
 
-/// The precision policy from the wide starts (`configs/precision_wide.toml`
-/// with targets checked for the free-floating robot, seed 1's `best.json`
-/// after 16.7 M env steps with the tolerance curriculum): on the 1000 wide
-/// starts of seeds 5 000 000 + k at 1 cm / 0.02 rad / 0.02 rad, 83.7 %
-/// success, no episode with the base past 0.15 rad (0.120 rad at most); here
-/// the first 30 (measured: 93.3 %, 1859 steps, 0.1183 rad).
+/// The precision policy from the wide starts (`configs/precision_wide.toml`:
+/// targets checked for the free-floating robot, each command held for 4
+/// physics steps; seed 10's `best.json` after 5 M commands with the tolerance
+/// curriculum): on the 1000 wide starts of seeds 5 000 000 + k at 1 cm /
+/// 0.02 rad / 0.02 rad, 98.8 % success, no episode with the base past
+/// 0.15 rad (0.120 rad at most); here the first 30 (measured: 93.3 %, 393
+/// steps, 0.1160 rad).
 #[test]
 fn precision_wide_policy_reaches_a_centimetre_from_wide_starts() {
     let s = held_on_wide_starts("precision_wide.toml", "precision_wide.json", 30);
-    assert!(s.success_rate >= 0.8, "{s:?}");
+    assert!(s.success_rate >= 0.9, "{s:?}");
+    assert!(s.mean_steps_to_goal < 500.0, "{s:?}");
 }
