@@ -21,7 +21,8 @@ Units: actions are in [-1, 1] (3 wheel and 6 arm joint rate targets, scaled by
 ``action.wheel_speed`` / ``action.joint_speed``); ``info["e_p"]`` is the
 end-effector position error [m], ``info["e_ee"]`` its orientation error
 [rad], ``info["e_b"]`` the base attitude error [rad]. One step is
-``physics.dt`` seconds (1/240 s in the paper's config).
+``action.repeat`` physics steps of ``physics.dt`` seconds each, the action
+held (1 x 1/240 s in the paper's config; 4 in ``precision_wide.toml``).
 """
 
 from __future__ import annotations
