@@ -9,13 +9,16 @@ environments, stepped by rfsr's Rust simulator, and its trained policies.
   ``gymnasium.vector.VectorEnv`` stepping all environments in Rust in one call,
   the GIL released, with same-step autoreset.
 - ``rfsr.Policy.load(path_or_name)``: a trained checkpoint (or a shipped
-  policy: ``"paper"``, ``"robust"``, ``"precision"``, ``"shielded"``, ``"precision_wide"``) as a
+  policy: ``"paper"``, ``"robust"``, ``"precision"``, ``"shielded"``, ``"precision_wide"``,
+  ``"shielded_hold"``) as a
   callable from observations to actions.
 
 Registered ids for ``gymnasium.make``: ``rfsr/Paper-v0``, ``rfsr/Robust-v0``,
 ``rfsr/Precision-v0``, ``rfsr/Shielded-v0`` (the robust starts with the
 base-attitude safety layer, ``action.base_shield``), ``rfsr/PrecisionWide-v0``
-(those starts at 1 cm / 0.02 rad, the final thresholds of its curriculum).
+(those starts at 1 cm / 0.02 rad, the final thresholds of its curriculum),
+``rfsr/ShieldedHold-v0`` (the shielded config with each action held for 4
+physics steps).
 
 Units: actions are in [-1, 1] (3 wheel and 6 arm joint rate targets, scaled by
 ``action.wheel_speed`` / ``action.joint_speed``); ``info["e_p"]`` is the
@@ -275,6 +278,7 @@ _IDS = {
     "rfsr/Precision-v0": "precision",
     "rfsr/Shielded-v0": "shielded",
     "rfsr/PrecisionWide-v0": "precision_wide",
+    "rfsr/ShieldedHold-v0": "shielded_hold",
 }
 
 for _id, _name in _IDS.items():

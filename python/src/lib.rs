@@ -55,6 +55,10 @@ const FILES: &[(&str, &str)] = &[
         include_str!("../../configs/precision_wide.toml"),
     ),
     (
+        "configs/shielded_hold.toml",
+        include_str!("../../configs/shielded_hold.toml"),
+    ),
+    (
         "configs/reward_log.toml",
         include_str!("../../configs/reward_log.toml"),
     ),
@@ -80,6 +84,10 @@ const POLICIES: &[(&str, &str)] = &[
     (
         "precision_wide",
         include_str!("../../assets/policies/precision_wide.json"),
+    ),
+    (
+        "shielded_hold",
+        include_str!("../../assets/policies/shielded_hold.json"),
     ),
 ];
 
