@@ -17,7 +17,14 @@ from gymnasium.utils.env_checker import check_env
 import rfsr
 
 REPO = Path(__file__).resolve().parents[2]
-IDS = ["rfsr/Paper-v0", "rfsr/Robust-v0", "rfsr/Precision-v0", "rfsr/Shielded-v0", "rfsr/PrecisionWide-v0"]
+IDS = [
+    "rfsr/Paper-v0",
+    "rfsr/Robust-v0",
+    "rfsr/Precision-v0",
+    "rfsr/Shielded-v0",
+    "rfsr/PrecisionWide-v0",
+    "rfsr/ShieldedHold-v0",
+]
 
 
 def cargo_run(package: str, *args: str) -> str:
