@@ -281,13 +281,17 @@ pub fn evaluate(
     let mut figures = Figures::default();
     let mut frames: Vec<crate::staging::Frame> = Vec::new();
     let mut next_frame = 1;
-    let log_std = match controller {
+    // The sampled policy's standard deviation per entry (action units).
+    let std: Vec<f32> = match controller {
         Controller::Sampled(actor, _) => actor
             .log_std
             .val()
             .into_data()
             .try_to_vec::<f32>()
-            .expect("f32"),
+            .expect("f32")
+            .iter()
+            .map(|l| l.exp())
+            .collect(),
         _ => Vec::new(),
     };
     for ep in 0..episodes {
@@ -319,7 +323,7 @@ pub fn evaluate(
                     env.observe(&mut obs);
                     let mean = policy_mean(actor, norm, &mut obs);
                     std::array::from_fn(|j| {
-                        (mean[j] + log_std[j].exp() * normal(&mut noise)).clamp(-1.0, 1.0)
+                        (mean[j] + std[j] * normal(&mut noise)).clamp(-1.0, 1.0)
                     })
                 }
             };

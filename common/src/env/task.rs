@@ -4,7 +4,8 @@
 //! scaled to wheel and joint rate targets, the physics step, the three errors,
 //! the observation and the reward, with *terminated* (success, or the base past
 //! `task.base_limit`) and *truncated* (step cap) kept apart. A step reads: check
-//! action → safety layer (`action.base_shield`, opt-in) → scale → physics → kinematics → errors → reward → done flags.
+//! action, then `action.repeat` times: safety layer (`action.base_shield`,
+//! opt-in) → scale → physics → kinematics → errors → reward → done flags.
 
 use super::ik::{IkSolver, UPRIGHT};
 use super::reward::{reward, Errors};
