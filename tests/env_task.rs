@@ -249,15 +249,17 @@ fn extended_observation_carries_the_target() {
 /// rotation seen from the tool, consistent with the world-frame errors: the
 /// offset rotated back into the world is target - tool, the norms are the
 /// position and orientation errors, and applying the rotation vector to the
-/// tool's orientation gives the target's. Checked along a random motion.
+/// tool's orientation gives the target's; `observation.fine_errors` appends
+/// them squashed, `tanh(error / scale)`. Checked along a random motion.
 #[test]
 fn tool_errors_are_the_target_seen_from_the_tool() {
     let mut c = randomized();
     c.observation.tool_errors = true;
+    c.observation.fine_errors = vec![0.01, 0.02];
     c.validate().unwrap();
     let mut env = Env::new(&c, 5, 1).unwrap();
     let d = env.obs_dim();
-    assert_eq!(d, 20 + 7 + 6);
+    assert_eq!(d, 20 + 7 + 6 + 6);
     let mut o = vec![0.0f32; d];
     let mut r = rfsr_tests::rng(7);
     for step in 0..120 {
@@ -281,12 +283,21 @@ fn tool_errors_are_the_target_seen_from_the_tool() {
         assert!(reached.angle_to(&target_rot) < 1e-9);
         env.observe(&mut o);
         for k in 0..3 {
-            assert_eq!(o[d - 6 + k], p[k] as f32);
-            assert_eq!(o[d - 3 + k], w[k] as f32);
+            assert_eq!(o[d - 12 + k], p[k] as f32);
+            assert_eq!(o[d - 9 + k], w[k] as f32);
+            assert_eq!(o[d - 6 + k], (p[k] / 0.01).tanh() as f32);
+            assert_eq!(o[d - 3 + k], (w[k] / 0.02).tanh() as f32);
         }
         let a: Vec<f32> = (0..9).map(|_| r.random_range(-1.0..1.0)).collect();
         env.step(&a).unwrap();
     }
+    // Only the extended observation takes them; the refusal names the key.
+    c.observation.kind = ObservationKind::Paper;
+    c.observation.tool_errors = false;
+    c.reset.target_position_noise = 0.0;
+    c.reset.target_orientation_noise = 0.0;
+    let e = c.validate().unwrap_err().to_string();
+    assert!(e.contains("observation.fine_errors"), "{e}");
 }
 
 #[test]

@@ -474,6 +474,13 @@ section! {
         /// norm is the orientation error). Their differences are what precision
         /// needs; the rest of the observation gives them only in world terms.
         tool_errors: bool = false, "-", |_| true, "true or false";
+        /// Extended only: `[position scale [m], orientation scale [rad]]`:
+        /// append the tool's errors in its own frame (as `tool_errors`) each
+        /// squashed as `tanh(error / scale)` (6): near the target, where the
+        /// raw errors are a few hundredths of their normalized spread, these
+        /// still span most of [-1, 1], so the policy's mean can resolve the
+        /// last centimetres. Empty: none.
+        fine_errors: Vec<f64> = Vec::new(), "m, rad", |x| x.is_empty() || (x.len() == 2 && x.iter().all(|&s| positive(s) && s.is_finite())), "empty or [position scale, orientation scale], each finite and > 0";
     }
 }
 
@@ -773,13 +780,20 @@ impl RunConfig {
         self.observation.check_ranges()?;
         self.ppo.check_ranges()?;
         let o = &self.observation;
-        let extras = o.joint_rates || o.wheel_speeds || o.tool_errors;
-        check(
-            o.kind == ObservationKind::Extended || !extras,
-            "observation.joint_rates",
-            extras,
-            "only with observation.kind = \"extended\"",
-        )?;
+        let extras = [
+            ("observation.joint_rates", o.joint_rates),
+            ("observation.wheel_speeds", o.wheel_speeds),
+            ("observation.tool_errors", o.tool_errors),
+            ("observation.fine_errors", !o.fine_errors.is_empty()),
+        ];
+        if let Some(&(key, _)) = extras.iter().find(|e| e.1) {
+            check(
+                o.kind == ObservationKind::Extended,
+                key,
+                "set",
+                "only with observation.kind = \"extended\"",
+            )?;
+        }
         check(
             self.task.success_stages.is_empty() || self.ppo.eval_every > 0,
             "task.success_stages",

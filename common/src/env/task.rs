@@ -460,8 +460,9 @@ impl Env {
     /// base quaternion (x, y, z, w; w >= 0), 6 arm joint angles [rad], tool
     /// position [m, world], tool quaternion (x, y, z, w; w >= 0), base angular
     /// velocity [rad/s, base frame]; extended: target position and quaternion,
-    /// then optionally arm joint rates and wheel speeds [rad/s] and the tool
-    /// errors in the tool frame ([`Env::tool_errors`]).
+    /// then optionally arm joint rates and wheel speeds [rad/s], the tool
+    /// errors in the tool frame ([`Env::tool_errors`]) and those errors
+    /// squashed (`observation.fine_errors`: `tanh(error / scale)`, unitless).
     pub fn observe(&self, out: &mut [f32]) {
         let model = self.sim.model();
         let q = &self.state.q;
@@ -496,6 +497,11 @@ impl Env {
             if o.tool_errors {
                 let [p, r] = self.tool_errors();
                 p.iter().chain(r.iter()).for_each(|&x| put(x));
+            }
+            if let &[sp, so] = o.fine_errors.as_slice() {
+                let [p, r] = self.tool_errors();
+                p.iter().for_each(|&x| put((x / sp).tanh()));
+                r.iter().for_each(|&x| put((x / so).tanh()));
             }
         }
     }
@@ -627,6 +633,7 @@ pub fn obs_dim(config: &RunConfig) -> usize {
                 + if o.joint_rates { 6 } else { 0 }
                 + if o.wheel_speeds { 3 } else { 0 }
                 + if o.tool_errors { 6 } else { 0 }
+                + if o.fine_errors.is_empty() { 0 } else { 6 }
         }
     }
 }
