@@ -104,10 +104,6 @@ fn stages_descending(x: &[f64]) -> bool {
     x.iter().all(|m| m.is_finite() && *m > 1.0) && x.windows(2).all(|w| w[1] < w[0])
 }
 
-fn ceiling_pair(x: &[f64]) -> bool {
-    x.is_empty() || (x.len() == 2 && x.iter().all(|v| v.is_finite()) && x[0] >= x[1])
-}
-
 fn angle_up_to_pi(x: f64) -> bool {
     non_negative(x) && x <= std::f64::consts::PI
 }
@@ -542,14 +538,6 @@ section! {
         /// clamped to it (workers sample, and both loss paths compute, with
         /// the clamped value). `-inf`: none (SB3).
         log_std_min: f64 = f64::NEG_INFINITY, "ln(action units)", |x| !x.is_nan() && *x < f64::INFINITY, "finite or -inf";
-        /// `[from, to]`: a ceiling on the log-std over the tolerance
-        /// curriculum's final stage (`task.success_stages`; the whole run
-        /// without one), falling linearly from `from` at the update that
-        /// reached the stage to `to` at `ppo.total_steps`, applied as
-        /// `log_std_min` is (after each Adam step). It makes the policy's
-        /// mean, not its noise, do the last centimetres: the deterministic
-        /// evaluation acts with the mean. Empty: none (SB3).
-        log_std_ceiling: Vec<f64> = Vec::new(), "ln(action units)", |x| ceiling_pair(x), "empty or [from, to], finite, from >= to";
         /// Behaviour-cloning warm start (DAPG's first stage): before the first
         /// update of a new run, the model-based baseline controller runs this
         /// many episodes from the training starts (environment seed `seed`,
@@ -800,15 +788,6 @@ impl RunConfig {
             &self.task.success_stages,
             "empty unless ppo.eval_every > 0 (the evaluations during training move the stages)",
         )?;
-        let p = &self.ppo;
-        check(
-            p.log_std_ceiling
-                .last()
-                .is_none_or(|&to| to >= p.log_std_min),
-            "ppo.log_std_ceiling",
-            &p.log_std_ceiling,
-            "ending at or above ppo.log_std_min",
-        )?;
         let s = &self.reset;
         let randomized_target = s.target_position_noise > 0.0 || s.target_orientation_noise > 0.0;
         check(
@@ -1020,25 +999,6 @@ mod tests {
             ),
             "{e}"
         );
-    }
-
-    /// `ppo.log_std_ceiling` takes `[]` or `[from, to]` with `from >= to`,
-    /// ending at or above `ppo.log_std_min`; each refusal names the key.
-    #[test]
-    fn log_std_ceiling_is_checked() {
-        for ok in ["[]", "[-1.5, -3.0]", "[-2.0, -2.0]"] {
-            RunConfig::from_toml_str(&format!("[ppo]\nlog_std_ceiling = {ok}\n"))
-                .unwrap_or_else(|e| panic!("{ok}: {e}"));
-        }
-        for bad in [
-            "log_std_ceiling = [-1.5]",
-            "log_std_ceiling = [-3.0, -1.5]",
-            "log_std_ceiling = [-1.5, -3.0, -4.0]",
-            "log_std_ceiling = [-1.5, -3.0]\nlog_std_min = -2.5",
-        ] {
-            let e = RunConfig::from_toml_str(&format!("[ppo]\n{bad}\n")).unwrap_err();
-            assert!(e.to_string().contains("ppo.log_std_ceiling"), "{bad}: {e}");
-        }
     }
 
     /// An old config's `ppo.envs_per_worker` is an error that names `ppo.envs`.

@@ -321,38 +321,31 @@ pub fn progress_message(r: &UpdateRecord) -> String {
     )
 }
 
-/// A record for tests: update `update` at 4096 env steps each, training
-/// success `success`, no evaluation.
-#[cfg(test)]
-pub(crate) fn test_record(update: usize, success: f64) -> UpdateRecord {
-    UpdateRecord {
-        update,
-        env_steps: 4096 * update as u64,
-        episodes: 0,
-        mean_return: f64::NAN,
-        mean_length: f64::NAN,
-        success_rate: success,
-        losses: UpdateStats {
-            approx_kl: 0.0123,
-            applied: 3,
-            ..UpdateStats::default()
-        },
-        explained_variance: 0.5,
-        policy_lag: 0,
-        rollouts_dropped: 0,
-        steps_per_s: 6108.2897,
-        samples_per_s: 61082.897,
-        wall_s: 1.5,
-        eval: EvalRecord::default(),
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
     fn record(update: usize, success: f64) -> UpdateRecord {
-        test_record(update, success)
+        UpdateRecord {
+            update,
+            env_steps: 4096 * update as u64,
+            episodes: 0,
+            mean_return: f64::NAN,
+            mean_length: f64::NAN,
+            success_rate: success,
+            losses: UpdateStats {
+                approx_kl: 0.0123,
+                applied: 3,
+                ..UpdateStats::default()
+            },
+            explained_variance: 0.5,
+            policy_lag: 0,
+            rollouts_dropped: 0,
+            steps_per_s: 6108.2897,
+            samples_per_s: 61082.897,
+            wall_s: 1.5,
+            eval: EvalRecord::default(),
+        }
     }
 
     /// JSON lines and CSV hold the same fields, NaN read back as NaN; the CSV

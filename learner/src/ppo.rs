@@ -131,8 +131,6 @@ pub struct Ppo {
     stand_in: ActorCritic,
     /// The current learning rate (moves under `ppo.lr_schedule = "adaptive_kl"`).
     lr: f64,
-    /// The current ceiling on the log-std (`ppo.log_std_ceiling`; +inf: none).
-    log_std_max: f64,
 }
 
 impl std::fmt::Debug for Ppo {
@@ -248,7 +246,6 @@ impl Ppo {
             minibatch: std::sync::Arc::default(),
             stand_in,
             lr: config.learning_rate,
-            log_std_max: f64::INFINITY,
             config,
             spec,
         }
@@ -277,29 +274,14 @@ impl Ppo {
         }
     }
 
-    /// Sets the ceiling on the log-std that the next update's Adam steps are
-    /// projected under (the runner's `ppo.log_std_ceiling` value; +inf: none).
-    pub fn set_log_std_max(&mut self, max: f64) {
-        self.log_std_max = max;
-    }
-
-    /// Whether the log-std is bounded (a floor or a ceiling).
-    fn log_std_bounded(&self) -> bool {
-        self.config.log_std_min > f64::NEG_INFINITY || self.log_std_max < f64::INFINITY
-    }
-
-    /// Clamps the actor's log-std to the ceiling, then to `ppo.log_std_min`
-    /// (a projection after the Adam step; Adam's moments are kept).
-    fn bound_log_std(&mut self) {
-        let (min, max) = (self.config.log_std_min as f32, self.log_std_max as f32);
+    /// Clamps the actor's log-std to `ppo.log_std_min` (a projection after the
+    /// Adam step; Adam's moments are kept).
+    fn floor_log_std(&mut self) {
+        let min = self.config.log_std_min as f32;
         let (id, value, mapper) = self.model.actor.log_std.clone().consume();
         let grad = value.is_require_grad();
-        let bounded = value
-            .clamp_max(max)
-            .clamp_min(min)
-            .detach()
-            .set_require_grad(grad);
-        self.model.actor.log_std = Param::from_mapped_value(id, bounded, mapper);
+        let floored = value.clamp_min(min).detach().set_require_grad(grad);
+        self.model.actor.log_std = Param::from_mapped_value(id, floored, mapper);
     }
 
     /// The network shape.
@@ -565,8 +547,8 @@ impl Ppo {
                     self.critic_optim.step(lr, critic, c.grads),
                 );
                 self.model = ActorCritic { actor, critic };
-                if self.log_std_bounded() {
-                    self.bound_log_std();
+                if self.config.log_std_min > f64::NEG_INFINITY {
+                    self.floor_log_std();
                 }
                 sums[0] += f64::from(a.policy_loss);
                 sums[1] += f64::from(c.value_loss);

@@ -536,11 +536,6 @@ impl<S: Service> Runner<'_, S> {
         self.timing.prepare_s += t.elapsed().as_secs_f64();
         let t = Instant::now();
         state.ppo.schedule(state.env_steps);
-        state.ppo.set_log_std_max(log_std_ceiling(
-            &state.history,
-            self.config,
-            state.env_steps,
-        ));
         let stats = state.ppo.update(&self.batch, &mut state.rng);
         self.store.release(&mut state.norm);
         self.timing.learn_s += t.elapsed().as_secs_f64();
@@ -784,37 +779,6 @@ pub fn curriculum_stage(history: &[UpdateRecord], task: &TaskSection) -> usize {
         .map_or(0, |e| stage_after(&e, task))
 }
 
-/// `ppo.log_std_ceiling = [from, to]` at `done` env steps after `history`:
-/// +inf (none) before the curriculum's final stage; from the update whose
-/// evaluation moved the run there (from the start without a curriculum), linear
-/// from `from` to `to` at `ppo.total_steps`, then `to`. Derived from the
-/// history, so `--resume` continues the same ceiling.
-pub fn log_std_ceiling(history: &[UpdateRecord], config: &RunConfig, done: u64) -> f64 {
-    let &[from, to] = config.ppo.log_std_ceiling.as_slice() else {
-        return f64::INFINITY;
-    };
-    let task = &config.task;
-    let last = task.stages() - 1;
-    let entry = if last == 0 {
-        Some(0)
-    } else {
-        history
-            .iter()
-            .find(|r| r.eval.ran() && stage_after(&r.eval, task) == last)
-            .map(|r| r.env_steps)
-    };
-    let Some(entry) = entry else {
-        return f64::INFINITY;
-    };
-    let span = config.ppo.total_steps.saturating_sub(entry);
-    let frac = if span == 0 {
-        1.0
-    } else {
-        (done.saturating_sub(entry) as f64 / span as f64).min(1.0)
-    };
-    from + (to - from) * frac
-}
-
 /// The stage after evaluation `e`: one further where it reached
 /// `task.stage_advance`, at most the final one.
 fn stage_after(e: &EvalRecord, task: &TaskSection) -> usize {
@@ -855,7 +819,9 @@ pub fn default_run_dir() -> PathBuf {
 
 #[cfg(test)]
 mod tests {
-    //! The non-finite guard; the log-std ceiling's schedule.
+    //! The non-finite guard: an update fed non-finite data applies no
+    //! minibatch, and the third such update in a row stops the run; one good
+    //! update in between resets the count.
     use super::*;
     use crate::ppo::Ppo;
     use rand::SeedableRng;
@@ -891,56 +857,5 @@ mod tests {
         guard.check(5, &bad).unwrap();
         let e = guard.check(6, &bad).unwrap_err().to_string();
         assert!(e.contains("3 updates in a row applied no minibatch"), "{e}");
-    }
-
-    /// `ppo.log_std_ceiling = [-1.5, -3.0]` over a 3-stage curriculum and a
-    /// 40960-step budget: none before the final stage; from the update whose
-    /// evaluation reached it (update 4, 16384 steps), linear to -3.0 at the
-    /// budget and held there; without a curriculum, from step 0.
-    #[test]
-    fn log_std_ceiling_falls_over_the_final_stage() {
-        use crate::metrics::test_record;
-        let mut c = RunConfig::paper();
-        c.ppo.total_steps = 40960;
-        c.ppo.log_std_ceiling = vec![-1.5, -3.0];
-        c.task.success_stages = vec![4.0, 2.0];
-        c.task.stage_advance = 0.9;
-        let evaluated = |update, stage: f64, success| {
-            let mut r = test_record(update, f64::NAN);
-            r.eval = EvalRecord {
-                success_rate: success,
-                stage,
-                ..EvalRecord::default()
-            };
-            r
-        };
-        let mut h = vec![
-            evaluated(1, 0.0, 0.95),
-            test_record(2, 0.5),
-            evaluated(3, 1.0, 0.5),
-        ];
-        assert_eq!(
-            log_std_ceiling(&h, &c, 12288),
-            f64::INFINITY,
-            "before the final stage"
-        );
-        h.push(evaluated(4, 1.0, 0.92));
-        // The final stage from 16384 steps: a 24576-step span.
-        assert_eq!(log_std_ceiling(&h, &c, 16384), -1.5);
-        assert!((log_std_ceiling(&h, &c, 28672) + 2.25).abs() < 1e-12);
-        h.push(evaluated(5, 2.0, 0.2));
-        assert!(
-            (log_std_ceiling(&h, &c, 28672) + 2.25).abs() < 1e-12,
-            "later evaluations change nothing"
-        );
-        assert_eq!(log_std_ceiling(&h, &c, 40960), -3.0);
-        assert_eq!(log_std_ceiling(&h, &c, 90000), -3.0, "held past the budget");
-        c.task.success_stages.clear();
-        assert!(
-            (log_std_ceiling(&[], &c, 10240) + 1.875).abs() < 1e-12,
-            "no curriculum: from step 0"
-        );
-        c.ppo.log_std_ceiling.clear();
-        assert_eq!(log_std_ceiling(&h, &c, 28672), f64::INFINITY, "off");
     }
 }

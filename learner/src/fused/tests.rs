@@ -340,51 +340,31 @@ fn two_threads_train_like_one() {
     );
 }
 
-/// The actor's log-std after one update of the spec's networks (log-std
-/// -0.4 at the start) under a floor (`ppo.log_std_min`) and a ceiling (the
-/// runner's `ppo.log_std_ceiling` value).
-fn log_std_after_an_update(floor: f64, ceiling: f64) -> Vec<f32> {
+/// `ppo.log_std_min`: after an update every log-std entry is at or above the
+/// floor, and the entries the floor caught equal it exactly (the spec starts
+/// them at -0.4, below a floor of -0.3).
+#[test]
+fn log_std_floor_holds_after_an_update() {
     use crate::ppo::Ppo;
     let s = spec(20, &[16], 9);
     let m = networks(&s, 4);
     let batch = ppo_rows(&m, &s, 128, &mut ChaCha8Rng::seed_from_u64(6));
     let mut config = rfsr_common::config::RunConfig::default().ppo;
-    config.log_std_min = floor;
+    config.log_std_min = -0.3;
     let mut ppo = Ppo::new(s.clone(), config);
     ppo.set_parameters(&flat_parameters(&m.actor), &flat_parameters(&m.critic));
-    ppo.set_log_std_max(ceiling);
     ppo.update(&batch, &mut ChaCha8Rng::seed_from_u64(1));
-    ppo.model
+    let log_std = ppo
+        .model
         .actor
         .log_std
         .val()
         .into_data()
         .try_to_vec::<f32>()
-        .unwrap()
-}
-
-/// `ppo.log_std_min`: after an update every log-std entry is at or above the
-/// floor, and the entries the floor caught equal it exactly (-0.4 at the
-/// start, below a floor of -0.3).
-#[test]
-fn log_std_floor_holds_after_an_update() {
-    let log_std = log_std_after_an_update(-0.3, f64::INFINITY);
+        .unwrap();
     assert!(log_std.iter().all(|&l| l >= -0.3), "{log_std:?}");
     assert!(
         log_std.iter().any(|&l| l == -0.3),
         "the floor caught none: {log_std:?}"
-    );
-}
-
-/// The log-std ceiling: after an update every entry is at or below it, the
-/// ones it caught equal to it exactly (-0.4 at the start, above a ceiling of
-/// -0.5).
-#[test]
-fn log_std_ceiling_holds_after_an_update() {
-    let log_std = log_std_after_an_update(f64::NEG_INFINITY, -0.5);
-    assert!(log_std.iter().all(|&l| l <= -0.5), "{log_std:?}");
-    assert!(
-        log_std.iter().any(|&l| l == -0.5),
-        "the ceiling caught none: {log_std:?}"
     );
 }
