@@ -473,9 +473,9 @@ section! {
         /// Extended only: `[position scale [m], orientation scale [rad]]`:
         /// append the tool's errors in its own frame (as `tool_errors`) each
         /// squashed as `tanh(error / scale)` (6): near the target, where the
-        /// raw errors are a few hundredths of their normalized spread, these
-        /// still span most of [-1, 1], so the policy's mean can resolve the
-        /// last centimetres. Empty: none.
+        /// raw errors are a small fraction of their spread in the observation
+        /// normalizer, these still span most of [-1, 1], so the policy's mean
+        /// can resolve the last centimetres. Empty: none.
         fine_errors: Vec<f64> = Vec::new(), "m, rad", |x| x.is_empty() || (x.len() == 2 && x.iter().all(|&s| positive(s) && s.is_finite())), "empty or [position scale, orientation scale], each finite and > 0";
     }
 }

@@ -96,14 +96,14 @@ fn shielded_hold_policy_reaches_wide_starts_in_under_300_steps() {
 
 /// The precision policy from the wide starts (`configs/precision_wide.toml`:
 /// targets checked for the free-floating robot, each command held for 4
-/// physics steps; seed 10's `best.json` after 5 M commands with the tolerance
-/// curriculum): on the 1000 wide starts of seeds 5 000 000 + k at 1 cm /
-/// 0.02 rad / 0.02 rad, 98.8 % success, no episode with the base past
-/// 0.15 rad (0.120 rad at most); here the first 30 (measured: 93.3 %, 393
-/// steps, 0.1160 rad).
+/// physics steps, the tool's errors squashed in the observation; seed 12's
+/// `best.json` after 5 M commands with the tolerance curriculum): on the 1000
+/// wide starts of seeds 5 000 000 + k at 1 cm / 0.02 rad / 0.02 rad, 100 %
+/// success in 500 steps, no episode with the base past 0.15 rad (0.118 rad
+/// at most); here the first 30 (measured: 100 %, 430 steps, 0.1161 rad).
 #[test]
 fn precision_wide_policy_reaches_a_centimetre_from_wide_starts() {
     let s = held_on_wide_starts("precision_wide.toml", "precision_wide.json", 30);
-    assert!(s.success_rate >= 0.9, "{s:?}");
-    assert!(s.mean_steps_to_goal < 500.0, "{s:?}");
+    assert!(s.success_rate >= 0.95, "{s:?}");
+    assert!(s.mean_steps_to_goal < 550.0, "{s:?}");
 }
