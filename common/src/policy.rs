@@ -193,6 +193,15 @@ impl Actor {
         per.sum_dim(1).squeeze_dim::<1>(1)
     }
 
+    /// The log-std entries [ln(action units)], read out of the tensor.
+    pub fn log_std_values(&self) -> Vec<f32> {
+        self.log_std
+            .val()
+            .into_data()
+            .try_to_vec::<f32>()
+            .expect("f32 log-std")
+    }
+
     /// Entropy of the (state-independent) Gaussian, `[1]`.
     pub fn entropy(&self) -> Tensor<1> {
         (self.log_std.val() + 0.5 + LN_2PI * 0.5).sum()

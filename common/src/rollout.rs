@@ -265,12 +265,7 @@ impl RolloutProducer {
 
     /// Installs a new policy (actor and the normalizer it was trained with).
     pub fn set_policy(&mut self, actor: Actor, normalizer: RunningNormalizer, version: u64) {
-        let log_std = actor
-            .log_std
-            .val()
-            .into_data()
-            .try_to_vec::<f32>()
-            .expect("f32 log-std");
+        let log_std = actor.log_std_values();
         self.actor = Some((actor, log_std));
         self.normalizer = normalizer;
         self.version = version;
@@ -412,7 +407,7 @@ mod tests {
         let actor = Actor::new(&spec, &Device::flex());
         let mean: Vec<f32> = (0..18).map(|i| (i as f32 * 0.37).sin()).collect();
         let act: Vec<f32> = (0..18).map(|i| (i as f32 * 0.11).cos()).collect();
-        let log_std = actor.log_std.val().into_data().try_to_vec::<f32>().unwrap();
+        let log_std = actor.log_std_values();
         let t = |v: &Vec<f32>| {
             Tensor::<2>::from_data(TensorData::new(v.clone(), [2, 9]), &Device::flex())
         };

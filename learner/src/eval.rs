@@ -283,15 +283,7 @@ pub fn evaluate(
     let mut next_frame = 1;
     // The sampled policy's standard deviation per entry (action units).
     let std: Vec<f32> = match controller {
-        Controller::Sampled(actor, _) => actor
-            .log_std
-            .val()
-            .into_data()
-            .try_to_vec::<f32>()
-            .expect("f32")
-            .iter()
-            .map(|l| l.exp())
-            .collect(),
+        Controller::Sampled(actor, _) => actor.log_std_values().iter().map(|l| l.exp()).collect(),
         _ => Vec::new(),
     };
     for ep in 0..episodes {

@@ -608,12 +608,7 @@ impl Policy {
         }
         .map_err(|e| value_error(format!("{e:#}")))?;
         let actor = checkpoint.actor();
-        let log_std = actor
-            .log_std
-            .val()
-            .into_data()
-            .try_to_vec::<f32>()
-            .map_err(|e| PyRuntimeError::new_err(format!("{e:?}")))?;
+        let log_std = actor.log_std_values();
         Ok(Policy {
             actor,
             norm: checkpoint.normalizer(),

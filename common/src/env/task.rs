@@ -494,14 +494,15 @@ impl Env {
             if o.wheel_speeds {
                 (0..3).for_each(|j| put(v[model.bodies[self.action_joint[j] + 1].idx_v]));
             }
-            if o.tool_errors {
+            if o.tool_errors || !o.fine_errors.is_empty() {
                 let [p, r] = self.tool_errors();
-                p.iter().chain(r.iter()).for_each(|&x| put(x));
-            }
-            if let &[sp, so] = o.fine_errors.as_slice() {
-                let [p, r] = self.tool_errors();
-                p.iter().for_each(|&x| put((x / sp).tanh()));
-                r.iter().for_each(|&x| put((x / so).tanh()));
+                if o.tool_errors {
+                    p.iter().chain(r.iter()).for_each(|&x| put(x));
+                }
+                if let &[sp, so] = o.fine_errors.as_slice() {
+                    p.iter().for_each(|&x| put((x / sp).tanh()));
+                    r.iter().for_each(|&x| put((x / so).tanh()));
+                }
             }
         }
     }

@@ -354,14 +354,7 @@ fn log_std_floor_holds_after_an_update() {
     let mut ppo = Ppo::new(s.clone(), config);
     ppo.set_parameters(&flat_parameters(&m.actor), &flat_parameters(&m.critic));
     ppo.update(&batch, &mut ChaCha8Rng::seed_from_u64(1));
-    let log_std = ppo
-        .model
-        .actor
-        .log_std
-        .val()
-        .into_data()
-        .try_to_vec::<f32>()
-        .unwrap();
+    let log_std = ppo.model.actor.log_std_values();
     assert!(log_std.iter().all(|&l| l >= -0.3), "{log_std:?}");
     assert!(
         log_std.iter().any(|&l| l == -0.3),
