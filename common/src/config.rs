@@ -231,6 +231,14 @@ pub enum LrSchedule {
     /// to 0 at `ppo.total_steps` (the config's, whatever `--steps` says);
     /// epochs still stop at 1.5 x `target_kl`.
     Linear,
+    /// The linear rate times a factor in [1e-3, 1] that follows the KL: after
+    /// an update the KL stop ended, the factor ÷ 1.5; after one that ran all
+    /// its epochs with its last minibatch's KL < `target_kl` / 2, x 1.5
+    /// (never above 1). The stop is kept, so the rate never exceeds the
+    /// linear one and is the linear one until a stop first fires; it falls
+    /// where minibatches of a small log-std would otherwise reach the stop
+    /// after a few steps (rsl_rl's rule, bounded above by cleanrl's anneal).
+    LinearKl,
 }
 
 /// What the policy observes.
@@ -499,9 +507,11 @@ section! {
         /// Adam learning rate. Paper: 3e-4.
         learning_rate: f64 = 3e-4, "-", |x| positive(*x), "> 0";
         /// `"constant"` (SB3, the paper), `"linear"` (cleanrl: falls linearly
-        /// to 0 at `total_steps`, KL stop kept) or `"adaptive_kl"` (rsl_rl:
-        /// the rate follows the KL to `target_kl`, no early stop).
-        lr_schedule: LrSchedule = LrSchedule::Constant, "-", |_| true, "\"constant\", \"linear\" or \"adaptive_kl\"";
+        /// to 0 at `total_steps`, KL stop kept), `"adaptive_kl"` (rsl_rl:
+        /// the rate follows the KL to `target_kl`, no early stop) or
+        /// `"linear_kl"` (the linear rate, lowered by a factor while updates
+        /// end at the KL stop; KL stop kept).
+        lr_schedule: LrSchedule = LrSchedule::Constant, "-", |_| true, "\"constant\", \"linear\", \"adaptive_kl\" or \"linear_kl\"";
         /// Adam epsilon. SB3.
         adam_eps: f64 = 1e-5, "-", |x| positive(*x), "> 0";
         /// Adam as one fused pass per parameter tensor (learner/src/fused.rs)

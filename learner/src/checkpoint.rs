@@ -78,6 +78,10 @@ pub struct TrainState {
     /// checkpoints: the config's).
     #[serde(default)]
     pub learning_rate: Option<f64>,
+    /// What `ppo.lr_schedule = "linear_kl"` has lowered the linear rate by
+    /// (older checkpoints: none, 1).
+    #[serde(default)]
+    pub lr_factor: Option<f64>,
 }
 
 impl Checkpoint {
@@ -272,6 +276,9 @@ impl RunState {
         if let Some(lr) = t.learning_rate {
             s.ppo.set_learning_rate(lr);
         }
+        if let Some(factor) = t.lr_factor {
+            s.ppo.set_lr_factor(factor);
+        }
         s.rng = t.rng;
         s.window = EpisodeWindow::from_episodes(t.window);
         s.episodes = t.episodes;
@@ -360,6 +367,7 @@ impl RunState {
             last_sequence: self.last_sequence.clone(),
             counters: self.counters,
             learning_rate: Some(self.ppo.learning_rate()),
+            lr_factor: Some(self.ppo.lr_factor()),
         });
         let path = dir.join("checkpoint.json");
         c.save(&path)?;

@@ -3,7 +3,8 @@
 //! own clipping is per tensor), approximate-KL early stop as SB3 (a minibatch
 //! whose KL before its step is over 1.5 x `target_kl` ends the update unapplied;
 //! with `ppo.lr_schedule = "adaptive_kl"`, a rate that follows the KL instead;
-//! with `"linear"`, a rate falling to 0 over the run), Adam, an
+//! with `"linear"`, a rate falling to 0 over the run; with `"linear_kl"`, that
+//! rate lowered while updates end at the stop), Adam, an
 //! optional floor on the log-std. Non-finite losses or gradients skip the
 //! minibatch instead of being applied.
 //!
@@ -131,7 +132,13 @@ pub struct Ppo {
     stand_in: ActorCritic,
     /// The current learning rate (moves under `ppo.lr_schedule = "adaptive_kl"`).
     lr: f64,
+    /// What `ppo.lr_schedule = "linear_kl"` multiplies the linear rate by, in
+    /// [`MIN_LR_FACTOR`, 1]; 1 under the other schedules.
+    lr_factor: f64,
 }
+
+/// The lowest factor `ppo.lr_schedule = "linear_kl"` takes the rate down to.
+pub const MIN_LR_FACTOR: f64 = 1e-3;
 
 impl std::fmt::Debug for Ppo {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -182,6 +189,20 @@ fn adapt(lr: f64, kl: f64, target: f64) -> f64 {
         (lr * 1.5).min(1e-2)
     } else {
         lr
+    }
+}
+
+/// `ppo.lr_schedule = "linear_kl"`'s factor after an update: ÷ 1.5 when the KL
+/// stop ended it, x 1.5 (at most 1) when it ran every epoch and its last
+/// minibatch's KL was under `target` / 2, else kept; within
+/// [`MIN_LR_FACTOR`, 1].
+fn follow_kl(factor: f64, stopped: bool, kl: f64, target: f64) -> f64 {
+    if stopped {
+        (factor / 1.5).max(MIN_LR_FACTOR)
+    } else if kl < target / 2.0 {
+        (factor * 1.5).min(1.0)
+    } else {
+        factor
     }
 }
 
@@ -246,6 +267,7 @@ impl Ppo {
             minibatch: std::sync::Arc::default(),
             stand_in,
             lr: config.learning_rate,
+            lr_factor: 1.0,
             config,
             spec,
         }
@@ -261,16 +283,31 @@ impl Ppo {
         self.lr = lr;
     }
 
+    /// The factor `ppo.lr_schedule = "linear_kl"` has lowered the linear rate
+    /// by (1 under the other schedules).
+    pub fn lr_factor(&self) -> f64 {
+        self.lr_factor
+    }
+
+    /// Sets that factor (a resumed run's).
+    pub fn set_lr_factor(&mut self, factor: f64) {
+        self.lr_factor = factor;
+    }
+
     /// Before an update, `done` env steps behind it: under `ppo.lr_schedule =
     /// "linear"` sets the rate to `learning_rate x (1 - done / ppo.total_steps)`
     /// (cleanrl's annealing; the config's total, not `--steps`, so a run
-    /// stopped early or resumed follows the same rates); the other schedules
-    /// keep theirs.
+    /// stopped early or resumed follows the same rates), under `"linear_kl"`
+    /// that times [`Ppo::lr_factor`]; the other schedules keep theirs.
     pub fn schedule(&mut self, done: u64) {
         let total = self.config.total_steps;
-        if self.config.lr_schedule == LrSchedule::Linear && total > 0 {
+        let linear = matches!(
+            self.config.lr_schedule,
+            LrSchedule::Linear | LrSchedule::LinearKl
+        );
+        if linear && total > 0 {
             let left = 1.0 - (done.min(total) as f64 / total as f64);
-            self.lr = self.config.learning_rate * left;
+            self.lr = self.config.learning_rate * left * self.lr_factor;
         }
     }
 
@@ -513,6 +550,7 @@ impl Ppo {
         let mut stats = UpdateStats::default();
         let mut sums = [0.0f64; 4];
         let mut count = 0usize;
+        let mut stopped = false;
         'epochs: for epoch in 0..self.config.epochs {
             order.shuffle(rng);
             let (mut epoch_kl, mut epoch_count) = (0.0f64, 0usize);
@@ -535,6 +573,7 @@ impl Ppo {
                 if self.config.lr_schedule != LrSchedule::AdaptiveKl && kl > 1.5 * target {
                     stats.epochs = epoch;
                     stats.approx_kl = a.kl;
+                    stopped = true;
                     break 'epochs;
                 }
                 let lr = self.lr;
@@ -569,6 +608,14 @@ impl Ppo {
                     self.config.target_kl,
                 );
             }
+        }
+        if self.config.lr_schedule == LrSchedule::LinearKl {
+            self.lr_factor = follow_kl(
+                self.lr_factor,
+                stopped,
+                f64::from(stats.approx_kl),
+                self.config.target_kl,
+            );
         }
         stats.learning_rate = self.lr;
         if self.fused.is_some() {
@@ -699,6 +746,41 @@ mod tests {
         let mut constant = Ppo::new(NetworkSpec::of(&c), c.ppo.clone());
         constant.schedule(500);
         assert_eq!(constant.learning_rate(), lr0);
+        // linear_kl: the linear rate times the factor.
+        c.ppo.lr_schedule = LrSchedule::LinearKl;
+        let mut kl = Ppo::new(NetworkSpec::of(&c), c.ppo.clone());
+        kl.schedule(250);
+        assert!((kl.learning_rate() - 0.75 * lr0).abs() <= 1e-12 * lr0);
+        kl.set_lr_factor(0.25);
+        kl.schedule(250);
+        assert!((kl.learning_rate() - 0.1875 * lr0).abs() <= 1e-12 * lr0);
+    }
+
+    #[test]
+    fn linear_kl_factor_falls_at_the_stop_and_recovers_below_half_the_target() {
+        let t = 0.075;
+        assert_eq!(follow_kl(1.0, true, 0.2, t), 1.0 / 1.5);
+        assert_eq!(follow_kl(1.0, false, 0.01, t), 1.0, "never above 1");
+        assert_eq!(follow_kl(0.4, false, 0.01, t), 0.4 * 1.5);
+        assert_eq!(follow_kl(0.4, false, 0.05, t), 0.4, "between: kept");
+        assert_eq!(follow_kl(MIN_LR_FACTOR, true, 0.2, t), MIN_LR_FACTOR);
+        // Real updates: old log-probabilities far from the policy's end the
+        // update at the stop and lower the factor; its own, with a small
+        // rate, run every epoch far under the target and raise it back to 1.
+        let mut c = RunConfig::paper();
+        c.ppo.lr_schedule = LrSchedule::LinearKl;
+        c.ppo.minibatch = 8;
+        c.ppo.learning_rate = 1e-6;
+        let spec = NetworkSpec::of(&c);
+        let mut ppo = Ppo::new(spec.clone(), c.ppo.clone());
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let far = ppo.update(&tiny_batch(&spec, 32, -30.0), &mut rng);
+        assert_eq!((far.applied, ppo.lr_factor()), (0, 1.0 / 1.5), "{far:?}");
+        let near = -(spec.act_dim as f32) * 0.5 * (2.0 * std::f32::consts::PI).ln();
+        ppo.schedule(0);
+        let ok = ppo.update(&tiny_batch(&spec, 32, near), &mut rng);
+        assert_eq!((ok.epochs, ppo.lr_factor()), (c.ppo.epochs, 1.0), "{ok:?}");
+        assert!((ok.learning_rate - 1e-6 / 1.5).abs() < 1e-18, "{ok:?}");
     }
 
     #[test]

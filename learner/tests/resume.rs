@@ -82,9 +82,16 @@ fn resumed_run_equals_the_straight_run() {
         LrSchedule::Constant,
         LrSchedule::AdaptiveKl,
         LrSchedule::Linear,
+        LrSchedule::LinearKl,
     ] {
         let mut c = small();
         c.ppo.lr_schedule = schedule;
+        if schedule == LrSchedule::LinearKl {
+            // A rate the updates' KL soon passes the stop with, so the
+            // factor moves.
+            c.ppo.learning_rate = 0.05;
+            c.ppo.target_kl = 0.01;
+        }
         resumed_equals_straight(&c, &format!("{schedule:?}"));
     }
 }
@@ -116,9 +123,28 @@ fn resumed_equals_straight(c: &RunConfig, name: &str) {
     let ta = a.train.as_ref().unwrap();
     let tb = b.train.as_ref().unwrap();
     assert_eq!(
-        (&ta.rng, &ta.window, ta.episodes, ta.learning_rate),
-        (&tb.rng, &tb.window, tb.episodes, tb.learning_rate)
+        (
+            &ta.rng,
+            &ta.window,
+            ta.episodes,
+            ta.learning_rate,
+            ta.lr_factor
+        ),
+        (
+            &tb.rng,
+            &tb.window,
+            tb.episodes,
+            tb.learning_rate,
+            tb.lr_factor
+        )
     );
+    if c.ppo.lr_schedule == LrSchedule::LinearKl {
+        assert!(
+            ta.lr_factor.is_some_and(|f| f < 1.0),
+            "{name}: {:?}",
+            ta.lr_factor
+        );
+    }
     let moved = ta.learning_rate != Some(c.ppo.learning_rate);
     assert_eq!(
         moved,
