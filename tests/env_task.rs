@@ -29,7 +29,7 @@ fn paper_config_is_the_default_setup() {
     // learning-rate schedule (issue 13).
     assert_eq!((c.action.wheel_speed, c.action.joint_speed), (60.0, 2.0));
     d.action = c.action.clone();
-    assert_eq!(c.ppo.lr_schedule, rfsr_common::config::LrSchedule::Linear);
+    assert_eq!(c.ppo.lr_schedule, rfsr_common::config::LrSchedule::LinearKl);
     d.ppo.lr_schedule = c.ppo.lr_schedule;
     assert_eq!(c, d, "configs/paper.toml states the documented defaults");
     assert!(
