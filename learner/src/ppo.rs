@@ -130,7 +130,9 @@ pub struct Ppo {
     minibatch: std::sync::Arc<Batch>,
     /// A one-unit network that holds `model`'s place while Adam steps it.
     stand_in: ActorCritic,
-    /// The current learning rate (moves under `ppo.lr_schedule = "adaptive_kl"`).
+    /// The current learning rate: set before each update by [`Ppo::schedule`]
+    /// under `ppo.lr_schedule = "linear"` and `"linear_kl"`, moved after each
+    /// epoch under `"adaptive_kl"`, fixed under `"constant"`.
     lr: f64,
     /// What `ppo.lr_schedule = "linear_kl"` multiplies the linear rate by, in
     /// [`MIN_LR_FACTOR`, 1]; 1 under the other schedules.
