@@ -8,8 +8,8 @@ use nalgebra::{UnitQuaternion, Vector3};
 use rand::Rng;
 use rfsr_common::dynamics::{center_of_mass, forward_kinematics};
 use rfsr_common::env::{
-    solve_ik, BaselineController, BaselineGains, ConfigError, Env, EnvError, IkSolver,
-    ObservationKind, RunConfig, VecEnv, UPRIGHT,
+    solve_ik, BaselineController, ConfigError, Env, EnvError, IkSolver, ObservationKind, RunConfig,
+    VecEnv, UPRIGHT,
 };
 use rfsr_common::spatial::Se3;
 use rfsr_common::Data;
@@ -162,7 +162,7 @@ fn target_pose_is_reachable() {
 #[test]
 fn baseline_controller_solves_the_task() {
     let mut env = Env::new(&paper(), 0, 0).unwrap();
-    let mut ctl = BaselineController::new(&env, BaselineGains::default());
+    let mut ctl = BaselineController::new(&env);
     let mut worst_base: f64 = 0.0;
     let mut outcome = None;
     for _ in 0..5000 {
@@ -178,6 +178,50 @@ fn baseline_controller_solves_the_task() {
     eprintln!("baseline: success {success} after {steps} steps, worst base attitude {worst_base:.4} rad, final {errors:?}");
     assert!(success, "baseline reaches the goal");
     assert!(worst_base < 0.15);
+}
+
+/// `baseline.ik_start` on one wrist branch (wrist 2 negative) keeps the
+/// baseline's plan on it from the wide starts, where the plan from the start
+/// angles (wrist 2 at 0 +- 0.5) ends on either; the held plans still solve
+/// the IK (tool within 1 mm and 0.01 rad of the target).
+#[test]
+fn baseline_ik_start_holds_the_wrist_branch() {
+    let wide = rfsr_tests::wide_config();
+    let mut held = wide.clone();
+    held.baseline.ik_start = vec![0.0, -1.2, -2.4, -2.4, -1.57, 0.0];
+    let wrist2 = |config: &RunConfig, seed: u64| {
+        let mut env = Env::new(config, seed, 0).unwrap();
+        let mut ctl = BaselineController::new(&env);
+        ctl.action(&mut env);
+        let plan = ctl.plan().expect("planned on the first action").clone();
+        let model = env.model();
+        let mut data = Data::new(model);
+        forward_kinematics(model, &mut data, plan.as_slice());
+        let tool = rfsr_common::dynamics::frame_placement(model, &data, env.tool_frame());
+        let (p, r) = env.target();
+        let rot = r.to_rotation_matrix();
+        let angle = (tool.rot.transpose() * rot.matrix()).trace();
+        let angle = ((angle - 1.0) / 2.0).clamp(-1.0, 1.0).acos();
+        let wrist2 = env.action_joints()[7];
+        (
+            plan[model.bodies[wrist2 + 1].idx_q],
+            (tool.trans - p).norm(),
+            angle,
+        )
+    };
+    let seeds = 7_100_000..7_100_012;
+    let free: Vec<f64> = seeds.clone().map(|s| wrist2(&wide, s).0).collect();
+    eprintln!("wrist 2 of the plans from the start angles: {free:.2?}");
+    assert!(
+        free.iter().any(|&w| w > 0.0),
+        "some start plans on the other branch"
+    );
+    for s in seeds {
+        let (w, position, orientation) = wrist2(&held, s);
+        eprintln!("seed {s}: held wrist 2 {w:.2} rad, IK {position:.1e} m {orientation:.1e} rad");
+        assert!(w < 0.0, "seed {s}: the held plan's wrist 2 is {w}");
+        assert!(position < 1e-3 && orientation < 0.01);
+    }
 }
 
 #[test]

@@ -1,5 +1,6 @@
 //! The run config (`configs/*.toml`): physics, task, action scaling, reward,
-//! resets, observation and the learner (`[ppo]`), in one [`RunConfig`].
+//! resets, observation, the learner (`[ppo]`) and the model-based baseline
+//! controller (`[baseline]`), in one [`RunConfig`].
 //!
 //! Every parameter is declared once, in a `section!` table below: its name,
 //! type, default, unit, valid range and doc. From that one declaration come the
@@ -608,6 +609,36 @@ section! {
     }
 }
 
+section! {
+    /// `[baseline]`: the model-based controller (common/src/env/baseline.rs):
+    /// `learner eval --controller baseline` and the behaviour-cloning warm start's
+    /// teacher (`ppo.bc_episodes`).
+    "baseline" BaselineSection / BaselinePatch {
+        /// Arm joint tracking gain: each arm rate is this times the joint's
+        /// distance to the IK solution. Assumption.
+        joint: f64 = 2.0, "1/s", |x| positive(*x), "> 0";
+        /// Cap on the arm's largest joint rate (the vector is scaled down as a
+        /// whole). Assumption.
+        max_joint_rate: f64 = 0.8, "rad/s", |x| positive(*x), "> 0";
+        /// Base attitude gain: the base is turned back at this times its
+        /// attitude error. Assumption.
+        base: f64 = 2.0, "1/s", |x| positive(*x), "> 0";
+        /// Cap on the commanded base angular rate. Assumption.
+        max_base_rate: f64 = 0.3, "rad/s", |x| positive(*x), "> 0";
+        /// Commands (env steps) between IK re-plans (each starts from the last
+        /// solution).
+        replan_every: u32 = 24, "steps", |x| *x >= 1, ">= 1";
+        /// Arm angles (arm_joints order) the episode's first IK solve starts
+        /// from. Empty: the episode's start angles. The UR5's wrist has two
+        /// branches for a tool pose (wrist 2 positive or negative, wrist 1 and
+        /// 3 turned by pi), and the home pose's wrist 2 = 0 lies between them,
+        /// so a solve from the start angles ends on either; a start on one
+        /// branch keeps each plan on it (a solve that misses by more than
+        /// 1 mm or 0.01 rad from there falls back to the start angles).
+        ik_start: Vec<f64> = Vec::new(), "rad", |x| x.is_empty() || (x.len() == 6 && x.iter().all(|v| v.is_finite())), "empty or 6 finite angles";
+    }
+}
+
 /// A whole run config: the environment's sections and the learner's.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -626,6 +657,8 @@ pub struct RunConfig {
     pub observation: ObservationSection,
     /// Learner.
     pub ppo: PpoSection,
+    /// The model-based baseline controller.
+    pub baseline: BaselineSection,
 }
 
 /// What one file says: the file it `extends` (relative to its folder) and the
@@ -641,6 +674,7 @@ struct FilePatch {
     reset: Option<ResetPatch>,
     observation: Option<ObservationPatch>,
     ppo: Option<PpoPatch>,
+    baseline: Option<BaselinePatch>,
 }
 
 /// Keys of older rfsr versions and what replaced them: (key, dotted key,
@@ -757,7 +791,7 @@ impl RunConfig {
                 self.$s.apply(p);
             })*};
         }
-        apply!(task, action, reward, reset, observation, ppo);
+        apply!(task, action, reward, reset, observation, ppo, baseline);
     }
 
     /// The paper's setup with the repository's robot (for tests and tools).
@@ -777,6 +811,7 @@ impl RunConfig {
         self.reset.check_ranges()?;
         self.observation.check_ranges()?;
         self.ppo.check_ranges()?;
+        self.baseline.check_ranges()?;
         let o = &self.observation;
         let extras = [
             ("observation.joint_rates", o.joint_rates),
@@ -819,6 +854,7 @@ impl RunConfig {
             ResetSection::params(),
             ObservationSection::params(),
             PpoSection::params(),
+            BaselineSection::params(),
         ]
         .concat()
     }
@@ -1004,6 +1040,21 @@ mod tests {
                 e,
                 ConfigError::OutOfRange {
                     key: "physics.dt",
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        // A file's `[baseline]` is read; an IK start of the wrong length is refused.
+        let c =
+            RunConfig::from_toml_str("[baseline]\nik_start = [0, -1.2, -2.4, -2.4, -1.57, 0]\n");
+        assert_eq!(c.unwrap().baseline.ik_start[4], -1.57);
+        let e = RunConfig::from_toml_str("[baseline]\nik_start = [0.0, -1.2]\n").unwrap_err();
+        assert!(
+            matches!(
+                e,
+                ConfigError::OutOfRange {
+                    key: "baseline.ik_start",
                     ..
                 }
             ),

@@ -8,7 +8,7 @@ use anyhow::Context;
 use burn::prelude::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rfsr_common::env::{BaselineController, BaselineGains, Env, RunConfig, ACTION_DIM};
+use rfsr_common::env::{BaselineController, Env, RunConfig, ACTION_DIM};
 use rfsr_common::policy::Actor;
 use rfsr_common::rl::RunningNormalizer;
 use rfsr_common::rollout::normal;
@@ -289,7 +289,7 @@ pub fn evaluate(
     for ep in 0..episodes {
         let mut env =
             Env::new(config, seed + ep as u64, 0).context("unable to build the environment")?;
-        let mut baseline = BaselineController::new(&env, BaselineGains::default());
+        let mut baseline = BaselineController::new(&env);
         let mut obs = vec![0.0f32; env.obs_dim()];
         // The sampled policy's noise: its own stream of the episode's seed.
         let mut noise = ChaCha8Rng::seed_from_u64(seed + ep as u64);

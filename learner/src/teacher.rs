@@ -21,7 +21,7 @@ use burn::prelude::*;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rfsr_common::config::RunConfig;
-use rfsr_common::env::{BaselineController, BaselineGains, Env, ACTION_DIM};
+use rfsr_common::env::{BaselineController, Env, ACTION_DIM};
 use rfsr_common::policy::{flat_parameters, Actor, ActorCritic};
 use rfsr_common::rl::RunningNormalizer;
 
@@ -75,7 +75,7 @@ fn demonstrate(
     for k in first..first + count {
         let mut env = Env::new(config, p.seed, STREAM_BASE + k as u64)
             .context("unable to build the warm start's environment")?;
-        let mut teacher = BaselineController::new(&env, BaselineGains::default());
+        let mut teacher = BaselineController::new(&env);
         let mut obs = vec![0.0f32; env.obs_dim()];
         let mut rewards = Vec::new();
         loop {

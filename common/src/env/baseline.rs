@@ -2,9 +2,11 @@
 //! 9-D actions a policy does:
 //!
 //! - **arm**: inverse kinematics (damped least squares on the model's Jacobian,
-//!   [`solve_ik`]) from the current state, re-planned every few steps so the base's
-//!   reaction motion is compensated; the arm joints track the IK solution with
-//!   a proportional rate command;
+//!   [`solve_ik`]) from the current state (the episode's first solve from
+//!   `baseline.ik_start` where set: which wrist branch the plans keep),
+//!   re-planned every few steps from the last solution so the base's reaction
+//!   motion is compensated; the arm joints track the IK solution with a
+//!   proportional rate command;
 //! - **wheels**: the base's angular velocity follows from momentum conservation,
 //!   `v_b = M_bb⁻¹ (H_b - M_bj θ̇)`; given the arm rates, the three wheel rates
 //!   are solved from its angular rows so that the base turns back toward its
@@ -14,53 +16,29 @@
 //! rate stacked, nine equations in nine rates) was tried first: from the paper's
 //! start its Cartesian path drives the elbow into its ±π limit and stalls 0.6 m
 //! short, so the arm is steered in joint space toward a kinematic solution instead.
+//!
+//! Gains and caps: the config's `[baseline]` section ([`BaselineSection`]).
 
 use super::ik::solve_ik;
 use super::task::{Env, ACTION_DIM};
+use crate::config::BaselineSection;
 use crate::dynamics::crba;
 use crate::spatial::Se3;
 use nalgebra::{DVector, Matrix3, SMatrix, SVector, Vector3};
 
-/// Gains of the baseline controller.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct BaselineGains {
-    /// Arm joint tracking gain [1/s].
-    pub joint: f64,
-    /// Cap on the arm joint rate vector's largest entry [rad/s].
-    pub max_joint_rate: f64,
-    /// Base attitude gain [1/s].
-    pub base: f64,
-    /// Cap on the commanded base angular rate [rad/s].
-    pub max_base_rate: f64,
-    /// Steps between IK re-plans.
-    pub replan_every: u32,
-}
-
-impl Default for BaselineGains {
-    fn default() -> Self {
-        Self {
-            joint: 2.0,
-            max_joint_rate: 0.8,
-            base: 2.0,
-            max_base_rate: 0.3,
-            replan_every: 24,
-        }
-    }
-}
-
 /// The controller (its IK plan and the step count).
 #[derive(Debug)]
 pub struct BaselineController {
-    gains: BaselineGains,
+    gains: BaselineSection,
     plan: Option<DVector<f64>>,
     steps: u32,
 }
 
 impl BaselineController {
-    /// A controller for `env`'s robot.
-    pub fn new(_env: &Env, gains: BaselineGains) -> BaselineController {
+    /// A controller for `env`'s robot, with its config's `[baseline]` settings.
+    pub fn new(env: &Env) -> BaselineController {
         BaselineController {
-            gains,
+            gains: env.config().baseline.clone(),
             plan: None,
             steps: 0,
         }
@@ -72,10 +50,16 @@ impl BaselineController {
         self.steps = 0;
     }
 
+    /// The configuration the arm tracks now (the last IK solution; `None`
+    /// before the episode's first action).
+    pub fn plan(&self) -> Option<&DVector<f64>> {
+        self.plan.as_ref()
+    }
+
     /// The action [-1, 1]^9 for `env`'s current state (scaled down as a whole
     /// vector if any entry would exceed 1, so the direction is kept).
     pub fn action(&mut self, env: &mut Env) -> [f32; ACTION_DIM] {
-        let g = self.gains;
+        let g = &self.gains;
         let state = env.state().clone();
         let joints = *env.action_joints();
         let scales = *env.action_scales();
@@ -83,21 +67,32 @@ impl BaselineController {
         // Arm: track an IK solution for the current base pose.
         if self.plan.is_none() || self.steps % g.replan_every == 0 {
             let (p, r) = env.target();
-            let start = self.plan.clone().unwrap_or_else(|| state.q.clone());
-            let mut q0 = state.q.clone();
-            for &k in arm {
-                let i = env.model().bodies[k + 1].idx_q;
-                q0[i] = start[i];
-            }
-            let ik = solve_ik(
-                env.model(),
-                &q0,
-                env.tool_frame(),
-                &Se3::from_quaternion(&r, p),
-                arm,
-                0.05,
-                100,
-            );
+            let target = Se3::from_quaternion(&r, p);
+            // The solve from `start`'s arm angles and the current base.
+            let solve = |start: &[f64]| {
+                let mut q0 = state.q.clone();
+                for (&k, &a) in arm.iter().zip(start) {
+                    q0[env.model().bodies[k + 1].idx_q] = a;
+                }
+                solve_ik(env.model(), &q0, env.tool_frame(), &target, arm, 0.05, 100)
+            };
+            let angles = |q: &DVector<f64>| -> Vec<f64> {
+                arm.iter()
+                    .map(|&k| q[env.model().bodies[k + 1].idx_q])
+                    .collect()
+            };
+            let ik = match &self.plan {
+                Some(plan) => solve(&angles(plan)),
+                None if g.ik_start.is_empty() => solve(&angles(&state.q)),
+                None => {
+                    let held = solve(&g.ik_start);
+                    if held.position_error <= 1e-3 && held.orientation_error <= 0.01 {
+                        held
+                    } else {
+                        solve(&angles(&state.q))
+                    }
+                }
+            };
             self.plan = Some(ik.q);
         }
         self.steps += 1;

@@ -12,7 +12,7 @@ pub use crate::config::{
     ActionSection, ConfigError, ObservationKind, ObservationSection, PhysicsSection, PpoSection,
     ResetSection, RewardKind, RewardSection, RunConfig, TaskSection, DEFAULT_HOME,
 };
-pub use baseline::{BaselineController, BaselineGains};
+pub use baseline::BaselineController;
 pub use ik::{solve_ik, IkErrors, IkResult, IkSolver, UPRIGHT};
 pub use reward::{penalty, reward, scheduled, Errors};
 pub use shield::{barrier, project, shield_action, Barrier, ShieldGains};
