@@ -83,10 +83,11 @@ fn shielded_policy_holds_the_base_from_wide_randomized_starts() {
 }
 
 /// docs/RESULTS.md §3a: the shielded policy with each command held for 4
-/// physics steps (`configs/shielded_hold.toml`, seed 13's `best.json`) on the
-/// 1000 wide starts of seeds 5 000 000 + k: 100 % success in 224 steps, no
-/// episode with the base past 0.15 rad (0.120 rad at most); here the first
-/// 100 (measured: 100 %, 216 steps, 0.1200 rad).
+/// physics steps and its teacher on one wrist branch
+/// (`configs/shielded_hold.toml`, seed 24's `best.json`) on the 1000 wide
+/// starts of seeds 5 000 000 + k: 99.7 % success in 241 steps, no episode
+/// with the base past 0.15 rad (0.120 rad at most); here the first 100
+/// (measured: 100 %, 235 steps, 0.1200 rad).
 #[test]
 fn shielded_hold_policy_reaches_wide_starts_in_under_300_steps() {
     let s = held_on_wide_starts("shielded_hold.toml", "shielded_hold.json", 100);
