@@ -1014,6 +1014,14 @@ mod tests {
         assert!(n >= 10, "{n} configs");
     }
 
+    /// The key an out-of-range error names.
+    fn range_key(e: &ConfigError) -> Option<&'static str> {
+        match e {
+            ConfigError::OutOfRange { key, .. } => Some(key),
+            _ => None,
+        }
+    }
+
     /// `Default` and the validation come from the same declarations: the
     /// defaults are valid, and each check fires on its key.
     #[test]
@@ -1022,44 +1030,17 @@ mod tests {
         let mut c = RunConfig::paper();
         c.ppo.envs = 0;
         let e = c.validate().unwrap_err();
-        assert!(
-            matches!(
-                e,
-                ConfigError::OutOfRange {
-                    key: "ppo.envs",
-                    ..
-                }
-            ),
-            "{e}"
-        );
+        assert_eq!(range_key(&e), Some("ppo.envs"), "{e}");
         let mut c = RunConfig::paper();
         c.physics.dt = f64::NAN;
         let e = c.validate().unwrap_err();
-        assert!(
-            matches!(
-                e,
-                ConfigError::OutOfRange {
-                    key: "physics.dt",
-                    ..
-                }
-            ),
-            "{e}"
-        );
+        assert_eq!(range_key(&e), Some("physics.dt"), "{e}");
         // A file's `[baseline]` is read; an IK start of the wrong length is refused.
         let c =
             RunConfig::from_toml_str("[baseline]\nik_start = [0, -1.2, -2.4, -2.4, -1.57, 0]\n");
         assert_eq!(c.unwrap().baseline.ik_start[4], -1.57);
         let e = RunConfig::from_toml_str("[baseline]\nik_start = [0.0, -1.2]\n").unwrap_err();
-        assert!(
-            matches!(
-                e,
-                ConfigError::OutOfRange {
-                    key: "baseline.ik_start",
-                    ..
-                }
-            ),
-            "{e}"
-        );
+        assert_eq!(range_key(&e), Some("baseline.ik_start"), "{e}");
     }
 
     /// An old config's `ppo.envs_per_worker` is an error that names `ppo.envs`.
