@@ -639,7 +639,7 @@ section! {
     }
 }
 
-/// A whole run config: the environment's sections and the learner's.
+/// A whole run config: the environment's sections, the learner's and the baseline's.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RunConfig {
