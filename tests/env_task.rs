@@ -194,19 +194,16 @@ fn baseline_ik_start_holds_the_wrist_branch() {
         let mut ctl = BaselineController::new(&env);
         ctl.action(&mut env);
         let plan = ctl.plan().expect("planned on the first action").clone();
-        let model = env.model();
-        let mut data = Data::new(model);
-        forward_kinematics(model, &mut data, plan.as_slice());
-        let tool = rfsr_common::dynamics::frame_placement(model, &data, env.tool_frame());
+        // The IK's own error measure at the plan (no iterations).
+        let (model, arm) = (env.model(), &env.action_joints()[3..]);
         let (p, r) = env.target();
-        let rot = r.to_rotation_matrix();
-        let angle = (tool.rot.transpose() * rot.matrix()).trace();
-        let angle = ((angle - 1.0) / 2.0).clamp(-1.0, 1.0).acos();
-        let wrist2 = env.action_joints()[7];
+        let target = Se3::from_quaternion(&r, p);
+        let e = IkSolver::new(model, arm).solve(model, &plan, env.tool_frame(), &target, 0.05, 0);
+        let wrist2 = arm[4];
         (
             plan[model.bodies[wrist2 + 1].idx_q],
-            (tool.trans - p).norm(),
-            angle,
+            e.position,
+            e.orientation,
         )
     };
     let seeds = 7_100_000..7_100_012;

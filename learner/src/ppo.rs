@@ -552,7 +552,6 @@ impl Ppo {
         let mut stats = UpdateStats::default();
         let mut sums = [0.0f64; 4];
         let mut count = 0usize;
-        let mut stopped = false;
         'epochs: for epoch in 0..self.config.epochs {
             order.shuffle(rng);
             let (mut epoch_kl, mut epoch_count) = (0.0f64, 0usize);
@@ -575,7 +574,6 @@ impl Ppo {
                 if self.config.lr_schedule != LrSchedule::AdaptiveKl && kl > 1.5 * target {
                     stats.epochs = epoch;
                     stats.approx_kl = a.kl;
-                    stopped = true;
                     break 'epochs;
                 }
                 let lr = self.lr;
@@ -612,9 +610,10 @@ impl Ppo {
             }
         }
         if self.config.lr_schedule == LrSchedule::LinearKl {
+            // Fewer epochs than asked for: the KL stop ended the update.
             self.lr_factor = follow_kl(
                 self.lr_factor,
-                stopped,
+                stats.epochs < self.config.epochs,
                 f64::from(stats.approx_kl),
                 self.config.target_kl,
             );

@@ -19,7 +19,7 @@
 //!
 //! Gains and caps: the config's `[baseline]` section ([`BaselineSection`]).
 
-use super::ik::solve_ik;
+use super::ik::{reached, solve_ik};
 use super::task::{Env, ACTION_DIM};
 use crate::config::BaselineSection;
 use crate::dynamics::crba;
@@ -86,7 +86,7 @@ impl BaselineController {
                 None if g.ik_start.is_empty() => solve(&angles(&state.q)),
                 None => {
                     let held = solve(&g.ik_start);
-                    if held.position_error <= 1e-3 && held.orientation_error <= 0.01 {
+                    if reached(held.position_error, held.orientation_error) {
                         held
                     } else {
                         solve(&angles(&state.q))

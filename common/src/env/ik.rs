@@ -37,6 +37,12 @@ pub struct IkErrors {
     pub iterations: usize,
 }
 
+/// Whether a solve's remaining errors count as reaching the target: within
+/// 1 mm and 0.01 rad (the reset's reachability check and the baseline's).
+pub fn reached(position: f64, orientation: f64) -> bool {
+    position < 1e-3 && orientation < 0.01
+}
+
 /// The base attitude (x, y, z, w) the task asks for: the identity.
 pub const UPRIGHT: [f64; 4] = [0.0, 0.0, 0.0, 1.0];
 

@@ -13,7 +13,7 @@ pub use crate::config::{
     ResetSection, RewardKind, RewardSection, RunConfig, TaskSection, DEFAULT_HOME,
 };
 pub use baseline::BaselineController;
-pub use ik::{solve_ik, IkErrors, IkResult, IkSolver, UPRIGHT};
+pub use ik::{reached, solve_ik, IkErrors, IkResult, IkSolver, UPRIGHT};
 pub use reward::{penalty, reward, scheduled, Errors};
 pub use shield::{barrier, project, shield_action, Barrier, ShieldGains};
 pub use task::{

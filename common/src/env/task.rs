@@ -7,7 +7,7 @@
 //! action, then `action.repeat` times: safety layer (`action.base_shield`,
 //! opt-in) → scale → physics → kinematics → errors → reward → done flags.
 
-use super::ik::{IkSolver, UPRIGHT};
+use super::ik::{reached, IkSolver, UPRIGHT};
 use super::reward::{reward, Errors};
 use super::shield::{barrier, shield_action, ShieldGains};
 use crate::config::{ObservationKind, RunConfig};
@@ -310,7 +310,7 @@ impl Env {
                 } else {
                     ik.solve(model, &s.q, self.tool, &target, 0.05, 200)
                 };
-                e.position < 1e-3 && e.orientation < 0.01
+                reached(e.position, e.orientation)
             });
             if reachable {
                 (position, rotation) = (p, r);
