@@ -1,6 +1,6 @@
 //! The environment as the paper defines it and as learners use it: the config
 //! loads with clear errors, the target is reachable (IK), the model-based baseline
-//! solves the task within the cap, observations follow SPEC's layout, episodes end
+//! solves the task within the cap, observations follow docs/DESIGN.md §4's layout, episodes end
 //! as terminated or truncated (never confused), auto-reset keeps the final
 //! observation, and seeded runs are bitwise reproducible.
 
@@ -26,7 +26,7 @@ fn paper_config_is_the_default_setup() {
     let mut d = RunConfig::paper();
     d.physics.urdf = c.physics.urdf.clone();
     // What it sets otherwise (tuned, documented): the action scaling and the
-    // learning-rate schedule (issue 13).
+    // learning-rate schedule (docs/RESULTS.md §1).
     assert_eq!((c.action.wheel_speed, c.action.joint_speed), (60.0, 2.0));
     d.action = c.action.clone();
     assert_eq!(c.ppo.lr_schedule, rfsr_common::config::LrSchedule::LinearKl);
@@ -34,7 +34,7 @@ fn paper_config_is_the_default_setup() {
     assert_eq!(c, d, "configs/paper.toml states the documented defaults");
     assert!(
         Env::new(&c, 0, 0).unwrap().errors().position >= 0.5,
-        "SPEC: start >= 0.5 m"
+        "the task: start >= 0.5 m"
     );
     assert!(c.physics.urdf.exists());
 }
@@ -153,7 +153,7 @@ fn target_pose_is_reachable() {
         ik.position_error, ik.orientation_error, ik.iterations
     );
     assert!(ik.position_error < 1e-3 && ik.orientation_error < 0.01);
-    // The start is at least 0.5 m from the target (SPEC §4).
+    // The start is at least 0.5 m from the target (docs/DESIGN.md §4).
     assert!(env.errors().position > 0.5);
 }
 

@@ -13,7 +13,7 @@ pub fn robot() -> Model {
     Model::from_urdf_file(default_urdf_path()).expect("assets/rfsr.urdf loads")
 }
 
-/// The wide randomized starts of `configs/robust.toml` (issue 13): arm
+/// The wide randomized starts of `configs/robust.toml`: arm
 /// +-0.5 rad, base up to 0.1 rad and 0.02 rad/s, target +-0.15 m and up to
 /// 0.5 rad, IK-checked targets.
 pub fn wide_config() -> rfsr_common::config::RunConfig {

@@ -157,8 +157,7 @@ fn momentum_drift(integrator: Integrator, dt: f64, conserve_momentum: bool) -> (
 
 /// Momentum conservation under internal torques only (the robot starts at rest, so
 /// the initial momentum is zero). Without the momentum correction the integrators'
-/// own drift shows, bounded by the measured drift x 10 (closing note of the
-/// dynamics issue), with the expected order: quartering dt shrinks Euler's drift
+/// own drift shows, bounded by 10 x the drift measured when this test was written, with the expected order: quartering dt shrinks Euler's drift
 /// more than 3x (first order: 4x) and RK4's more than 100x (fourth order: 256x). With the
 /// correction (the default) the drift is at rounding level, below 1e-10.
 #[test]

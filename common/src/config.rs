@@ -246,7 +246,7 @@ pub enum LrSchedule {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ObservationKind {
-    /// The paper's 20-D vector (SPEC §4).
+    /// The paper's 20-D vector (docs/DESIGN.md §4).
     Paper,
     /// The 20 paper entries, then the target position (3) and quaternion (4), then
     /// optionally joint rates (6) and wheel speeds (3).
@@ -491,7 +491,7 @@ section! {
 
 section! {
     /// `[ppo]`: the learner (paper §4.3 where it speaks, stable-baselines3's
-    /// defaults where it is silent; SPEC §5).
+    /// defaults where it is silent; docs/DESIGN.md §5).
     "ppo" PpoSection / PpoPatch {
         /// Steps per environment per update (the paper's "buffer size"). Paper: 512.
         n_steps: usize = 512, "steps", |x| *x >= 1, ">= 1";

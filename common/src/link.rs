@@ -1,4 +1,4 @@
-//! Workers on other machines (SPEC §6, §7): iceoryx2's own link over its zenoh
+//! Workers on other machines (docs/DESIGN.md §6, §7): iceoryx2's own link over its zenoh
 //! carrier mirrors a run's services between the learner's iceoryx2 domain and
 //! each remote worker's, and a small control plane on the same zenoh session
 //! hands a joining worker everything it needs.

@@ -1,4 +1,4 @@
-//! The pipeline's transport (SPEC §6) on iceoryx2: rollouts from the workers to
+//! The pipeline's transport (docs/DESIGN.md §6) on iceoryx2: rollouts from the workers to
 //! the learner, weights from the learner to every worker, each a
 //! publish/subscribe service paired with an event service so that both sides
 //! sleep until something arrives (listener with a timeout, no spinning).

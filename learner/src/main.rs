@@ -1,4 +1,4 @@
-//! `learner`: parses the command line (SPEC §7) and calls into the library.
+//! `learner`: parses the command line (docs/DESIGN.md §7) and calls into the library.
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};

@@ -1,4 +1,4 @@
-//! The PPO update (SPEC §5): clipped surrogate, value loss, entropy bonus,
+//! The PPO update (docs/DESIGN.md §5): clipped surrogate, value loss, entropy bonus,
 //! per-minibatch advantage normalization, *global* gradient-norm clipping (burn's
 //! own clipping is per tensor), approximate-KL early stop as SB3 (a minibatch
 //! whose KL before its step is over 1.5 x `target_kl` ends the update unapplied;

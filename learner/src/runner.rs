@@ -1,4 +1,4 @@
-//! The training loop (SPEC §5, §6), the same for worker threads and worker
+//! The training loop (docs/DESIGN.md §5, §6), the same for worker threads and worker
 //! processes: per update it gathers the workers' rollouts, assembles the batch,
 //! runs the PPO update, publishes the new weights, records the metrics and
 //! checkpoints when due. Each stage is a method of [`Runner`]; the state they

@@ -1,4 +1,4 @@
-//! Workers on other machines (issue 14), across a real boundary on one machine:
+//! Workers on other machines, across a real boundary on one machine:
 //! the remote worker runs in an iceoryx2 domain of its own (its own prefix, so
 //! it sees none of the learner's services) and reaches the learner only through
 //! iceoryx2's link over zenoh on TCP 127.0.0.1.

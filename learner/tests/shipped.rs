@@ -82,7 +82,7 @@ fn shielded_policy_holds_the_base_from_wide_randomized_starts() {
     assert!(s.mean_steps_to_goal < 350.0, "{s:?}");
 }
 
-/// docs/RESULTS.md §3a: the shielded policy with each command held for 4
+/// docs/RESULTS.md §4: the shielded policy with each command held for 4
 /// physics steps and its teacher on one wrist branch
 /// (`configs/shielded_hold.toml`, seed 24's `best.json`) on the 1000 wide
 /// starts of seeds 5 000 000 + k: 99.7 % success in 241 steps, no episode

@@ -5,7 +5,7 @@ from an action in [-1, 1] scaled as configs/paper.toml scales it (wheels 60
 rad/s, arm joints 2 rad/s; torques up to the URDF's efforts), one stepSimulation, then what rfsr's step reads:
 tool and base poses, the position, orientation and base errors, the 20-entry
 observation and the scheduled reward's inputs. Timing only: not a reference
-for the dynamics (NOTES.md says how PyBullet and rfsr agree).
+for the dynamics (docs/NOTES.md says how PyBullet and rfsr agree).
 
     pip install pybullet && python python/benches/pybullet_env.py [--seconds 3]
 """

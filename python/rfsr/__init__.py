@@ -142,7 +142,7 @@ class Env(gymnasium.Env):
         return self._env.render()
 
     def state(self) -> tuple[np.ndarray, np.ndarray]:
-        """The configuration ``q`` and velocity ``v`` (SPEC's order and units)."""
+        """The configuration ``q`` and velocity ``v`` (docs/DESIGN.md §3: order and units)."""
         return self._env.state()
 
     @property

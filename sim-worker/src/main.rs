@@ -1,5 +1,5 @@
 //! `sim-worker`: parses the command line and calls into [`sim_worker`] (the
-//! library half of this crate). See SPEC §7 for the contract.
+//! library half of this crate). See docs/DESIGN.md §7 for the contract.
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;

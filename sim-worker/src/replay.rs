@@ -1,5 +1,5 @@
 //! `sim-worker replay`: steps one environment through a file of actions and prints
-//! every step's outcome as a JSON line (SPEC §7), for comparing rfsr with other
+//! every step's outcome as a JSON line (docs/DESIGN.md §7), for comparing rfsr with other
 //! simulators and for debugging policies action by action.
 
 use anyhow::{bail, Context};

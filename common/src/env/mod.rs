@@ -1,4 +1,4 @@
-//! The RFSR environment (SPEC §4): task, rewards, vectorized stepping,
+//! The RFSR environment (docs/DESIGN.md §4): task, rewards, vectorized stepping,
 //! inverse kinematics and the model-based baseline controller.
 
 mod baseline;

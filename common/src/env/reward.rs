@@ -1,4 +1,4 @@
-//! Rewards (SPEC §4, paper §4.2): the scheduled table, eq. 10's penalty, the
+//! Rewards (docs/DESIGN.md §4, paper §4.2): the scheduled table, eq. 10's penalty, the
 //! success bonus, and the standard norm (eq. 11) and log (eq. 12) rewards.
 
 use crate::config::{RewardKind, RewardSection};

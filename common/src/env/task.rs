@@ -1,4 +1,4 @@
-//! One RFSR environment (SPEC §4): the paper's task on our simulator.
+//! One RFSR environment (docs/DESIGN.md §4): the paper's task on our simulator.
 //!
 //! Owns [`Env`]: reset (paper start or randomized), the 9-D action in [-1, 1]
 //! scaled to wheel and joint rate targets, the physics step, the three errors,
@@ -456,7 +456,7 @@ impl Env {
         obs_dim(&self.config)
     }
 
-    /// Writes the observation (SPEC §4 order) into `out` (length [`Env::obs_dim`]):
+    /// Writes the observation (docs/DESIGN.md §4 order) into `out` (length [`Env::obs_dim`]):
     /// base quaternion (x, y, z, w; w >= 0), 6 arm joint angles [rad], tool
     /// position [m, world], tool quaternion (x, y, z, w; w >= 0), base angular
     /// velocity [rad/s, base frame]; extended: target position and quaternion,

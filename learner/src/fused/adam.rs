@@ -152,8 +152,7 @@ impl Optimizer for FusedAdam {
 
 #[cfg(test)]
 mod tests {
-    //! The fused step equals burn's Adam bit for bit (stronger than the 1e-6
-    //! the issue asks): parameters and both
+    //! The fused step equals burn's Adam bit for bit: parameters and both
     //! moments after 100 steps (first step without state included), on a
     //! 2-D and a 1-D tensor with gradients of mixed sign and scale.
     use super::*;

@@ -1,5 +1,5 @@
 //! The PPO losses of one shard of a minibatch, forward and backward in one
-//! go (SPEC §5; the same losses as the burn path in `crate::ppo`):
+//! go (docs/DESIGN.md §5; the same losses as the burn path in `crate::ppo`):
 //!
 //! - actor: Gaussian log-density of the taken actions, ratio to the
 //!   collecting policy, clipped surrogate `-mean(min(ρ A, clip(ρ) A))`; its

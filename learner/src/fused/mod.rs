@@ -1,4 +1,4 @@
-//! The learner's fused ops on burn's flex backend (issue 12): the PPO update
+//! The learner's fused ops on burn's flex backend: the PPO update
 //! without burn's per-operation overhead, burn still the framework (its
 //! modules hold the parameters, its `GradientsParams` carry the gradients, its
 //! `Optimizer` trait steps them, its records save them).
