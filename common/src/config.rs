@@ -44,7 +44,7 @@ pub enum ConfigError {
         /// The value as written.
         value: String,
         /// What is allowed.
-        expected: &'static str,
+        expected: String,
     },
     /// A key of an older rfsr that was replaced.
     #[error("unable to use the config{} since `{old}` (line {line}) is no longer a key: {instead}", path.as_ref().map(|p| format!(" {}", p.display())).unwrap_or_default())]
@@ -70,7 +70,7 @@ pub struct ParamDoc {
     /// The default, as TOML.
     pub default: String,
     /// What is allowed.
-    pub valid: &'static str,
+    pub valid: String,
     /// What it means and where the value comes from (paper, SB3, assumption).
     pub doc: String,
 }
@@ -80,7 +80,7 @@ fn check(
     ok: bool,
     key: &'static str,
     value: impl std::fmt::Debug,
-    expected: &'static str,
+    expected: impl Into<String>,
 ) -> Result<(), ConfigError> {
     if ok {
         Ok(())
@@ -88,7 +88,7 @@ fn check(
         Err(ConfigError::OutOfRange {
             key,
             value: format!("{value:?}"),
-            expected,
+            expected: expected.into(),
         })
     }
 }
@@ -101,13 +101,229 @@ fn non_negative(x: f64) -> bool {
     x.is_finite() && x >= 0.0
 }
 
-fn stages_descending(x: &[f64]) -> bool {
-    x.iter().all(|m| m.is_finite() && *m > 1.0) && x.windows(2).all(|w| w[1] < w[0])
+/// What a parameter may be. Each rule is one value that both checks a value
+/// and says in words what it allows: the out-of-range error and
+/// `docs/CONFIG.md` print the same text the check enforces.
+trait Rule<T: ?Sized> {
+    /// Whether `v` is allowed.
+    fn holds(&self, v: &T) -> bool;
+    /// What is allowed, in words.
+    fn text(&self) -> String;
 }
 
-fn angle_up_to_pi(x: f64) -> bool {
-    non_negative(x) && x <= std::f64::consts::PI
+/// Any value the key's type can hold; the text lists them.
+struct Any(&'static str);
+
+impl<T: ?Sized> Rule<T> for Any {
+    fn holds(&self, _: &T) -> bool {
+        true
+    }
+    fn text(&self) -> String {
+        self.0.into()
+    }
 }
+
+/// A finite real above 0.
+struct Positive;
+
+impl Rule<f64> for Positive {
+    fn holds(&self, v: &f64) -> bool {
+        positive(*v)
+    }
+    fn text(&self) -> String {
+        "> 0".into()
+    }
+}
+
+/// A finite real at or above 0.
+struct NonNegative;
+
+impl Rule<f64> for NonNegative {
+    fn holds(&self, v: &f64) -> bool {
+        non_negative(*v)
+    }
+    fn text(&self) -> String {
+        ">= 0".into()
+    }
+}
+
+/// A real above 0, infinity included (a bound that may be off).
+struct PositiveOrInf;
+
+impl Rule<f64> for PositiveOrInf {
+    fn holds(&self, v: &f64) -> bool {
+        *v > 0.0
+    }
+    fn text(&self) -> String {
+        "> 0 or inf".into()
+    }
+}
+
+/// A finite real, or -inf (a floor that may be off).
+struct FiniteOrNegInf;
+
+impl Rule<f64> for FiniteOrNegInf {
+    fn holds(&self, v: &f64) -> bool {
+        !v.is_nan() && *v < f64::INFINITY
+    }
+    fn text(&self) -> String {
+        "finite or -inf".into()
+    }
+}
+
+/// Finite reals: a number, or every entry of an array.
+struct Finite;
+
+impl Rule<f64> for Finite {
+    fn holds(&self, v: &f64) -> bool {
+        v.is_finite()
+    }
+    fn text(&self) -> String {
+        "finite".into()
+    }
+}
+
+impl<const N: usize> Rule<[f64; N]> for Finite {
+    fn holds(&self, v: &[f64; N]) -> bool {
+        v.iter().all(|x| x.is_finite())
+    }
+    fn text(&self) -> String {
+        "finite".into()
+    }
+}
+
+/// A real in an interval, each end open or closed; `hi_name` writes the upper
+/// end as a word (`pi`).
+struct Interval {
+    lo: f64,
+    hi: f64,
+    lo_open: bool,
+    hi_open: bool,
+    hi_name: Option<&'static str>,
+}
+
+impl Interval {
+    /// [lo, hi].
+    const fn closed(lo: f64, hi: f64) -> Interval {
+        Interval {
+            lo,
+            hi,
+            lo_open: false,
+            hi_open: false,
+            hi_name: None,
+        }
+    }
+
+    /// (lo, hi].
+    const fn open_closed(lo: f64, hi: f64) -> Interval {
+        Interval {
+            lo_open: true,
+            ..Interval::closed(lo, hi)
+        }
+    }
+
+    /// [0, π]: a rotation angle.
+    const ANGLE: Interval = Interval {
+        hi_name: Some("pi"),
+        ..Interval::closed(0.0, std::f64::consts::PI)
+    };
+}
+
+impl Rule<f64> for Interval {
+    fn holds(&self, v: &f64) -> bool {
+        let above = if self.lo_open {
+            *v > self.lo
+        } else {
+            *v >= self.lo
+        };
+        let below = if self.hi_open {
+            *v < self.hi
+        } else {
+            *v <= self.hi
+        };
+        above && below
+    }
+    fn text(&self) -> String {
+        let hi = self
+            .hi_name
+            .map_or_else(|| self.hi.to_string(), str::to_string);
+        format!(
+            "in {}{}, {hi}{}",
+            if self.lo_open { '(' } else { '[' },
+            self.lo,
+            if self.hi_open { ')' } else { ']' }
+        )
+    }
+}
+
+/// A count: the integer types of the config.
+trait Count: Copy {
+    fn get(self) -> u64;
+}
+
+impl Count for u32 {
+    fn get(self) -> u64 {
+        u64::from(self)
+    }
+}
+
+impl Count for u64 {
+    fn get(self) -> u64 {
+        self
+    }
+}
+
+impl Count for usize {
+    fn get(self) -> u64 {
+        self as u64
+    }
+}
+
+/// A count of at least this.
+struct AtLeast(u64);
+
+impl<T: Count> Rule<T> for AtLeast {
+    fn holds(&self, v: &T) -> bool {
+        v.get() >= self.0
+    }
+    fn text(&self) -> String {
+        format!(">= {}", self.0)
+    }
+}
+
+/// A count from `.0` to `.1`, both included.
+struct Between(u64, u64);
+
+impl<T: Count> Rule<T> for Between {
+    fn holds(&self, v: &T) -> bool {
+        (self.0..=self.1).contains(&v.get())
+    }
+    fn text(&self) -> String {
+        let word = if self.1 == self.0 + 1 { "or" } else { "to" };
+        format!("{} {word} {}", self.0, self.1)
+    }
+}
+
+/// A rule of its own: the check and its words, side by side in one value.
+struct Named<T: ?Sized + 'static>(fn(&T) -> bool, &'static str);
+
+impl<T: ?Sized> Rule<T> for Named<T> {
+    fn holds(&self, v: &T) -> bool {
+        (self.0)(v)
+    }
+    fn text(&self) -> String {
+        self.1.into()
+    }
+}
+
+/// On / off.
+const BOOL: Any = Any("true or false");
+
+/// Loosest first: each multiple finite, above 1 and below the one before.
+const STAGES: Named<Vec<f64>> = Named(
+    |x| x.iter().all(|m| m.is_finite() && *m > 1.0) && x.windows(2).all(|w| w[1] < w[0]),
+    "each finite and > 1, each below the one before",
+);
 
 /// The default of a parameter as TOML text.
 fn toml_text<T: Serialize>(value: &T) -> String {
@@ -127,7 +343,13 @@ fn toml_text<T: Serialize>(value: &T) -> String {
 ///
 /// ```text
 /// /// doc
-/// name: Type = default, "unit", |x| valid(x), "what is valid";
+/// name: Type = default, "unit", rule;
+/// ```
+///
+/// where `rule` is a [`Rule`] value (`Positive`, `AtLeast(1)`, ...): the one
+/// statement of what the key allows, as a check and as text.
+///
+/// ```text
 /// ```
 macro_rules! section {
     (
@@ -135,7 +357,7 @@ macro_rules! section {
         $table:literal $name:ident / $patch:ident {
             $(
                 $(#[doc = $doc:literal])*
-                $field:ident : $ty:ty = $default:expr, $unit:literal, $valid:expr, $expected:literal;
+                $field:ident : $ty:ty = $default:expr, $unit:literal, $rule:expr;
             )*
         }
     ) => {
@@ -145,7 +367,7 @@ macro_rules! section {
         pub struct $name {
             $(
                 $(#[doc = $doc])*
-                #[doc = concat!("\n\nUnit: ", $unit, ". Valid: ", $expected, ".")]
+                #[doc = concat!("\n\nUnit: ", $unit, ". Valid: `", stringify!($rule), "`.")]
                 pub $field: $ty,
             )*
         }
@@ -164,9 +386,6 @@ macro_rules! section {
         }
 
         impl $name {
-            /// The section's TOML table name.
-            pub const TABLE: &'static str = $table;
-
             /// Overrides the keys `patch` sets.
             fn apply(&mut self, patch: $patch) {
                 $(if let Some(v) = patch.$field {
@@ -177,12 +396,12 @@ macro_rules! section {
             /// Checks each parameter's range; the first violation is the error.
             fn check_ranges(&self) -> Result<(), ConfigError> {
                 $({
-                    let valid: fn(&$ty) -> bool = $valid;
+                    let rule = $rule;
                     check(
-                        valid(&self.$field),
+                        Rule::<$ty>::holds(&rule, &self.$field),
                         concat!($table, ".", stringify!($field)),
                         &self.$field,
-                        $expected,
+                        Rule::<$ty>::text(&rule),
                     )?;
                 })*
                 Ok(())
@@ -195,7 +414,7 @@ macro_rules! section {
                     key: concat!($table, ".", stringify!($field)),
                     unit: $unit,
                     default: toml_text(&d.$field),
-                    valid: $expected,
+                    valid: Rule::<$ty>::text(&{ $rule }),
                     doc: [$($doc),*].iter().map(|l| l.trim()).collect::<Vec<_>>().join(" "),
                 },)*]
             }
@@ -260,16 +479,16 @@ section! {
     /// `[physics]`: the physics step.
     "physics" PhysicsSection / PhysicsPatch {
         /// Physics step. Default 1/240 s: PyBullet's default, which the paper used.
-        dt: f64 = 1.0 / 240.0, "s", |x| positive(*x) && *x <= 0.1, "in (0, 0.1]";
+        dt: f64 = 1.0 / 240.0, "s", Interval::open_closed(0.0, 0.1);
         /// `"semi_implicit_euler"` (PyBullet's and MuJoCo's scheme) or `"rk4"`
         /// (motor torques held over the step). Assumption.
-        integrator: Integrator = Integrator::SemiImplicitEuler, "-", |_| true, "\"semi_implicit_euler\" or \"rk4\"";
+        integrator: Integrator = Integrator::SemiImplicitEuler, "-", Any("\"semi_implicit_euler\" or \"rk4\"");
         /// Correct the base twist after each step so that the total momentum is
         /// conserved exactly (plus gravity's impulse). Assumption.
-        conserve_momentum: bool = true, "-", |_| true, "true or false";
+        conserve_momentum: bool = true, "-", BOOL;
         /// Robot description, relative to the folder of the config file that
         /// names it (absolute once read).
-        urdf: PathBuf = PathBuf::from("../assets/rfsr.urdf"), "path", |_| true, "a URDF file";
+        urdf: PathBuf = PathBuf::from("../assets/rfsr.urdf"), "path", Any("a URDF file");
     }
 }
 
@@ -277,27 +496,27 @@ section! {
     /// `[task]`: target, success and episode length.
     "task" TaskSection / TaskPatch {
         /// Target position in the world frame. Paper: (-0.25, 0.6, 1.25).
-        target_position: [f64; 3] = [-0.25, 0.6, 1.25], "m, world", |x| x.iter().all(|v| v.is_finite()), "finite";
+        target_position: [f64; 3] = [-0.25, 0.6, 1.25], "m, world", Finite;
         /// Rotation of the tool about its approach axis at the target. The
         /// approach axis (ee_link x) points along world +z: grasp from below
         /// (paper); at roll 0 the tool's y axis is world +x. Assumption.
-        target_roll: f64 = 0.0, "rad", |x| x.is_finite(), "finite";
+        target_roll: f64 = 0.0, "rad", Finite;
         /// Success needs the tool position error below this. Paper: 0.15.
-        success_position: f64 = 0.15, "m", |x| positive(*x), "> 0";
+        success_position: f64 = 0.15, "m", Positive;
         /// ... and the tool orientation error below this. Paper: 0.15.
-        success_orientation: f64 = 0.15, "rad", |x| positive(*x), "> 0";
+        success_orientation: f64 = 0.15, "rad", Positive;
         /// ... and the base attitude error below this. Paper: 0.15.
-        success_base: f64 = 0.15, "rad", |x| positive(*x), "> 0";
+        success_base: f64 = 0.15, "rad", Positive;
         /// The base attitude error the motion must stay within at every step
         /// (not only at the end). Evaluation counts the episodes that pass it
         /// and calls a success *clean* when its base never did; training does
         /// not see it (see `base_limit`). 0.15: the paper's success bound.
-        base_bound: f64 = 0.15, "rad", |x| positive(*x), "> 0";
+        base_bound: f64 = 0.15, "rad", Positive;
         /// The base attitude bound as a termination (Constraints as
         /// Terminations): a step that leaves the base attitude error above this
         /// ends the episode, terminated without success, paying
         /// `reward.base_limit_penalty`. inf: no bound (the paper).
-        base_limit: f64 = f64::INFINITY, "rad", |x| *x > 0.0, "> 0 or inf";
+        base_limit: f64 = f64::INFINITY, "rad", PositiveOrInf;
         /// A tolerance curriculum (opt-in): multiples of the three success
         /// thresholds above, loosest first, each > 1 and below the one before.
         /// Training starts at the first multiple; when an evaluation during
@@ -306,16 +525,16 @@ section! {
         /// the next with the next weights; after the last multiple comes the
         /// thresholds themselves (the final stage). `best.json` is the best
         /// evaluation of the highest stage reached. Empty: none (the paper).
-        success_stages: Vec<f64> = Vec::new(), "-", |x| stages_descending(x), "each finite and > 1, each below the one before";
+        success_stages: Vec<f64> = Vec::new(), "-", STAGES;
         /// The in-training evaluation's success rate that moves the curriculum
         /// (`success_stages`) to its next stage.
-        stage_advance: f64 = 0.9, "-", |x| *x > 0.0 && *x <= 1.0, "in (0, 1]";
+        stage_advance: f64 = 0.9, "-", Interval::open_closed(0.0, 1.0);
         /// Episode cap; reaching it truncates (not terminates). Paper: 5000.
-        max_steps: u32 = 5000, "steps", |x| *x >= 1, ">= 1";
+        max_steps: u32 = 5000, "steps", AtLeast(1);
         /// The URDF frame that is the tool.
-        tool_frame: String = "ee_link".into(), "-", |x| !x.is_empty(), "a frame of the robot";
+        tool_frame: String = "ee_link".into(), "-", Named(|x: &String| !x.is_empty(), "a frame of the robot");
         /// The reaction-wheel joints, in action order (wheels come first).
-        wheel_joints: [String; 3] = ["rw_x_joint", "rw_y_joint", "rw_z_joint"].map(String::from), "-", |_| true, "joints of the robot";
+        wheel_joints: [String; 3] = ["rw_x_joint", "rw_y_joint", "rw_z_joint"].map(String::from), "-", Any("joints of the robot");
         /// The arm joints, in action and observation order.
         arm_joints: [String; 6] = [
             "shoulder_pan_joint",
@@ -325,7 +544,7 @@ section! {
             "wrist_2_joint",
             "wrist_3_joint",
         ]
-        .map(String::from), "-", |_| true, "joints of the robot";
+        .map(String::from), "-", Any("joints of the robot");
     }
 }
 
@@ -367,21 +586,21 @@ section! {
     "action" ActionSection / ActionPatch {
         /// Wheel rate target at action +-1 (600 rad/s is the wheels' limit).
         /// Assumption; configs/paper.toml sets 60 (docs/RESULTS.md §1).
-        wheel_speed: f64 = 600.0, "rad/s", |x| positive(*x), "> 0";
+        wheel_speed: f64 = 600.0, "rad/s", Positive;
         /// Arm joint rate target at action +-1. Assumption; configs/paper.toml
         /// sets 2 (docs/RESULTS.md §1).
-        joint_speed: f64 = 1.0, "rad/s", |x| positive(*x), "> 0";
+        joint_speed: f64 = 1.0, "rad/s", Positive;
         /// The base-attitude safety layer: each step's command is moved, where
         /// needed, to the nearest one (the wheels first) whose base rate keeps
         /// `d|e_B|/dt <= shield_gain (base_shield - |e_B|)` by momentum
         /// conservation (`common/src/env/shield.rs`). inf: off
         /// (the paper: the policy's command goes to the motors as it is).
-        base_shield: f64 = f64::INFINITY, "rad", |x| *x > 0.0, "> 0 or inf";
+        base_shield: f64 = f64::INFINITY, "rad", PositiveOrInf;
         /// How fast the base error may approach `base_shield`.
-        shield_gain: f64 = 2.0, "1/s", |x| positive(*x), "> 0";
+        shield_gain: f64 = 2.0, "1/s", Positive;
         /// The arm's share of a correction against the wheels' (1: as much per
         /// normalized action unit; 0: wheels only).
-        shield_arm_weight: f64 = 0.1, "-", |x| non_negative(*x), ">= 0";
+        shield_arm_weight: f64 = 0.1, "-", NonNegative;
         /// Physics steps each command is held for (a zero-order hold, MuJoCo's
         /// `frame_skip`, rsl_rl's decimation): one `Env::step` runs this many
         /// physics steps, checks success and the base limit after each (the
@@ -389,7 +608,7 @@ section! {
         /// of their rewards. Step counts (`task.max_steps`, evaluation's mean
         /// steps) stay in physics steps; `ppo.n_steps` and `ppo.total_steps`
         /// count commands. Paper: 1 (a command every 1/240 s).
-        repeat: u32 = 1, "physics steps", |x| *x >= 1, ">= 1";
+        repeat: u32 = 1, "physics steps", AtLeast(1);
     }
 }
 
@@ -398,31 +617,31 @@ section! {
     "reward" RewardSection / RewardPatch {
         /// `"scheduled"` (paper §4.2 table + eq. 10 + bonus), `"norm"` (eq. 11)
         /// or `"log"` (eq. 12).
-        kind: RewardKind = RewardKind::Scheduled, "-", |_| true, "\"scheduled\", \"norm\" or \"log\"";
+        kind: RewardKind = RewardKind::Scheduled, "-", Any("\"scheduled\", \"norm\" or \"log\"");
         /// Error level between the scheduled table's "small" and "large"
         /// branches. Paper: 0.3.
-        threshold: f64 = 0.3, "m or rad", |x| positive(*x), "> 0";
+        threshold: f64 = 0.3, "m or rad", Positive;
         /// Eq. 10 overall penalty factor: r -= penalty_scale (base_rate_weight
         /// |w_B| + action_change_weight |a_t - a_t-1|). Paper: 0.25.
-        penalty_scale: f64 = 0.25, "-", |x| non_negative(*x), ">= 0";
+        penalty_scale: f64 = 0.25, "-", NonNegative;
         /// Eq. 10 weight of the base angular rate |w_B|. Paper: 0.1.
-        base_rate_weight: f64 = 0.1, "1/(rad/s)", |x| non_negative(*x), ">= 0";
+        base_rate_weight: f64 = 0.1, "1/(rad/s)", NonNegative;
         /// Eq. 10 weight of the action change (normalized action units). Paper: 0.1.
-        action_change_weight: f64 = 0.1, "-", |x| non_negative(*x), ">= 0";
+        action_change_weight: f64 = 0.1, "-", NonNegative;
         /// Paid once, on the successful step. Assumption.
-        success_bonus: f64 = 100.0, "-", |x| x.is_finite(), "finite";
+        success_bonus: f64 = 100.0, "-", Finite;
         /// Subtracted once, on the step that passes `task.base_limit`. It must
         /// outweigh what the rest of the episode would have cost (the step
         /// rewards are negative), or ending early pays.
-        base_limit_penalty: f64 = 0.0, "-", |x| non_negative(*x), ">= 0";
+        base_limit_penalty: f64 = 0.0, "-", NonNegative;
         /// Eq. 11/12 weight `a` of the position error. Assumption (paper: a constant).
-        a: f64 = 1.0, "1/m", |x| positive(*x), "> 0";
+        a: f64 = 1.0, "1/m", Positive;
         /// Eq. 11/12 weight `b` of the tool orientation error. Assumption.
-        b: f64 = 1.0, "1/rad", |x| positive(*x), "> 0";
+        b: f64 = 1.0, "1/rad", Positive;
         /// Eq. 11/12 weight `c` of the base attitude error. Assumption.
-        c: f64 = 1.0, "1/rad", |x| positive(*x), "> 0";
+        c: f64 = 1.0, "1/rad", Positive;
         /// Eq. 12 guard: each log's argument is at least this. Assumption.
-        log_floor: f64 = 1e-3, "-", |x| positive(*x), "> 0";
+        log_floor: f64 = 1e-3, "-", Positive;
     }
 }
 
@@ -433,25 +652,25 @@ section! {
         /// 0.50 m from the target and 1.59 rad from its orientation. Assumption
         /// (the paper gives none; from the first choice, (0, -1.2, 2.0, -0.8, 0,
         /// 0) at 0.90 m, PPO did not learn: docs/RESULTS.md §1).
-        home_joints: [f64; 6] = DEFAULT_HOME, "rad", |x| x.iter().all(|v| v.is_finite()), "finite";
+        home_joints: [f64; 6] = DEFAULT_HOME, "rad", Finite;
         /// Uniform noise on each arm joint at reset, +-. 0: the paper's fixed start.
-        joint_noise: f64 = 0.0, "rad", |x| non_negative(*x), ">= 0";
+        joint_noise: f64 = 0.0, "rad", NonNegative;
         /// Random base attitude at reset: a rotation up to this angle about a
         /// random axis.
-        base_attitude_noise: f64 = 0.0, "rad", |x| angle_up_to_pi(*x), "in [0, pi]";
+        base_attitude_noise: f64 = 0.0, "rad", Interval::ANGLE;
         /// Uniform noise on each target coordinate, +-.
-        target_position_noise: f64 = 0.0, "m", |x| non_negative(*x), ">= 0";
+        target_position_noise: f64 = 0.0, "m", NonNegative;
         /// Random target orientation: a rotation up to this angle about a random axis.
-        target_orientation_noise: f64 = 0.0, "rad", |x| angle_up_to_pi(*x), "in [0, pi]";
+        target_orientation_noise: f64 = 0.0, "rad", Interval::ANGLE;
         /// Random initial base angular rate: a uniformly random axis times a
         /// rate uniform in [0, this] (base frame; the rest of the robot at rest).
-        base_rate_noise: f64 = 0.0, "rad/s", |x| non_negative(*x), ">= 0";
+        base_rate_noise: f64 = 0.0, "rad/s", NonNegative;
         /// Keep only targets the arm can reach: each drawn target is solved by
         /// damped least squares (the arm from its start angles, the base held at
         /// its start attitude, damping 0.05, 200 iterations, joint limits not
         /// applied) and kept when the tool gets within 1 mm and 0.01 rad; else a
         /// new one is drawn (after 100 misses the nominal target is used).
-        reachable_targets: bool = false, "-", |_| true, "true or false";
+        reachable_targets: bool = false, "-", BOOL;
         /// With `reachable_targets`: check each target for the free-floating
         /// robot instead, the base at its desired attitude and moved where
         /// momentum conservation puts it (the centre of mass of the start
@@ -459,7 +678,7 @@ section! {
         /// reaching out pushes the base back (by up to 0.16 m from the wide
         /// starts), so a target at the edge of the fixed-base reach is out of
         /// the free-floating one. false: the fixed-base check (as before).
-        free_floating_reach: bool = false, "-", |_| true, "true or false";
+        free_floating_reach: bool = false, "-", BOOL;
     }
 }
 
@@ -468,24 +687,24 @@ section! {
     "observation" ObservationSection / ObservationPatch {
         /// `"paper"` (20-D) or `"extended"` (the paper's entries, then the target
         /// position and quaternion; required when the target is randomized).
-        kind: ObservationKind = ObservationKind::Paper, "-", |_| true, "\"paper\" or \"extended\"";
+        kind: ObservationKind = ObservationKind::Paper, "-", Any("\"paper\" or \"extended\"");
         /// Extended only: append the 6 arm joint rates.
-        joint_rates: bool = false, "-", |_| true, "true or false";
+        joint_rates: bool = false, "-", BOOL;
         /// Extended only: append the 3 wheel speeds.
-        wheel_speeds: bool = false, "-", |_| true, "true or false";
+        wheel_speeds: bool = false, "-", BOOL;
         /// Extended only: append the tool's errors in its own frame: the
         /// target position minus the tool's [m] (3), then the rotation from the
         /// tool to the target orientation as a rotation vector [rad] (3; its
         /// norm is the orientation error). Their differences are what precision
         /// needs; the rest of the observation gives them only in world terms.
-        tool_errors: bool = false, "-", |_| true, "true or false";
+        tool_errors: bool = false, "-", BOOL;
         /// Extended only: `[position scale [m], orientation scale [rad]]`:
         /// append the tool's errors in its own frame (as `tool_errors`) each
         /// squashed as `tanh(error / scale)` (6): near the target, where the
         /// raw errors are a small fraction of their spread in the observation
         /// normalizer, these still span most of [-1, 1], so the policy's mean
         /// can resolve the last centimetres. Empty: none.
-        fine_errors: Vec<f64> = Vec::new(), "m, rad", |x| x.is_empty() || (x.len() == 2 && x.iter().all(|&s| positive(s) && s.is_finite())), "empty or [position scale, orientation scale], each finite and > 0";
+        fine_errors: Vec<f64> = Vec::new(), "m, rad", Named(|x: &Vec<f64>| x.is_empty() || (x.len() == 2 && x.iter().all(|&s| positive(s))), "empty or [position scale, orientation scale], each finite and > 0");
     }
 }
 
@@ -494,61 +713,61 @@ section! {
     /// defaults where it is silent; docs/DESIGN.md §5).
     "ppo" PpoSection / PpoPatch {
         /// Steps per environment per update (the paper's "buffer size"). Paper: 512.
-        n_steps: usize = 512, "steps", |x| *x >= 1, ">= 1";
+        n_steps: usize = 512, "steps", AtLeast(1);
         /// Environments per update, all workers together (a learning parameter:
         /// the workers split them; the worker count changes speed, never
         /// results). Assumption.
-        envs: usize = 8, "environments", |x| (1..=4096).contains(x), "1 to 4096";
+        envs: usize = 8, "environments", Between(1, 4096);
         /// Discount. Paper silent; SB3.
-        gamma: f64 = 0.99, "-", |x| *x > 0.0 && *x <= 1.0, "in (0, 1]";
+        gamma: f64 = 0.99, "-", Interval::open_closed(0.0, 1.0);
         /// GAE lambda. SB3.
-        gae_lambda: f64 = 0.95, "-", |x| (0.0..=1.0).contains(x), "in [0, 1]";
+        gae_lambda: f64 = 0.95, "-", Interval::closed(0.0, 1.0);
         /// PPO clip range. Paper: 0.2.
-        clip: f64 = 0.2, "-", |x| positive(*x), "> 0";
+        clip: f64 = 0.2, "-", Positive;
         /// Adam learning rate. Paper: 3e-4.
-        learning_rate: f64 = 3e-4, "-", |x| positive(*x), "> 0";
+        learning_rate: f64 = 3e-4, "-", Positive;
         /// `"constant"` (SB3, the paper), `"linear"` (cleanrl: falls linearly
         /// to 0 at `total_steps`, KL stop kept), `"adaptive_kl"` (rsl_rl:
         /// the rate follows the KL to `target_kl`, no early stop) or
         /// `"linear_kl"` (the linear rate, lowered by a factor while updates
         /// end at the KL stop; KL stop kept).
-        lr_schedule: LrSchedule = LrSchedule::Constant, "-", |_| true, "\"constant\", \"linear\", \"adaptive_kl\" or \"linear_kl\"";
+        lr_schedule: LrSchedule = LrSchedule::Constant, "-", Any("\"constant\", \"linear\", \"adaptive_kl\" or \"linear_kl\"");
         /// Adam epsilon. SB3.
-        adam_eps: f64 = 1e-5, "-", |x| positive(*x), "> 0";
-        /// Adam as one fused pass per parameter tensor (learner/src/fused.rs)
+        adam_eps: f64 = 1e-5, "-", Positive;
+        /// Adam as one fused pass per parameter tensor (learner/src/fused/adam.rs)
         /// instead of burn's tensor operations: the same arithmetic, bit for
         /// bit (tested), faster. false: burn's own Adam.
-        fused_adam: bool = true, "-", |_| true, "true or false";
+        fused_adam: bool = true, "-", BOOL;
         /// Forward and backward of both networks as fused kernels
         /// (learner/src/fused: linear + bias + tanh per layer, the PPO losses'
         /// gradients by hand) instead of burn's autodiff operations: the same
         /// losses, equal within f32 rounding (tested), faster. false: burn's
         /// autodiff, for comparison.
-        fused_update: bool = true, "-", |_| true, "true or false";
+        fused_update: bool = true, "-", BOOL;
         /// Threads of the fused update: each minibatch is cut into two fixed
         /// halves, run side by side on 2 threads or one after the other on 1,
         /// the same arithmetic either way (a resource: it changes speed, never
         /// results).
-        learner_threads: usize = 2, "threads", |x| (1..=2).contains(x), "1 or 2";
+        learner_threads: usize = 2, "threads", Between(1, 2);
         /// Passes over each batch. SB3.
-        epochs: usize = 10, "-", |x| *x >= 1, ">= 1";
+        epochs: usize = 10, "-", AtLeast(1);
         /// Minibatch size. SB3: 64.
-        minibatch: usize = 64, "samples", |x| *x >= 1, ">= 1";
+        minibatch: usize = 64, "samples", AtLeast(1);
         /// Value-loss coefficient. SB3.
-        vf_coef: f64 = 0.5, "-", |x| non_negative(*x), ">= 0";
+        vf_coef: f64 = 0.5, "-", NonNegative;
         /// Entropy coefficient. SB3.
-        ent_coef: f64 = 0.0, "-", |x| non_negative(*x), ">= 0";
+        ent_coef: f64 = 0.0, "-", NonNegative;
         /// Global gradient-norm clip (actor and critic together). SB3.
-        max_grad_norm: f64 = 0.5, "-", |x| positive(*x), "> 0";
+        max_grad_norm: f64 = 0.5, "-", Positive;
         /// Epochs stop once the approximate KL of a minibatch exceeds 1.5 x
         /// this (SB3's rule). Paper: "max KL 0.075".
-        target_kl: f64 = 0.075, "-", |x| positive(*x), "> 0";
+        target_kl: f64 = 0.075, "-", Positive;
         /// Initial log-std of the Gaussian policy. SB3.
-        log_std_init: f64 = 0.0, "ln(action units)", |x| x.is_finite(), "finite";
+        log_std_init: f64 = 0.0, "ln(action units)", Finite;
         /// Floor on the log-std: after each Adam step the parameter is
         /// clamped to it (workers sample, and both loss paths compute, with
         /// the clamped value). `-inf`: none (SB3).
-        log_std_min: f64 = f64::NEG_INFINITY, "ln(action units)", |x| !x.is_nan() && *x < f64::INFINITY, "finite or -inf";
+        log_std_min: f64 = f64::NEG_INFINITY, "ln(action units)", FiniteOrNegInf;
         /// Behaviour-cloning warm start (DAPG's first stage): before the first
         /// update of a new run, the model-based baseline controller runs this
         /// many episodes from the training starts (environment seed `seed`,
@@ -557,55 +776,55 @@ section! {
         /// observations, the actor's mean is fitted to the baseline's actions
         /// and the critic to its discounted returns (mean squared errors,
         /// Adam). 0: off (the paper: PPO from scratch).
-        bc_episodes: usize = 0, "episodes", |x| *x <= 100_000, "0 to 100000";
+        bc_episodes: usize = 0, "episodes", Between(0, 100_000);
         /// Passes of the warm start over its samples (minibatches of
         /// `ppo.minibatch`).
-        bc_epochs: usize = 20, "-", |x| *x >= 1, ">= 1";
+        bc_epochs: usize = 20, "-", AtLeast(1);
         /// Adam learning rate of the warm start.
-        bc_learning_rate: f64 = 1e-3, "-", |x| positive(*x), "> 0";
+        bc_learning_rate: f64 = 1e-3, "-", Positive;
         /// Rounds of the warm start: 1, behaviour cloning of the baseline's own
         /// episodes; each further round (DAgger, Ross et al. 2011) runs
         /// `bc_episodes` episodes more with the cloned policy acting
         /// (deterministically; each cut at twice the baseline's longest
         /// episode), labels every state it visits with the baseline's action there, and fits again on all samples so far (`bc_epochs`
         /// passes), so the clone learns to recover from its own mistakes.
-        bc_rounds: usize = 1, "-", |x| (1..=20).contains(x), "1 to 20";
+        bc_rounds: usize = 1, "-", Between(1, 20);
         /// Hidden layer widths of actor and critic (tanh). Paper: 128-64-64.
-        hidden: Vec<usize> = vec![128, 64, 64], "units", |x| !x.is_empty() && x.iter().all(|&h| h > 0), "one or more widths >= 1";
+        hidden: Vec<usize> = vec![128, 64, 64], "units", Named(|x: &Vec<usize>| !x.is_empty() && x.iter().all(|&h| h > 0), "one or more widths >= 1");
         /// Normalized observations are clipped to +-this. SB3.
-        obs_clip: f64 = 10.0, "std devs", |x| positive(*x), "> 0";
+        obs_clip: f64 = 10.0, "std devs", Positive;
         /// Training budget, all environments together (`--steps` overrides).
-        total_steps: u64 = 5_000_000, "env steps", |x| *x >= 1, ">= 1";
+        total_steps: u64 = 5_000_000, "env steps", AtLeast(1);
         /// A checkpoint every this many updates (and at the end).
-        checkpoint_every: usize = 10, "updates", |x| *x >= 1, ">= 1";
+        checkpoint_every: usize = 10, "updates", AtLeast(1);
         /// Seed of the run (`--seed` overrides).
-        seed: u64 = 0, "-", |_| true, "any";
+        seed: u64 = 0, "-", Any("any");
         /// Sim worker processes `learner train` starts unless `--workers` or
         /// `--single-process` says otherwise: a resource (one per core here), not
         /// a learning parameter. They must divide `ppo.envs`.
-        workers: usize = 2, "processes", |x| (1..=64).contains(x), "1 to 64";
+        workers: usize = 2, "processes", Between(1, 64);
         /// A deterministic evaluation every this many updates (and after the
         /// last): the policy's mean action on fixed starts drawn from
         /// `ppo.eval_seed`, never from the training environments' streams;
         /// logged as `eval/*` in the metrics, the best policy so far kept as
         /// `best.json` in the run folder (SB3's EvalCallback). 0: off.
-        eval_every: usize = 10, "updates", |_| true, ">= 0 (0: off)";
+        eval_every: usize = 10, "updates", Any(">= 0 (0: off)");
         /// Episodes per evaluation on a config with randomized starts (one
         /// on a fixed start: the episodes would all be the same).
-        eval_episodes: usize = 10, "episodes", |x| *x >= 1, ">= 1";
+        eval_episodes: usize = 10, "episodes", AtLeast(1);
         /// Evaluation episode k starts from environment seed `eval_seed + k`
         /// (training environments use `ppo.seed`, one stream each; the two
         /// must not meet: a run whose seed is in `eval_seed ..
         /// eval_seed + eval_episodes` is refused).
-        eval_seed: u64 = 1_000_000, "-", |_| true, "any";
+        eval_seed: u64 = 1_000_000, "-", Any("any");
         /// Opt-in early stop on a plateau: training ends (with a checkpoint)
         /// once this many evaluations in a row did not beat the best one. 0:
         /// never.
-        eval_patience: usize = 0, "evaluations", |_| true, ">= 0 (0: never stop early)";
+        eval_patience: usize = 0, "evaluations", Any(">= 0 (0: never stop early)");
         /// Policy versions a rollout may lag behind the learner. 0: synchronous
         /// PPO, as the paper; k > 0: each worker may publish up to k + 1
         /// rollouts on one version while the learner trains (asynchronous).
-        max_policy_lag: usize = 0, "versions", |x| *x <= 16, "0 to 16";
+        max_policy_lag: usize = 0, "versions", Between(0, 16);
     }
 }
 
@@ -616,18 +835,18 @@ section! {
     "baseline" BaselineSection / BaselinePatch {
         /// Arm joint tracking gain: each arm rate is this times the joint's
         /// distance to the IK solution. Assumption.
-        joint: f64 = 2.0, "1/s", |x| positive(*x), "> 0";
+        joint: f64 = 2.0, "1/s", Positive;
         /// Cap on the arm's largest joint rate (the vector is scaled down as a
         /// whole). Assumption.
-        max_joint_rate: f64 = 0.8, "rad/s", |x| positive(*x), "> 0";
+        max_joint_rate: f64 = 0.8, "rad/s", Positive;
         /// Base attitude gain: the base is turned back at this times its
         /// attitude error. Assumption.
-        base: f64 = 2.0, "1/s", |x| positive(*x), "> 0";
+        base: f64 = 2.0, "1/s", Positive;
         /// Cap on the commanded base angular rate. Assumption.
-        max_base_rate: f64 = 0.3, "rad/s", |x| positive(*x), "> 0";
+        max_base_rate: f64 = 0.3, "rad/s", Positive;
         /// Commands (env steps) between IK re-plans (each starts from the last
         /// solution).
-        replan_every: u32 = 24, "steps", |x| *x >= 1, ">= 1";
+        replan_every: u32 = 24, "steps", AtLeast(1);
         /// Arm angles (arm_joints order) the episode's first IK solve starts
         /// from. Empty: the episode's start angles. The UR5's wrist has two
         /// branches for a tool pose (wrist 2 positive or negative, wrist 1 and
@@ -635,7 +854,7 @@ section! {
         /// so a solve from the start angles ends on either; a start on one
         /// branch keeps each plan on it (a solve that misses by more than
         /// 1 mm or 0.01 rad from there falls back to the start angles).
-        ik_start: Vec<f64> = Vec::new(), "rad", |x| x.is_empty() || (x.len() == 6 && x.iter().all(|v| v.is_finite())), "empty or 6 finite angles";
+        ik_start: Vec<f64> = Vec::new(), "rad", Named(|x: &Vec<f64>| x.is_empty() || (x.len() == 6 && x.iter().all(|v| v.is_finite())), "empty or 6 finite angles");
     }
 }
 

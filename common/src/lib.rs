@@ -1,28 +1,38 @@
-//! rfsr as a library.
+//! rfsr as a library, in layers that each consumer takes as features.
 //!
-//! Everything the two binaries (`sim-worker`, `learner`) do lives here so that tests
-//! reach it: spatial algebra ([`spatial`]), the robot model loaded from URDF
+//! Always: spatial algebra ([`spatial`]), the robot model loaded from URDF
 //! ([`model`]), floating-base rigid-body dynamics in Pinocchio's conventions
 //! ([`dynamics`]), the physics step with coupled implicit velocity motors
 //! ([`physics`]), the RFSR environment ([`env`]), the run config ([`config`]),
-//! the policy network ([`policy`]), learning numerics ([`rl`]), rollouts
-//! ([`rollout`]), the iceoryx2 pipeline ([`transport`]) and its link to workers
-//! on other machines ([`link`]), the sim worker and its contract with the
-//! learner ([`worker`]) and durable file writes ([`fsio`]).
+//! learning numerics ([`rl`]) and durable file writes ([`fsio`]).
+//! Feature `nn` (burn): the policy network ([`policy`]) and its checkpoint file
+//! ([`checkpoint`]). Feature `render` (plotters): the staging drawing
+//! ([`staging`]). Feature `pipeline` (iceoryx2): rollouts ([`rollout`]), the
+//! transport ([`transport`]) and the sim worker ([`worker`]). Feature `remote`
+//! (zenoh): workers on other machines ([`link`]).
 //! All physical quantities are SI (m, kg, s, rad, N, N m) in f64.
 
+#[cfg(feature = "nn")]
+pub mod checkpoint;
 pub mod config;
 pub mod dynamics;
 pub mod env;
 pub mod fsio;
+#[cfg(feature = "remote")]
 pub mod link;
 pub mod model;
 pub mod physics;
+#[cfg(feature = "nn")]
 pub mod policy;
 pub mod rl;
+#[cfg(feature = "pipeline")]
 pub mod rollout;
 pub mod spatial;
+#[cfg(feature = "render")]
+pub mod staging;
+#[cfg(feature = "pipeline")]
 pub mod transport;
+#[cfg(feature = "pipeline")]
 pub mod worker;
 
 pub use dynamics::Data;

@@ -27,7 +27,7 @@
 
 use crate::config::RunConfig;
 use crate::transport::{self, Service, TransportError};
-use crate::worker::{run_worker, RemoteSide, Start, WorkerError, WorkerOptions, WorkerSummary};
+use crate::worker::{prepare, serve, Learner, Start, WorkerError, WorkerOptions, WorkerSummary};
 use iceoryx2::config::Config;
 use iceoryx2::prelude::*;
 use iceoryx2_integrations_zenoh_link_carrier::ZenohCarrier;
@@ -780,14 +780,28 @@ pub fn join(
         state_dir: None,
         start: Start::Fresh,
         acked: Some(reply.acked),
-        remote: Some(RemoteSide {
-            domain: domain.clone(),
-            learner_alive,
-            session: session.clone(),
-        }),
     };
     on_joined(&reply);
-    let summary = run_worker::<transport::local::Service>(&options, stop)?;
+    let mut prepared = prepare(&options)?;
+    // The services exist in the worker's domain before the link mirrors them
+    // (a mirror the link creates gets default sizes).
+    let port = transport::WorkerPort::<transport::local::Service>::open_in(
+        &domain,
+        transport::Route::Remote,
+        &options.run,
+        options.worker,
+        prepared.rollout_len(),
+    )
+    .map_err(WorkerError::from)?;
+    let _link = LinkThread::spawn::<transport::local::Service>(&session, &domain, &options.run)?;
+    prepared.continue_after(reply.acked);
+    let summary = serve(
+        &options,
+        prepared,
+        &port,
+        Learner::Flag(&learner_alive),
+        stop,
+    )?;
     // Give the link a moment to carry the last notifications, then close.
     let _ = session.close().wait();
     Ok(Joined { reply, summary })

@@ -582,198 +582,20 @@ impl Model {
     }
 
     fn from_robot(robot: &urdf_rs::Robot, lines: &Lines) -> Result<Model, ModelError> {
-        use urdf_rs::JointType;
         if robot.links.is_empty() {
             return Err(ModelError::NoLinks);
         }
-        let link_index: HashMap<&str, usize> = robot
-            .links
-            .iter()
-            .enumerate()
-            .map(|(i, l)| (l.name.as_str(), i))
-            .collect();
         let inertias = robot
             .links
             .iter()
             .map(|l| link_inertia(l, lines))
             .collect::<Result<Vec<_>, _>>()?;
-
-        // Parent joint of every link; joint types and references checked.
-        let mut parent_joint: Vec<Option<usize>> = vec![None; robot.links.len()];
-        for (ji, j) in robot.joints.iter().enumerate() {
-            let line = lines.joint(&j.name);
-            match j.joint_type {
-                JointType::Revolute | JointType::Continuous | JointType::Fixed => {}
-                ref other => {
-                    return Err(ModelError::UnsupportedJointType {
-                        joint: j.name.clone(),
-                        kind: format!("{other:?}").to_lowercase(),
-                        line,
-                    })
-                }
-            }
-            if !all_finite(&j.origin) || !j.axis.xyz.iter().all(|x| x.is_finite()) {
-                return Err(ModelError::NonFinite {
-                    element: "joint",
-                    name: j.name.clone(),
-                    field: "origin or axis",
-                    line,
-                });
-            }
-            for name in [&j.parent.link, &j.child.link] {
-                if !link_index.contains_key(name.as_str()) {
-                    return Err(ModelError::UnknownLink {
-                        joint: j.name.clone(),
-                        link: name.clone(),
-                        line,
-                    });
-                }
-            }
-            let child = link_index[j.child.link.as_str()];
-            if let Some(first) = parent_joint[child] {
-                return Err(ModelError::MultipleParents {
-                    link: j.child.link.clone(),
-                    first: robot.joints[first].name.clone(),
-                    second: j.name.clone(),
-                    line,
-                });
-            }
-            parent_joint[child] = Some(ji);
-        }
-        let roots: Vec<usize> = (0..robot.links.len())
-            .filter(|&l| parent_joint[l].is_none())
-            .collect();
-        let root = match roots.as_slice() {
-            [] => return Err(ModelError::NoRoot),
-            [r] => *r,
-            many => {
-                return Err(ModelError::MultipleRoots {
-                    links: many.iter().map(|&l| robot.links[l].name.clone()).collect(),
-                })
-            }
-        };
-        // Every link must reach the root through its parents (else it is on a loop).
-        // anchor[l] = (link of the movable body l is fixed to, placement in that body).
-        let mut anchor: Vec<Option<(usize, Se3)>> = vec![None; robot.links.len()];
-        anchor[root] = Some((root, Se3::identity()));
-        for start in 0..robot.links.len() {
-            let mut chain = Vec::new();
-            let mut l = start;
-            while anchor[l].is_none() {
-                if chain.contains(&l) || chain.len() > robot.links.len() {
-                    return Err(ModelError::Loop {
-                        link: robot.links[l].name.clone(),
-                        line: lines.link(&robot.links[l].name),
-                    });
-                }
-                chain.push(l);
-                let j = &robot.joints[parent_joint[l].expect("non-root links have a parent")];
-                l = link_index[j.parent.link.as_str()];
-            }
-            for &c in chain.iter().rev() {
-                let j = &robot.joints[parent_joint[c].expect("non-root")];
-                let p = link_index[j.parent.link.as_str()];
-                let a = if j.joint_type == JointType::Fixed {
-                    let (body, m) = anchor[p].expect("set above");
-                    (body, m.compose(&pose(&j.origin)))
-                } else {
-                    (c, Se3::identity())
-                };
-                anchor[c] = Some(a);
-            }
-        }
-        let anchor: Vec<(usize, Se3)> = anchor
-            .into_iter()
-            .map(|a| a.expect("all reached"))
-            .collect();
-
-        // Movable joints in file order; emit each once its parent body is emitted.
-        let movable: Vec<usize> = (0..robot.joints.len())
-            .filter(|&j| robot.joints[j].joint_type != JointType::Fixed)
-            .collect();
-        let mut body_of_link: HashMap<usize, usize> = HashMap::from([(root, 0)]);
-        let mut bodies = vec![Body {
-            name: robot.links[root].name.clone(),
-            joint_name: String::new(),
-            parent: None,
-            placement: Se3::identity(),
-            kind: JointKind::Free,
-            axis_kind: AxisKind::General,
-            placement_rot_identity: true,
-            idx_q: 0,
-            idx_v: 0,
-            limits: JointLimits {
-                lower: f64::NEG_INFINITY,
-                upper: f64::INFINITY,
-                velocity: f64::INFINITY,
-                effort: f64::INFINITY,
-            },
-            inertia: Inertia::zero(),
-            principal: PrincipalInertia::new(&Matrix3::zeros()),
-        }];
-        let mut done = vec![false; movable.len()];
-        while bodies.len() <= movable.len() {
-            let next = (0..movable.len()).find(|&k| {
-                !done[k] && {
-                    let j = &robot.joints[movable[k]];
-                    body_of_link.contains_key(&anchor[link_index[j.parent.link.as_str()]].0)
-                }
-            });
-            let k = next.expect("every movable joint's parent is reachable from the root");
-            done[k] = true;
-            let j = &robot.joints[movable[k]];
-            let line = lines.joint(&j.name);
-            let (plink, pm) = anchor[link_index[j.parent.link.as_str()]];
-            let axis = Vector3::new(j.axis.xyz[0], j.axis.xyz[1], j.axis.xyz[2]);
-            if axis.norm() < 1e-12 {
-                return Err(ModelError::ZeroAxis {
-                    joint: j.name.clone(),
-                    line,
-                });
-            }
-            let n = bodies.len() - 1;
-            let child = link_index[j.child.link.as_str()];
-            body_of_link.insert(child, bodies.len());
-            let placement = pm.compose(&pose(&j.origin));
-            let axis = axis.normalize();
-            bodies.push(Body {
-                name: j.child.link.clone(),
-                joint_name: j.name.clone(),
-                parent: Some(body_of_link[&plink]),
-                placement,
-                kind: JointKind::Revolute { axis },
-                axis_kind: AxisKind::of(&axis),
-                placement_rot_identity: placement.rot == Matrix3::identity(),
-                idx_q: BASE_NQ + n,
-                idx_v: BASE_NV + n,
-                limits: joint_limits(j, line)?,
-                inertia: Inertia::zero(),
-                principal: PrincipalInertia::new(&Matrix3::zeros()),
-            });
-        }
-        // Merge every link's inertia into its body; one frame per link.
-        let mut frames = Vec::with_capacity(robot.links.len());
-        for (l, link) in robot.links.iter().enumerate() {
-            let (blink, m) = anchor[l];
-            let b = body_of_link[&blink];
-            bodies[b].inertia = bodies[b].inertia.add(&m.act_inertia(&inertias[l]));
-            frames.push(Frame {
-                name: link.name.clone(),
-                body: b,
-                placement: m,
-            });
-        }
-        for b in bodies.iter_mut() {
-            b.principal = PrincipalInertia::new(&b.inertia.rot_inertia);
-        }
-        for b in &bodies {
-            let eig = SymmetricEigen::new(b.inertia.rot_inertia).eigenvalues;
-            if b.inertia.mass <= 0.0 || eig.iter().any(|&e| e <= 0.0) {
-                return Err(ModelError::MasslessBody {
-                    link: b.name.clone(),
-                });
-            }
-        }
+        let tree = Tree::of(robot, lines)?;
+        let root = tree.root()?;
+        let anchor = tree.anchors(root)?;
+        let (mut bodies, body_of_link) = tree.bodies(root, &anchor)?;
+        let frames = merge_links(robot, &anchor, &inertias, &body_of_link, &mut bodies);
+        check_masses(&bodies)?;
         let n = bodies.len() - 1;
         Ok(Model {
             name: robot.name.clone(),
@@ -817,4 +639,248 @@ impl Model {
 /// The repository's robot file, `assets/rfsr.urdf`, as a path.
 pub fn default_urdf_path() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/rfsr.urdf")
+}
+/// A URDF's links and joints as a tree: every joint's type and references
+/// checked, each link's parent joint.
+struct Tree<'a> {
+    robot: &'a urdf_rs::Robot,
+    lines: &'a Lines,
+    link_index: HashMap<&'a str, usize>,
+    /// The joint whose child each link is (none: the root).
+    parent_joint: Vec<Option<usize>>,
+}
+
+impl<'a> Tree<'a> {
+    /// Checks each joint (a supported type, finite origin and axis, links that
+    /// exist, one parent per link) and records the parents.
+    fn of(robot: &'a urdf_rs::Robot, lines: &'a Lines) -> Result<Tree<'a>, ModelError> {
+        use urdf_rs::JointType;
+        let link_index: HashMap<&str, usize> = robot
+            .links
+            .iter()
+            .enumerate()
+            .map(|(i, l)| (l.name.as_str(), i))
+            .collect();
+        let mut parent_joint: Vec<Option<usize>> = vec![None; robot.links.len()];
+        for (ji, j) in robot.joints.iter().enumerate() {
+            let line = lines.joint(&j.name);
+            match j.joint_type {
+                JointType::Revolute | JointType::Continuous | JointType::Fixed => {}
+                ref other => {
+                    return Err(ModelError::UnsupportedJointType {
+                        joint: j.name.clone(),
+                        kind: format!("{other:?}").to_lowercase(),
+                        line,
+                    })
+                }
+            }
+            if !all_finite(&j.origin) || !j.axis.xyz.iter().all(|x| x.is_finite()) {
+                return Err(ModelError::NonFinite {
+                    element: "joint",
+                    name: j.name.clone(),
+                    field: "origin or axis",
+                    line,
+                });
+            }
+            for name in [&j.parent.link, &j.child.link] {
+                if !link_index.contains_key(name.as_str()) {
+                    return Err(ModelError::UnknownLink {
+                        joint: j.name.clone(),
+                        link: name.clone(),
+                        line,
+                    });
+                }
+            }
+            let child = link_index[j.child.link.as_str()];
+            if let Some(first) = parent_joint[child] {
+                return Err(ModelError::MultipleParents {
+                    link: j.child.link.clone(),
+                    first: robot.joints[first].name.clone(),
+                    second: j.name.clone(),
+                    line,
+                });
+            }
+            parent_joint[child] = Some(ji);
+        }
+        Ok(Tree {
+            robot,
+            lines,
+            link_index,
+            parent_joint,
+        })
+    }
+
+    /// The one link without a parent joint.
+    fn root(&self) -> Result<usize, ModelError> {
+        let roots: Vec<usize> = (0..self.robot.links.len())
+            .filter(|&l| self.parent_joint[l].is_none())
+            .collect();
+        match roots.as_slice() {
+            [] => Err(ModelError::NoRoot),
+            [r] => Ok(*r),
+            many => Err(ModelError::MultipleRoots {
+                links: many
+                    .iter()
+                    .map(|&l| self.robot.links[l].name.clone())
+                    .collect(),
+            }),
+        }
+    }
+
+    /// The parent link of link `l` (not the root).
+    fn parent_link(&self, l: usize) -> usize {
+        let j = &self.robot.joints[self.parent_joint[l].expect("non-root links have a parent")];
+        self.link_index[j.parent.link.as_str()]
+    }
+
+    /// For every link, the link of the movable body it is fixed to and its
+    /// placement in that body. Every link must reach the root through its
+    /// parents, else it is on a loop.
+    fn anchors(&self, root: usize) -> Result<Vec<(usize, Se3)>, ModelError> {
+        let links = &self.robot.links;
+        let mut anchor: Vec<Option<(usize, Se3)>> = vec![None; links.len()];
+        anchor[root] = Some((root, Se3::identity()));
+        for start in 0..links.len() {
+            let mut chain = Vec::new();
+            let mut l = start;
+            while anchor[l].is_none() {
+                if chain.contains(&l) || chain.len() > links.len() {
+                    return Err(ModelError::Loop {
+                        link: links[l].name.clone(),
+                        line: self.lines.link(&links[l].name),
+                    });
+                }
+                chain.push(l);
+                l = self.parent_link(l);
+            }
+            for &c in chain.iter().rev() {
+                let j = &self.robot.joints[self.parent_joint[c].expect("non-root")];
+                let a = if j.joint_type == urdf_rs::JointType::Fixed {
+                    let (body, m) = anchor[self.parent_link(c)].expect("set above");
+                    (body, m.compose(&pose(&j.origin)))
+                } else {
+                    (c, Se3::identity())
+                };
+                anchor[c] = Some(a);
+            }
+        }
+        Ok(anchor
+            .into_iter()
+            .map(|a| a.expect("all reached"))
+            .collect())
+    }
+
+    /// The bodies: the free-floating root, then one per movable joint in file
+    /// order, each emitted once its parent body is (topological order, ties by
+    /// file order); and which body each anchoring link became.
+    fn bodies(
+        &self,
+        root: usize,
+        anchor: &[(usize, Se3)],
+    ) -> Result<(Vec<Body>, HashMap<usize, usize>), ModelError> {
+        let robot = self.robot;
+        let movable: Vec<usize> = (0..robot.joints.len())
+            .filter(|&j| robot.joints[j].joint_type != urdf_rs::JointType::Fixed)
+            .collect();
+        let mut body_of_link: HashMap<usize, usize> = HashMap::from([(root, 0)]);
+        let mut bodies = vec![Body {
+            name: robot.links[root].name.clone(),
+            joint_name: String::new(),
+            parent: None,
+            placement: Se3::identity(),
+            kind: JointKind::Free,
+            axis_kind: AxisKind::General,
+            placement_rot_identity: true,
+            idx_q: 0,
+            idx_v: 0,
+            limits: JointLimits {
+                lower: f64::NEG_INFINITY,
+                upper: f64::INFINITY,
+                velocity: f64::INFINITY,
+                effort: f64::INFINITY,
+            },
+            inertia: Inertia::zero(),
+            principal: PrincipalInertia::new(&Matrix3::zeros()),
+        }];
+        let mut done = vec![false; movable.len()];
+        while bodies.len() <= movable.len() {
+            let next = (0..movable.len()).find(|&k| {
+                !done[k] && {
+                    let j = &robot.joints[movable[k]];
+                    body_of_link.contains_key(&anchor[self.link_index[j.parent.link.as_str()]].0)
+                }
+            });
+            let k = next.expect("every movable joint's parent is reachable from the root");
+            done[k] = true;
+            let j = &robot.joints[movable[k]];
+            let line = self.lines.joint(&j.name);
+            let (plink, pm) = anchor[self.link_index[j.parent.link.as_str()]];
+            let axis = Vector3::new(j.axis.xyz[0], j.axis.xyz[1], j.axis.xyz[2]);
+            if axis.norm() < 1e-12 {
+                return Err(ModelError::ZeroAxis {
+                    joint: j.name.clone(),
+                    line,
+                });
+            }
+            let n = bodies.len() - 1;
+            let child = self.link_index[j.child.link.as_str()];
+            body_of_link.insert(child, bodies.len());
+            let placement = pm.compose(&pose(&j.origin));
+            let axis = axis.normalize();
+            bodies.push(Body {
+                name: j.child.link.clone(),
+                joint_name: j.name.clone(),
+                parent: Some(body_of_link[&plink]),
+                placement,
+                kind: JointKind::Revolute { axis },
+                axis_kind: AxisKind::of(&axis),
+                placement_rot_identity: placement.rot == Matrix3::identity(),
+                idx_q: BASE_NQ + n,
+                idx_v: BASE_NV + n,
+                limits: joint_limits(j, line)?,
+                inertia: Inertia::zero(),
+                principal: PrincipalInertia::new(&Matrix3::zeros()),
+            });
+        }
+        Ok((bodies, body_of_link))
+    }
+}
+
+/// Merges every link's inertia into its body (and each body's principal
+/// axes); returns one frame per link.
+fn merge_links(
+    robot: &urdf_rs::Robot,
+    anchor: &[(usize, Se3)],
+    inertias: &[Inertia],
+    body_of_link: &HashMap<usize, usize>,
+    bodies: &mut [Body],
+) -> Vec<Frame> {
+    let mut frames = Vec::with_capacity(robot.links.len());
+    for (l, link) in robot.links.iter().enumerate() {
+        let (blink, m) = anchor[l];
+        let b = body_of_link[&blink];
+        bodies[b].inertia = bodies[b].inertia.add(&m.act_inertia(&inertias[l]));
+        frames.push(Frame {
+            name: link.name.clone(),
+            body: b,
+            placement: m,
+        });
+    }
+    for b in bodies.iter_mut() {
+        b.principal = PrincipalInertia::new(&b.inertia.rot_inertia);
+    }
+    frames
+}
+
+/// Every body needs a positive mass and a positive definite inertia.
+fn check_masses(bodies: &[Body]) -> Result<(), ModelError> {
+    for b in bodies {
+        let eig = SymmetricEigen::new(b.inertia.rot_inertia).eigenvalues;
+        if b.inertia.mass <= 0.0 || eig.iter().any(|&e| e <= 0.0) {
+            return Err(ModelError::MasslessBody {
+                link: b.name.clone(),
+            });
+        }
+    }
+    Ok(())
 }

@@ -327,6 +327,32 @@ pub fn load_flat_parameters<M: Module>(module: M, flat: &[f32]) -> M {
     module.map(&mut Unflatten { flat, at: 0 })
 }
 
+/// A policy's deterministic action: the actor's mean on `obs` (raw; normalized
+/// in place by `norm`), clamped to the action range [-1, 1]. What `learner
+/// eval`, the warm start's clone and Python's `Policy` apply.
+pub fn mean_action(
+    actor: &Actor,
+    norm: &crate::rl::RunningNormalizer,
+    obs: &mut [f32],
+) -> [f32; crate::env::ACTION_DIM] {
+    let mean = policy_mean(actor, norm, obs);
+    std::array::from_fn(|j| mean[j].clamp(-1.0, 1.0))
+}
+
+/// The Gaussian's mean for `obs` (normalized in place), unclipped.
+pub fn policy_mean(
+    actor: &Actor,
+    norm: &crate::rl::RunningNormalizer,
+    obs: &mut [f32],
+) -> Vec<f32> {
+    norm.normalize(obs);
+    let t = Tensor::<2>::from_data(
+        TensorData::new(obs.to_vec(), [1, obs.len()]),
+        &Device::flex(),
+    );
+    actor.mean(t).into_data().try_to_vec::<f32>().expect("f32")
+}
+
 #[cfg(test)]
 mod tests {
     //! Closed forms and the weight round trip (tolerances 1e-5, f32 arithmetic).

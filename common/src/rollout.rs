@@ -37,6 +37,10 @@ pub struct RolloutHeader {
     pub sequence: u64,
 }
 
+/// Entries per finished episode in a rollout: return, length [physics steps],
+/// success (0/1).
+pub const EPISODE_FIELDS: usize = 3;
+
 /// Where each field lives in the flat buffer; rows are time-major (`t * K + k`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct RolloutLayout {
@@ -69,7 +73,8 @@ pub struct RolloutMut<'a> {
     pub final_obs: &'a mut [f32],
     /// Raw observation after the last step, `[K, obs_dim]`.
     pub bootstrap_obs: &'a mut [f32],
-    /// Finished episodes: (return, length, success) triples, at most T*K.
+    /// Finished episodes: [`EPISODE_FIELDS`] entries each (return, length,
+    /// success), at most T*K.
     pub episodes: &'a mut [f32],
 }
 
@@ -136,7 +141,7 @@ impl RolloutLayout {
             n,
             n * self.obs_dim,
             self.envs * self.obs_dim,
-            3 * n,
+            EPISODE_FIELDS * n,
         ]
     }
 
@@ -365,16 +370,17 @@ impl RolloutProducer {
                 }
             }
             for ep in &self.envs.finished {
-                out.episodes[3 * episodes..3 * episodes + 3].copy_from_slice(&[
-                    ep.ret as f32,
-                    ep.length as f32,
-                    f32::from(u8::from(ep.success)),
-                ]);
+                out.episodes[EPISODE_FIELDS * episodes..EPISODE_FIELDS * (episodes + 1)]
+                    .copy_from_slice(&[
+                        ep.ret as f32,
+                        ep.length as f32,
+                        f32::from(u8::from(ep.success)),
+                    ]);
                 episodes += 1;
             }
         }
         out.bootstrap_obs.copy_from_slice(&self.envs.obs);
-        out.episodes[3 * episodes..].fill(0.0);
+        out.episodes[EPISODE_FIELDS * episodes..].fill(0.0);
         self.sequence += 1;
         Ok(RolloutHeader {
             worker: self.worker,

@@ -25,7 +25,7 @@ use crate::config::{ConfigError, RunConfig};
 use crate::env::EnvError;
 use crate::policy::{Actor, NetworkSpec};
 use crate::rollout::{ProducerSnapshot, RolloutProducer};
-use crate::transport::{Route, Service, TransportError, WorkerPort};
+use crate::transport::{Service, TransportError, WorkerPort};
 use burn::prelude::*;
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
@@ -178,28 +178,6 @@ pub struct WorkerOptions {
     /// On a restart: the last sequence number the learner accepted from this
     /// worker.
     pub acked: Option<u64>,
-    /// A worker on another machine (joined over the link); none: a local one.
-    pub remote: Option<RemoteSide>,
-}
-
-/// What a remote worker runs with: its own iceoryx2 domain, the learner's
-/// liveliness as its link sees it, and the zenoh session its link uses.
-#[derive(Clone)]
-pub struct RemoteSide {
-    /// The worker's own iceoryx2 domain.
-    pub domain: iceoryx2::config::Config,
-    /// Cleared when the learner's liveliness token vanishes.
-    pub learner_alive: std::sync::Arc<AtomicBool>,
-    /// The session the worker's link runs on.
-    pub session: zenoh::Session,
-}
-
-impl std::fmt::Debug for RemoteSide {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("RemoteSide")
-            .field("prefix", &self.domain.global.prefix)
-            .finish_non_exhaustive()
-    }
 }
 
 /// Why a worker stopped with an error.
@@ -225,9 +203,6 @@ pub enum WorkerError {
         /// What went wrong.
         detail: String,
     },
-    /// The link to the learner failed.
-    #[error("{0}")]
-    Link(String),
     /// The learner is gone without saying stop.
     #[error("the learner of run {0} is gone; exiting")]
     LearnerGone(String),
@@ -358,16 +333,61 @@ fn find_snapshot(
 }
 
 /// Runs the worker until the learner says stop, `stop` is set, or the learner
-/// dies.
+/// dies: [`prepare`]s its environments, opens its port in the run's domain and
+/// [`serve`]s. A worker on another machine opens its port in a domain of its
+/// own and starts its link before serving (`link::join`).
 pub fn run_worker<S: Service>(
     opts: &WorkerOptions,
     stop: &AtomicBool,
 ) -> Result<WorkerSummary, WorkerError> {
-    let p = &opts.config.ppo;
-    let envs = env_range(p.envs, opts.workers as usize, opts.worker as usize)?;
+    let prepared = prepare(opts)?;
+    let port = WorkerPort::<S>::open(&opts.run, opts.worker, prepared.rollout_len())?;
+    serve(opts, prepared, &port, Learner::Port, stop)
+}
+
+/// A worker's environments and network, ready to serve: restored from the
+/// latest fitting snapshot where the options say so.
+pub struct Prepared {
+    producer: RolloutProducer,
+    /// The policy version of the restored snapshot and the rollouts it had
+    /// published on it: the worker does not publish on that version again.
+    resumed: Option<(u64, usize)>,
+    /// The actor the received weights are loaded into.
+    template: Actor,
+}
+
+impl Prepared {
+    /// Length of one rollout sample ([`crate::rollout::RolloutLayout::len`]).
+    pub fn rollout_len(&self) -> usize {
+        self.producer.layout().len()
+    }
+
+    /// Continues the sequence numbers after `acked`, the last the learner
+    /// accepted from this worker's slot (a worker joining in a lost one's place).
+    pub fn continue_after(&mut self, acked: u64) {
+        self.producer.continue_after(acked);
+    }
+}
+
+/// How a serving worker knows that its learner is alive.
+pub enum Learner<'a> {
+    /// Through the port: the learner's iceoryx2 node (a local worker).
+    Port,
+    /// Through a flag its link clears (a remote worker, from the learner's
+    /// liveliness token); checked every round, even while weights arrive,
+    /// since the learner has given its slot to whoever joins next.
+    Flag(&'a AtomicBool),
+}
+
+/// Builds the worker's environments and restores its snapshot (see the
+/// module's doc for which one).
+pub fn prepare(opts: &WorkerOptions) -> Result<Prepared, WorkerError> {
+    let envs = env_range(
+        opts.config.ppo.envs,
+        opts.workers as usize,
+        opts.worker as usize,
+    )?;
     let mut producer = RolloutProducer::new(&opts.config, opts.worker, envs)?;
-    // A restored worker has already published `published` rollouts on the
-    // snapshot's version: it does not publish on that version again.
     let mut resumed = None;
     if let Some(dir) = &opts.state_dir {
         std::fs::create_dir_all(dir).map_err(|e| WorkerError::Snapshot {
@@ -396,45 +416,39 @@ pub fn run_worker<S: Service>(
             resumed = Some((snap.producer.policy_version, published));
         }
     }
-    let layout = producer.layout();
     let template = Actor::new(&NetworkSpec::of(&opts.config), &Device::flex());
+    Ok(Prepared {
+        producer,
+        resumed,
+        template,
+    })
+}
+
+/// The worker's loop on an opened port: wait for weights → collect into the
+/// loaned sample → snapshot → send, until the learner says stop, `stop` is
+/// set, or the learner is gone.
+pub fn serve<S: Service>(
+    opts: &WorkerOptions,
+    prepared: Prepared,
+    port: &WorkerPort<S>,
+    learner: Learner<'_>,
+    stop: &AtomicBool,
+) -> Result<WorkerSummary, WorkerError> {
+    let Prepared {
+        mut producer,
+        resumed,
+        template,
+    } = prepared;
     let expected = template.num_params();
-    let (port, _link) = match &opts.remote {
-        None => (
-            WorkerPort::<S>::open(&opts.run, opts.worker, layout.len())?,
-            None,
-        ),
-        Some(remote) => {
-            // The services exist in the worker's domain before the link
-            // mirrors them (a mirror the link creates gets default sizes).
-            let port = WorkerPort::<S>::open_in(
-                &remote.domain,
-                Route::Remote,
-                &opts.run,
-                opts.worker,
-                layout.len(),
-            )?;
-            let link =
-                crate::link::LinkThread::spawn::<S>(&remote.session, &remote.domain, &opts.run)
-                    .map_err(|e| WorkerError::Link(e.to_string()))?;
-            if let Some(a) = opts.acked {
-                producer.continue_after(a);
-            }
-            (port, Some(link))
-        }
-    };
-    let per_version = p.max_policy_lag + 1;
+    let per_version = opts.config.ppo.max_policy_lag + 1;
     let mut version: Option<u64> = resumed.map(|r| r.0);
     let mut published = resumed.map_or(0, |r| r.1);
     // Weights are installed only once they arrive, even on a resumed version.
     let mut installed = false;
     let mut summary = WorkerSummary::default();
     while !stop.load(Ordering::SeqCst) {
-        // A remote worker stops at once when the learner's liveliness goes,
-        // even if its connection comes back: the learner has given its slot
-        // to whoever joins next.
-        if let Some(r) = &opts.remote {
-            if !r.learner_alive.load(Ordering::SeqCst) {
+        if let Learner::Flag(alive) = learner {
+            if !alive.load(Ordering::SeqCst) {
                 return Err(WorkerError::LearnerGone(opts.run.clone()));
             }
         }
@@ -461,8 +475,7 @@ pub fn run_worker<S: Service>(
             }
         }
         if !installed || published >= per_version {
-            // (A remote worker's learner was checked above.)
-            if opts.remote.is_none() && !port.learner_alive() {
+            if matches!(learner, Learner::Port) && !port.learner_alive() {
                 return Err(WorkerError::LearnerGone(opts.run.clone()));
             }
             continue;
@@ -501,7 +514,6 @@ pub fn run_process(args: &WorkerArgs) -> Result<WorkerSummary, WorkerError> {
         state_dir: args.state_dir.clone(),
         start: args.start,
         acked: args.acked,
-        remote: None,
     };
     let summary = run_worker::<crate::transport::ipc::Service>(&opts, &AtomicBool::new(false))?;
     eprintln!(

@@ -8,55 +8,24 @@
 //! half-written checkpoint; [`RunState::resume`] continues bit for bit;
 //! [`RunState::fine_tune_from`] starts a new run from a trained policy.
 //!
-//! [`Checkpoint`] is the file: the policy as a worker or `learner eval` needs it
-//! (network shape, flat actor and critic parameters, normalizer, progress) and,
-//! in a training run's checkpoint, the [`TrainState`] `--resume` needs.
+//! [`Checkpoint`] is the file ([`rfsr_common::checkpoint`]) with the
+//! [`TrainState`] `--resume` needs.
 
 use crate::metrics::{read_history, Clock, Episode, EpisodeWindow, UpdateRecord};
 use crate::ppo::{Ppo, UpdateStats};
 use crate::storage::{Assembled, Counters};
 use anyhow::Context;
-use burn::module::Module;
-use burn::prelude::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rfsr_common::config::RunConfig;
-use rfsr_common::policy::{flat_parameters, load_flat_parameters, Actor, ActorCritic, NetworkSpec};
+use rfsr_common::policy::{flat_parameters, ActorCritic, NetworkSpec};
 use rfsr_common::rl::RunningNormalizer;
 use rfsr_common::worker::Start;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-/// What a checkpoint file holds.
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
-pub struct Checkpoint {
-    /// Observation length.
-    pub obs_dim: usize,
-    /// Action length.
-    pub act_dim: usize,
-    /// Hidden layer widths.
-    pub hidden: Vec<usize>,
-    /// Actor parameters in visit order.
-    pub actor: Vec<f32>,
-    /// Critic parameters in visit order.
-    pub critic: Vec<f32>,
-    /// Normalizer mean per observation entry.
-    pub obs_mean: Vec<f64>,
-    /// Normalizer variance per observation entry.
-    pub obs_var: Vec<f64>,
-    /// Normalizer sample count.
-    pub obs_count: f64,
-    /// Normalizer clip [std devs].
-    pub obs_clip: f64,
-    /// Updates done when written.
-    pub updates: usize,
-    /// Environment steps done when written.
-    pub env_steps: u64,
-    /// What `learner train --resume` needs besides the networks (absent in
-    /// shipped policies).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub train: Option<TrainState>,
-}
+/// A training run's checkpoint file: the policy and the [`TrainState`].
+pub type Checkpoint = rfsr_common::checkpoint::Checkpoint<TrainState>;
 
 /// The learner's side of an exact continuation.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -82,69 +51,6 @@ pub struct TrainState {
     /// (older checkpoints: none, 1).
     #[serde(default)]
     pub lr_factor: Option<f64>,
-}
-
-impl Checkpoint {
-    /// Writes atomically and durably to `path`.
-    pub fn save(&self, path: &Path) -> anyhow::Result<()> {
-        let text = serde_json::to_string(self).context("unable to serialize the checkpoint")?;
-        rfsr_common::fsio::write_atomic(path, text.as_bytes())?;
-        Ok(())
-    }
-
-    /// Reads a checkpoint file.
-    pub fn load(path: &Path) -> anyhow::Result<Checkpoint> {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("unable to read the checkpoint {}", path.display()))?;
-        Checkpoint::from_json(&text, &path.display().to_string())
-    }
-
-    /// A checkpoint from its JSON text; `name` (its file, say) names it in errors.
-    pub fn from_json(text: &str, name: &str) -> anyhow::Result<Checkpoint> {
-        let c: Checkpoint = serde_json::from_str(text)
-            .with_context(|| format!("{name} is not an rfsr checkpoint"))?;
-        let expected = Actor::new(&c.spec(), &Device::flex()).num_params();
-        anyhow::ensure!(
-            c.actor.len() == expected && c.obs_mean.len() == c.obs_dim && c.obs_var.len() == c.obs_dim,
-            "{name} is inconsistent: {} actor parameters for a {}-{:?}-{} network (expected {expected})",
-            c.actor.len(),
-            c.obs_dim,
-            c.hidden,
-            c.act_dim
-        );
-        Ok(c)
-    }
-
-    /// The network shape.
-    pub fn spec(&self) -> NetworkSpec {
-        NetworkSpec {
-            obs_dim: self.obs_dim,
-            act_dim: self.act_dim,
-            hidden: self.hidden.clone(),
-            log_std_init: 0.0,
-        }
-    }
-
-    /// The actor for inference (plain flex device).
-    pub fn actor(&self) -> Actor {
-        load_flat_parameters(Actor::new(&self.spec(), &Device::flex()), &self.actor)
-    }
-
-    /// The normalizer.
-    pub fn normalizer(&self) -> RunningNormalizer {
-        RunningNormalizer {
-            mean: self.obs_mean.clone(),
-            var: self.obs_var.clone(),
-            count: self.obs_count,
-            clip: self.obs_clip,
-        }
-    }
-
-    /// The policy without its training state (what `learner export` writes).
-    pub fn policy_only(mut self) -> Checkpoint {
-        self.train = None;
-        self
-    }
 }
 
 /// Everything a training run carries from one update to the next.
@@ -274,10 +180,10 @@ impl RunState {
             .restore(&ckpt.actor, &ckpt.critic, dir, &t.optimizer)?;
         s.norm = ckpt.normalizer();
         if let Some(lr) = t.learning_rate {
-            s.ppo.set_learning_rate(lr);
+            s.ppo.lr_mut().set_rate(lr);
         }
         if let Some(factor) = t.lr_factor {
-            s.ppo.set_lr_factor(factor);
+            s.ppo.lr_mut().set_factor(factor);
         }
         s.rng = t.rng;
         s.window = EpisodeWindow::from_episodes(t.window);
@@ -366,8 +272,8 @@ impl RunState {
             episodes: self.episodes,
             last_sequence: self.last_sequence.clone(),
             counters: self.counters,
-            learning_rate: Some(self.ppo.learning_rate()),
-            lr_factor: Some(self.ppo.lr_factor()),
+            learning_rate: Some(self.ppo.lr().rate()),
+            lr_factor: Some(self.ppo.lr().factor()),
         });
         let path = dir.join("checkpoint.json");
         c.save(&path)?;

@@ -5,10 +5,9 @@
 
 use crate::checkpoint::Checkpoint;
 use anyhow::Context;
-use burn::prelude::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rfsr_common::env::{BaselineController, Env, RunConfig, ACTION_DIM};
+use rfsr_common::env::{BaselineController, Env, RunConfig, StepInfo, ACTION_DIM};
 use rfsr_common::policy::Actor;
 use rfsr_common::rl::RunningNormalizer;
 use rfsr_common::rollout::normal;
@@ -234,23 +233,6 @@ impl Figures {
     }
 }
 
-/// A policy's deterministic action: the actor's mean on `obs` (raw; normalized
-/// in place by `norm`), clamped to the action range [-1, 1].
-pub fn mean_action(actor: &Actor, norm: &RunningNormalizer, obs: &mut [f32]) -> [f32; ACTION_DIM] {
-    let mean = policy_mean(actor, norm, obs);
-    std::array::from_fn(|j| mean[j].clamp(-1.0, 1.0))
-}
-
-/// The Gaussian's mean for `obs` (normalized in place), unclipped.
-fn policy_mean(actor: &Actor, norm: &RunningNormalizer, obs: &mut [f32]) -> Vec<f32> {
-    norm.normalize(obs);
-    let t = Tensor::<2>::from_data(
-        TensorData::new(obs.to_vec(), [1, obs.len()]),
-        &Device::flex(),
-    );
-    actor.mean(t).into_data().try_to_vec::<f32>().expect("f32")
-}
-
 /// Runs `episodes` episodes with seeds `seed, seed+1, ...` (same starts for any
 /// controller); with `out`, writes `episode_<k>.csv` there and the paper's figures
 /// 4-9 (`fig4_ee_position.png` ... `fig9_joint_commands.png`) for the first episode.
@@ -261,6 +243,40 @@ pub fn evaluate(
     seed: u64,
     out: Option<&Path>,
 ) -> anyhow::Result<Summary> {
+    check_observation(config, controller)?;
+    if let Some(dir) = out {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("unable to create {}", dir.display()))?;
+    }
+    let mut tally = Tally::default();
+    let mut recording = out.map(|_| Recording::new());
+    // The sampled policy's standard deviation per entry (action units).
+    let std: Vec<f32> = match controller {
+        Controller::Sampled(actor, _) => actor.log_std_values().iter().map(|l| l.exp()).collect(),
+        _ => Vec::new(),
+    };
+    for ep in 0..episodes {
+        let csv = out.map(|dir| dir.join(format!("episode_{ep}.csv")));
+        let record = if ep == 0 { recording.as_mut() } else { None };
+        let (info, worst, steps) = run_episode(
+            config,
+            controller,
+            &std,
+            seed + ep as u64,
+            csv.as_deref(),
+            record,
+            &mut tally,
+        )?;
+        tally.end_episode(&info, worst, steps, config.task.base_bound);
+    }
+    if let (Some(dir), Some(recording)) = (out, recording) {
+        recording.write(config, dir);
+    }
+    Ok(tally.summary(episodes))
+}
+
+/// A policy must take this config's observation.
+fn check_observation(config: &RunConfig, controller: &Controller) -> anyhow::Result<()> {
     if let Controller::Policy(_, norm) | Controller::Sampled(_, norm) = controller {
         let want = rfsr_common::env::obs_dim(config);
         anyhow::ensure!(
@@ -271,139 +287,203 @@ pub fn evaluate(
             config.observation.kind
         );
     }
-    if let Some(dir) = out {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("unable to create {}", dir.display()))?;
-    }
-    let (mut successes, mut steps_sum, mut max_base, mut final_pos) = (0usize, 0f64, 0f64, 0f64);
-    let (mut worst_sum, mut over, mut clean) = (0f64, 0usize, 0usize);
-    let (mut all_steps, mut shielded) = (0u64, 0u64);
-    let mut figures = Figures::default();
-    let mut frames: Vec<crate::staging::Frame> = Vec::new();
-    let mut next_frame = 1;
-    // The sampled policy's standard deviation per entry (action units).
-    let std: Vec<f32> = match controller {
-        Controller::Sampled(actor, _) => actor.log_std_values().iter().map(|l| l.exp()).collect(),
-        _ => Vec::new(),
+    Ok(())
+}
+
+/// One episode from the environment seed `seed` to its end: each step's row
+/// into `csv` where given, the figures' series and frames into `record`
+/// where given, the step counts into `tally`. Returns the last step's info,
+/// the largest base error of any physics step and the episode's steps.
+fn run_episode(
+    config: &RunConfig,
+    controller: &Controller,
+    std: &[f32],
+    seed: u64,
+    csv: Option<&Path>,
+    mut record: Option<&mut Recording>,
+    tally: &mut Tally,
+) -> anyhow::Result<(StepInfo, f64, u32)> {
+    let mut env = Env::new(config, seed, 0).context("unable to build the environment")?;
+    let mut baseline = BaselineController::new(&env);
+    let mut obs = vec![0.0f32; env.obs_dim()];
+    // The sampled policy's noise: its own stream of the episode's seed.
+    let mut noise = ChaCha8Rng::seed_from_u64(seed);
+    noise.set_stream(1);
+    let mut worst = env.errors().base;
+    let mut csv = match csv {
+        Some(path) => Some(std::io::BufWriter::new(std::fs::File::create(path)?)),
+        None => None,
     };
-    for ep in 0..episodes {
-        let mut env =
-            Env::new(config, seed + ep as u64, 0).context("unable to build the environment")?;
-        let mut baseline = BaselineController::new(&env);
-        let mut obs = vec![0.0f32; env.obs_dim()];
-        // The sampled policy's noise: its own stream of the episode's seed.
-        let mut noise = ChaCha8Rng::seed_from_u64(seed + ep as u64);
-        noise.set_stream(1);
-        let mut worst = env.errors().base;
-        let mut csv = match out {
-            Some(dir) => Some(std::io::BufWriter::new(std::fs::File::create(
-                dir.join(format!("episode_{ep}.csv")),
-            )?)),
-            None => None,
+    if let Some(w) = csv.as_mut() {
+        writeln!(w, "{HEADER}")?;
+    }
+    loop {
+        let action: [f32; ACTION_DIM] = match controller {
+            Controller::Baseline => baseline.action(&mut env),
+            Controller::Policy(actor, norm) => {
+                env.observe(&mut obs);
+                rfsr_common::policy::mean_action(actor, norm, &mut obs)
+            }
+            Controller::Sampled(actor, norm) => {
+                env.observe(&mut obs);
+                let mean = rfsr_common::policy::policy_mean(actor, norm, &mut obs);
+                std::array::from_fn(|j| (mean[j] + std[j] * normal(&mut noise)).clamp(-1.0, 1.0))
+            }
         };
-        if let Some(w) = csv.as_mut() {
-            writeln!(w, "{HEADER}")?;
+        let info = env.step(&action)?;
+        let done = info.terminated || info.truncated;
+        if let Some(r) = record.as_deref_mut() {
+            r.record(&env, &action, done);
         }
-        loop {
-            let action: [f32; ACTION_DIM] = match controller {
-                Controller::Baseline => baseline.action(&mut env),
-                Controller::Policy(actor, norm) => {
-                    env.observe(&mut obs);
-                    mean_action(actor, norm, &mut obs)
-                }
-                Controller::Sampled(actor, norm) => {
-                    env.observe(&mut obs);
-                    let mean = policy_mean(actor, norm, &mut obs);
-                    std::array::from_fn(|j| {
-                        (mean[j] + std[j] * normal(&mut noise)).clamp(-1.0, 1.0)
-                    })
-                }
-            };
-            let info = env.step(&action)?;
-            if ep == 0 && out.is_some() {
-                figures.record(&env, &action);
-                let done = info.terminated || info.truncated;
-                // A frame every 10 physics steps (from the first), and the last.
-                if env.steps() >= next_frame || done {
-                    next_frame = env.steps() + 10;
-                    let (target, _) = env.target();
-                    frames.push(crate::staging::Frame {
-                        step: env.steps(),
-                        q: env.state().q.as_slice().to_vec(),
-                        target: [target.x, target.y, target.z],
-                    });
-                }
-            }
-            worst = worst.max(info.worst_base);
-            all_steps += 1;
-            shielded += u64::from(info.shield > 0.0);
-            if let Some(w) = csv.as_mut() {
-                let tool = env.tool_pose().trans;
-                let (target, _) = env.target();
-                let q = &env.state().q;
-                let e = info.errors;
-                let mut row = vec![
-                    env.steps() as f64,
-                    e.position,
-                    e.orientation,
-                    e.base,
-                    tool.x,
-                    tool.y,
-                    tool.z,
-                    target.x,
-                    target.y,
-                    target.z,
-                ];
-                row.extend_from_slice(&q.as_slice()[..7]);
-                row.extend(action.iter().map(|&a| f64::from(a)));
-                row.extend_from_slice(&info.torques);
-                // Joint angles [rad], URDF order (wheels, then the arm).
-                row.extend_from_slice(&q.as_slice()[7..]);
-                // The command the motors got: clipped, after the safety layer.
-                row.extend_from_slice(env.applied_action());
-                let line: Vec<String> = row.iter().map(|x| format!("{x}")).collect();
-                writeln!(w, "{}", line.join(","))?;
-            }
-            if info.terminated || info.truncated {
-                if info.success {
-                    successes += 1;
-                    clean += usize::from(worst <= config.task.base_bound);
-                    steps_sum += f64::from(env.steps());
-                }
-                final_pos += info.errors.position;
-                max_base = max_base.max(worst);
-                worst_sum += worst;
-                over += usize::from(worst > config.task.base_bound);
-                break;
-            }
+        worst = worst.max(info.worst_base);
+        tally.step(&info);
+        if let Some(w) = csv.as_mut() {
+            let line: Vec<String> = csv_row(&env, &info, &action)
+                .iter()
+                .map(|x| format!("{x}"))
+                .collect();
+            writeln!(w, "{}", line.join(","))?;
+        }
+        if done {
+            return Ok((info, worst, env.steps()));
         }
     }
-    if let Some(dir) = out {
-        if let Err(e) = figures.write(dir) {
+}
+
+/// One row of the per-episode CSV ([`HEADER`]'s columns).
+fn csv_row(env: &Env, info: &StepInfo, action: &[f32; ACTION_DIM]) -> Vec<f64> {
+    let tool = env.tool_pose().trans;
+    let (target, _) = env.target();
+    let q = &env.state().q;
+    let e = info.errors;
+    let mut row = vec![
+        env.steps() as f64,
+        e.position,
+        e.orientation,
+        e.base,
+        tool.x,
+        tool.y,
+        tool.z,
+        target.x,
+        target.y,
+        target.z,
+    ];
+    row.extend_from_slice(&q.as_slice()[..7]);
+    row.extend(action.iter().map(|&a| f64::from(a)));
+    row.extend_from_slice(&info.torques);
+    // Joint angles [rad], URDF order (wheels, then the arm).
+    row.extend_from_slice(&q.as_slice()[7..]);
+    // The command the motors got: clipped, after the safety layer.
+    row.extend_from_slice(env.applied_action());
+    row
+}
+
+/// What the evaluation counts over its episodes, for the [`Summary`].
+#[derive(Default)]
+struct Tally {
+    successes: usize,
+    /// Successes whose base stayed within `task.base_bound` at every step.
+    clean: usize,
+    /// Steps of the successful episodes, summed.
+    steps_to_goal: f64,
+    /// The largest base error of any step of any episode [rad].
+    max_base: f64,
+    /// Each episode's largest base error, summed [rad].
+    worst_base_sum: f64,
+    /// Episodes whose base passed `task.base_bound`.
+    over: usize,
+    /// Final position errors, summed [m].
+    final_position_sum: f64,
+    steps: u64,
+    /// Steps whose command the safety layer changed.
+    shielded: u64,
+}
+
+impl Tally {
+    fn step(&mut self, info: &StepInfo) {
+        self.steps += 1;
+        self.shielded += u64::from(info.shield > 0.0);
+    }
+
+    /// An episode ended with `last`, its largest base error `worst`, after
+    /// `steps` steps.
+    fn end_episode(&mut self, last: &StepInfo, worst: f64, steps: u32, base_bound: f64) {
+        if last.success {
+            self.successes += 1;
+            self.clean += usize::from(worst <= base_bound);
+            self.steps_to_goal += f64::from(steps);
+        }
+        self.final_position_sum += last.errors.position;
+        self.max_base = self.max_base.max(worst);
+        self.worst_base_sum += worst;
+        self.over += usize::from(worst > base_bound);
+    }
+
+    fn summary(&self, episodes: usize) -> Summary {
+        let n = episodes.max(1) as f64;
+        Summary {
+            episodes,
+            success_rate: self.successes as f64 / n,
+            clean_success_rate: self.clean as f64 / n,
+            mean_steps_to_goal: if self.successes > 0 {
+                self.steps_to_goal / self.successes as f64
+            } else {
+                f64::NAN
+            },
+            max_base_angle: self.max_base,
+            mean_worst_base_angle: self.worst_base_sum / n,
+            episodes_base_over_threshold: self.over,
+            mean_final_position_error: self.final_position_sum / n,
+            shielded_step_fraction: self.shielded as f64 / self.steps.max(1) as f64,
+        }
+    }
+}
+
+/// The first episode as the figures show it: the paper's series and the
+/// staging frames.
+struct Recording {
+    figures: Figures,
+    frames: Vec<rfsr_common::staging::Frame>,
+    /// The physics step of the next frame.
+    next_frame: u32,
+}
+
+impl Recording {
+    fn new() -> Recording {
+        Recording {
+            figures: Figures::default(),
+            frames: Vec::new(),
+            next_frame: 1,
+        }
+    }
+
+    /// After a step: the series, and a frame every 10 physics steps (from the
+    /// first) and at the end.
+    fn record(&mut self, env: &Env, action: &[f32; ACTION_DIM], done: bool) {
+        self.figures.record(env, action);
+        if env.steps() >= self.next_frame || done {
+            self.next_frame = env.steps() + 10;
+            let (target, _) = env.target();
+            self.frames.push(rfsr_common::staging::Frame {
+                step: env.steps(),
+                q: env.state().q.as_slice().to_vec(),
+                target: [target.x, target.y, target.z],
+            });
+        }
+    }
+
+    /// Figures 4-9, the staging figure and the GIF into `dir` (a warning on
+    /// stderr for what cannot be drawn: the trajectories stand without them).
+    fn write(&self, config: &RunConfig, dir: &Path) {
+        if let Err(e) = self.figures.write(dir) {
             eprintln!("warning: no figure plots: {e:#}");
         }
-        let staged = crate::staging::Staging::new(config).and_then(|mut s| {
-            s.figure(&frames, &dir.join("staging.png"))?;
-            s.gif(&frames, &dir.join("episode.gif"))
+        let staged = rfsr_common::staging::Staging::new(config).and_then(|mut s| {
+            s.figure(&self.frames, &dir.join("staging.png"))?;
+            s.gif(&self.frames, &dir.join("episode.gif"))
         });
         if let Err(e) = staged {
             eprintln!("warning: no staging figure / GIF: {e:#}");
         }
     }
-    let n = episodes.max(1) as f64;
-    Ok(Summary {
-        episodes,
-        success_rate: successes as f64 / n,
-        clean_success_rate: clean as f64 / n,
-        mean_steps_to_goal: if successes > 0 {
-            steps_sum / successes as f64
-        } else {
-            f64::NAN
-        },
-        max_base_angle: max_base,
-        mean_worst_base_angle: worst_sum / n,
-        episodes_base_over_threshold: over,
-        mean_final_position_error: final_pos / n,
-        shielded_step_fraction: shielded as f64 / all_steps.max(1) as f64,
-    })
 }

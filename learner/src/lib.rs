@@ -4,7 +4,7 @@
 //! validation, slots, batch assembly with GAE), [`metrics`] (records, episode
 //! window, metrics files), [`supervisor`] (starting, restarting and stopping
 //! the workers), [`checkpoint`] (the run state, saved and restored), and the
-//! tools around training: [`eval`], [`compare`], [`plot`], [`staging`],
+//! tools around training: [`eval`], [`compare`], [`plot`],
 //! [`bench`]; [`teacher`] (the behaviour-cloning warm start from the baseline). The `learner` binary parses flags and calls in here.
 
 pub mod bench;
@@ -16,7 +16,7 @@ pub mod metrics;
 pub mod plot;
 pub mod ppo;
 pub mod runner;
-pub mod staging;
+pub mod schedule;
 pub mod storage;
 pub mod supervisor;
 pub mod teacher;

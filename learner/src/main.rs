@@ -26,96 +26,15 @@ enum Command {
     #[command(hide = true)]
     Worker(WorkerArgs),
     /// Time the learner (PPO samples per second) and batched actor inference.
-    Bench {
-        /// Wall-clock budget [s].
-        #[arg(long, default_value_t = 10.0)]
-        seconds: f64,
-        /// Minibatch size [samples] (SB3's default 64; configs/robust.toml uses 512).
-        #[arg(long, default_value_t = 64)]
-        minibatch: usize,
-        /// burn's own Adam instead of the fused one (`ppo.fused_adam = false`).
-        #[arg(long)]
-        burn_adam: bool,
-        /// burn's autodiff instead of the fused forward and backward
-        /// (`ppo.fused_update = false`).
-        #[arg(long)]
-        burn_update: bool,
-        /// Threads of the fused update (`ppo.learner_threads`: 1 or 2).
-        #[arg(long, default_value_t = 2)]
-        threads: usize,
-        /// End to end instead: train --config for this many env steps with
-        /// its workers (processes, as `learner train`), every epoch run (the
-        /// KL stop off, so runs compare), a temporary run folder; prints env steps/s,
-        /// samples trained/s and the time split.
-        #[arg(long, value_name = "STEPS")]
-        end_to_end: Option<u64>,
-        /// The config of --end-to-end.
-        #[arg(long, default_value = "configs/paper.toml")]
-        config: PathBuf,
-        /// Sim worker processes of --end-to-end (default: the config's ppo.workers).
-        #[arg(long)]
-        workers: Option<usize>,
-    },
+    Bench(BenchArgs),
     /// Compare training runs (e.g. rewards x seeds): one figure each of mean episode
     /// length, mean return and success rate; prints a Markdown table of milestones.
-    Compare {
-        /// Run folders, as DIR (grouped by the run's reward kind) or LABEL=DIR.
-        #[arg(required = true)]
-        runs: Vec<String>,
-        /// Folder for the figures.
-        #[arg(long)]
-        out: PathBuf,
-    },
+    Compare(CompareArgs),
     /// Write a checkpoint's policy without its training state (what
     /// assets/policies/ ships): `learner eval` loads it, `--resume` cannot.
-    Export {
-        /// Checkpoint written by `learner train`.
-        #[arg(long)]
-        checkpoint: PathBuf,
-        /// The policy file to write.
-        #[arg(long)]
-        out: PathBuf,
-    },
+    Export(ExportArgs),
     /// Evaluate a checkpoint (deterministic mean actions) or the baseline controller.
-    Eval {
-        /// Checkpoint written by `learner train`.
-        #[arg(
-            long,
-            conflicts_with = "controller",
-            required_unless_present = "controller"
-        )]
-        checkpoint: Option<PathBuf>,
-        /// `baseline`: the model-based controller instead of a policy.
-        #[arg(long)]
-        controller: Option<String>,
-        /// Run config (default configs/paper.toml).
-        #[arg(long, default_value = "configs/paper.toml")]
-        config: PathBuf,
-        /// Episodes.
-        #[arg(long, default_value_t = 1)]
-        episodes: usize,
-        /// Seed of the first episode (episode k uses seed + k).
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Randomized starts: the config's [reset] ranges, or arm joints ±0.2 rad and
-        /// base attitude up to 0.1 rad if it has none.
-        #[arg(long)]
-        randomize: bool,
-        /// Folder for the per-episode CSV trajectories.
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Succeed at this stage of the config's tolerance curriculum
-        /// (`task.success_stages`; 0 the loosest, the last the config's own
-        /// thresholds, the default): what the evaluation during training ran
-        /// at when it logged `eval/stage` = this.
-        #[arg(long)]
-        stage: Option<usize>,
-        /// Sample the policy's actions from its Gaussian, as in training
-        /// (SB3's `deterministic=False`; reproducible for a seed), instead of
-        /// taking its mean.
-        #[arg(long, conflicts_with = "controller")]
-        stochastic: bool,
-    },
+    Eval(EvalArgs),
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
@@ -127,138 +46,239 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             rfsr_common::worker::run_process(&args)?;
             Ok(())
         }
-        Command::Bench {
-            seconds,
-            minibatch,
-            burn_adam,
-            burn_update,
-            threads,
-            end_to_end,
-            config,
-            workers,
-        } => {
-            anyhow::ensure!(seconds > 0.0, "unable to bench since --seconds must be > 0");
-            anyhow::ensure!(
-                (1..=4096).contains(&minibatch),
-                "unable to bench since --minibatch must be in 1..=4096"
-            );
-            anyhow::ensure!(
-                (1..=2).contains(&threads),
-                "unable to bench since --threads must be 1 or 2"
-            );
-            if let Some(steps) = end_to_end {
-                let mut cfg = RunConfig::from_file(&config)?;
-                cfg.ppo.target_kl = f64::MAX;
-                cfg.ppo.fused_adam = !burn_adam;
-                cfg.ppo.fused_update = !burn_update;
-                cfg.ppo.learner_threads = threads;
-                // Worker processes keep their snapshots in a run folder: a
-                // temporary one, removed after.
-                let dir = std::env::temp_dir().join(format!("rfsr-bench-{}", std::process::id()));
-                let opts = TrainOptions {
-                    total_steps: steps,
-                    run_dir: Some(dir.clone()),
-                    progress: true,
-                    launch: process_launch(workers.unwrap_or(cfg.ppo.workers), None)?,
-                    resume: false,
-                    init: None,
-                    remote: None,
-                };
-                learner::runner::stop_on_signal()?;
-                let out =
-                    learner::runner::train(&cfg, &opts).context("the end-to-end bench failed");
-                let _ = std::fs::remove_dir_all(&dir);
-                let out = out?;
-                let s = out.summary();
-                eprintln!(
-                    "bench end to end ({}, {} env steps, every epoch): {:.0} env steps/s, {:.0} PPO samples trained/s",
-                    config.display(),
-                    out.session_steps,
-                    s["env_steps_per_s"].as_f64().unwrap_or(f64::NAN),
-                    s["samples_trained_per_s"].as_f64().unwrap_or(f64::NAN),
-                );
-                eprintln!("{}", out.pipeline_line());
-                println!("{s}");
-                return Ok(());
-            }
-            let (samples, inference) = learner::bench::run(&learner::bench::BenchOptions {
-                seconds,
-                minibatch,
-                fused_adam: !burn_adam,
-                fused_update: !burn_update,
-                threads,
-            });
-            eprintln!(
-                "bench: {samples:.0} PPO samples/s ({} forward + backward{}, {} Adam, minibatch {minibatch}, both networks); \
-                 actor inference {inference:.1} µs per batch of 8",
-                if burn_update { "burn's" } else { "fused" },
-                if burn_update { String::new() } else { format!(" on {threads} thread(s)") },
-                if burn_adam { "burn's" } else { "fused" }
-            );
-            println!(
-                "{}",
-                serde_json::json!({ "learner_samples_per_s": samples, "inference_us_per_batch": inference })
-            );
-            Ok(())
-        }
-        Command::Train(args) => train(args),
-        Command::Export { checkpoint, out } => {
-            let c = learner::checkpoint::Checkpoint::load(&checkpoint)?.policy_only();
-            c.save(&out)?;
-            eprintln!(
-                "wrote {} ({} updates, {} env steps)",
-                out.display(),
-                c.updates,
-                c.env_steps
-            );
-            Ok(())
-        }
-        Command::Compare { runs, out } => {
-            let specs: Vec<_> = runs
-                .iter()
-                .map(|r| learner::compare::RunSpec::parse(r))
-                .collect();
-            let rows = learner::compare::compare(&specs, &out)?;
-            print!("{}", learner::compare::markdown(&rows));
-            eprintln!(
-                "figures: {}/compare_{{mean_length,mean_return,success_rate}}.png",
-                out.display()
-            );
-            Ok(())
-        }
-        Command::Eval {
-            checkpoint,
-            controller,
-            config,
-            episodes,
-            seed,
-            randomize,
-            out,
-            stage,
-            stochastic,
-        } => {
-            let mut cfg = learner::eval::starts(RunConfig::from_file(&config)?, randomize);
-            if let Some(k) = stage {
-                let stages = cfg.task.stages();
-                anyhow::ensure!(
-                    k < stages,
-                    "unable to evaluate at --stage {k}: the stages of {} are 0..={} \
-                     (task.success_stages, then its own thresholds)",
-                    config.display(),
-                    stages - 1
-                );
-                cfg.task = cfg.task.at_stage(k);
-            }
-            let mut who =
-                learner::eval::Controller::named(checkpoint.as_deref(), controller.as_deref())?;
-            if stochastic {
-                who = who.sampled()?;
-            }
-            let summary = learner::eval::evaluate(&cfg, &who, episodes, seed, out.as_deref())?;
-            println!("{}", serde_json::to_string(&summary)?);
-            Ok(())
-        }
+        Command::Bench(a) => bench(a),
+        Command::Train(a) => train(a),
+        Command::Export(a) => export(a),
+        Command::Compare(a) => compare(a),
+        Command::Eval(a) => eval(a),
     }
+}
+
+/// `learner bench`: the learner alone, or end to end with `--end-to-end`.
+fn bench(a: BenchArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        a.seconds > 0.0,
+        "unable to bench since --seconds must be > 0"
+    );
+    anyhow::ensure!(
+        (1..=4096).contains(&a.minibatch),
+        "unable to bench since --minibatch must be in 1..=4096"
+    );
+    anyhow::ensure!(
+        (1..=2).contains(&a.threads),
+        "unable to bench since --threads must be 1 or 2"
+    );
+    if let Some(steps) = a.end_to_end {
+        return bench_end_to_end(&a, steps);
+    }
+    let (samples, inference) = learner::bench::run(&learner::bench::BenchOptions {
+        seconds: a.seconds,
+        minibatch: a.minibatch,
+        fused_adam: !a.burn_adam,
+        fused_update: !a.burn_update,
+        threads: a.threads,
+    });
+    eprintln!(
+        "bench: {samples:.0} PPO samples/s ({} forward + backward{}, {} Adam, minibatch {}, both networks); \
+         actor inference {inference:.1} µs per batch of 8",
+        if a.burn_update { "burn's" } else { "fused" },
+        if a.burn_update { String::new() } else { format!(" on {} thread(s)", a.threads) },
+        if a.burn_adam { "burn's" } else { "fused" },
+        a.minibatch
+    );
+    println!(
+        "{}",
+        serde_json::json!({ "learner_samples_per_s": samples, "inference_us_per_batch": inference })
+    );
+    Ok(())
+}
+
+/// `learner bench --end-to-end STEPS`: trains `--config` with its worker
+/// processes, every epoch run (the KL stop off, so runs compare), in a
+/// temporary run folder.
+fn bench_end_to_end(a: &BenchArgs, steps: u64) -> anyhow::Result<()> {
+    let mut cfg = RunConfig::from_file(&a.config)?;
+    cfg.ppo.target_kl = f64::MAX;
+    cfg.ppo.fused_adam = !a.burn_adam;
+    cfg.ppo.fused_update = !a.burn_update;
+    cfg.ppo.learner_threads = a.threads;
+    // Worker processes keep their snapshots in a run folder: a temporary one,
+    // removed after.
+    let dir = std::env::temp_dir().join(format!("rfsr-bench-{}", std::process::id()));
+    let opts = TrainOptions {
+        total_steps: steps,
+        run_dir: Some(dir.clone()),
+        progress: true,
+        launch: process_launch(a.workers.unwrap_or(cfg.ppo.workers), None)?,
+        resume: false,
+        init: None,
+        remote: None,
+    };
+    learner::runner::stop_on_signal()?;
+    let out = learner::runner::train(&cfg, &opts).context("the end-to-end bench failed");
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = out?;
+    let s = out.summary();
+    eprintln!(
+        "bench end to end ({}, {} env steps, every epoch): {:.0} env steps/s, {:.0} PPO samples trained/s",
+        a.config.display(),
+        out.session_steps,
+        s["env_steps_per_s"].as_f64().unwrap_or(f64::NAN),
+        s["samples_trained_per_s"].as_f64().unwrap_or(f64::NAN),
+    );
+    eprintln!("{}", out.pipeline_line());
+    println!("{s}");
+    Ok(())
+}
+
+/// `learner export`: the policy without its training state.
+fn export(a: ExportArgs) -> anyhow::Result<()> {
+    let c = learner::checkpoint::Checkpoint::load(&a.checkpoint)?.policy_only();
+    c.save(&a.out)?;
+    eprintln!(
+        "wrote {} ({} updates, {} env steps)",
+        a.out.display(),
+        c.updates,
+        c.env_steps
+    );
+    Ok(())
+}
+
+/// `learner compare`: figures and a milestone table of several runs.
+fn compare(a: CompareArgs) -> anyhow::Result<()> {
+    let specs: Vec<_> = a
+        .runs
+        .iter()
+        .map(|r| learner::compare::RunSpec::parse(r))
+        .collect();
+    let rows = learner::compare::compare(&specs, &a.out)?;
+    print!("{}", learner::compare::markdown(&rows));
+    eprintln!(
+        "figures: {}/compare_{{mean_length,mean_return,success_rate}}.png",
+        a.out.display()
+    );
+    Ok(())
+}
+
+/// `learner eval`: a policy or the baseline on the config's starts.
+fn eval(a: EvalArgs) -> anyhow::Result<()> {
+    let mut cfg = learner::eval::starts(RunConfig::from_file(&a.config)?, a.randomize);
+    if let Some(k) = a.stage {
+        let stages = cfg.task.stages();
+        anyhow::ensure!(
+            k < stages,
+            "unable to evaluate at --stage {k}: the stages of {} are 0..={} \
+             (task.success_stages, then its own thresholds)",
+            a.config.display(),
+            stages - 1
+        );
+        cfg.task = cfg.task.at_stage(k);
+    }
+    let mut who =
+        learner::eval::Controller::named(a.checkpoint.as_deref(), a.controller.as_deref())?;
+    if a.stochastic {
+        who = who.sampled()?;
+    }
+    let summary = learner::eval::evaluate(&cfg, &who, a.episodes, a.seed, a.out.as_deref())?;
+    println!("{}", serde_json::to_string(&summary)?);
+    Ok(())
+}
+
+/// `learner bench`'s arguments.
+#[derive(clap::Args)]
+struct BenchArgs {
+    /// Wall-clock budget [s].
+    #[arg(long, default_value_t = 10.0)]
+    seconds: f64,
+    /// Minibatch size [samples] (SB3's default 64; configs/robust.toml uses 512).
+    #[arg(long, default_value_t = 64)]
+    minibatch: usize,
+    /// burn's own Adam instead of the fused one (`ppo.fused_adam = false`).
+    #[arg(long)]
+    burn_adam: bool,
+    /// burn's autodiff instead of the fused forward and backward
+    /// (`ppo.fused_update = false`).
+    #[arg(long)]
+    burn_update: bool,
+    /// Threads of the fused update (`ppo.learner_threads`: 1 or 2).
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    /// End to end instead: train --config for this many env steps with
+    /// its workers (processes, as `learner train`), every epoch run (the
+    /// KL stop off, so runs compare), a temporary run folder; prints env steps/s,
+    /// samples trained/s and the time split.
+    #[arg(long, value_name = "STEPS")]
+    end_to_end: Option<u64>,
+    /// The config of --end-to-end.
+    #[arg(long, default_value = "configs/paper.toml")]
+    config: PathBuf,
+    /// Sim worker processes of --end-to-end (default: the config's ppo.workers).
+    #[arg(long)]
+    workers: Option<usize>,
+}
+
+/// `learner eval`'s arguments.
+#[derive(clap::Args)]
+struct EvalArgs {
+    /// Checkpoint written by `learner train`.
+    #[arg(
+        long,
+        conflicts_with = "controller",
+        required_unless_present = "controller"
+    )]
+    checkpoint: Option<PathBuf>,
+    /// `baseline`: the model-based controller instead of a policy.
+    #[arg(long)]
+    controller: Option<String>,
+    /// Run config (default configs/paper.toml).
+    #[arg(long, default_value = "configs/paper.toml")]
+    config: PathBuf,
+    /// Episodes.
+    #[arg(long, default_value_t = 1)]
+    episodes: usize,
+    /// Seed of the first episode (episode k uses seed + k).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Randomized starts: the config's [reset] ranges, or arm joints ±0.2 rad and
+    /// base attitude up to 0.1 rad if it has none.
+    #[arg(long)]
+    randomize: bool,
+    /// Folder for the per-episode CSV trajectories.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Succeed at this stage of the config's tolerance curriculum
+    /// (`task.success_stages`; 0 the loosest, the last the config's own
+    /// thresholds, the default): what the evaluation during training ran
+    /// at when it logged `eval/stage` = this.
+    #[arg(long)]
+    stage: Option<usize>,
+    /// Sample the policy's actions from its Gaussian, as in training
+    /// (SB3's `deterministic=False`; reproducible for a seed), instead of
+    /// taking its mean.
+    #[arg(long, conflicts_with = "controller")]
+    stochastic: bool,
+}
+
+/// `learner compare`'s arguments.
+#[derive(clap::Args)]
+struct CompareArgs {
+    /// Run folders, as DIR (grouped by the run's reward kind) or LABEL=DIR.
+    #[arg(required = true)]
+    runs: Vec<String>,
+    /// Folder for the figures.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// `learner export`'s arguments.
+#[derive(clap::Args)]
+struct ExportArgs {
+    /// Checkpoint written by `learner train`.
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// The policy file to write.
+    #[arg(long)]
+    out: PathBuf,
 }
 
 /// `learner train`'s arguments.

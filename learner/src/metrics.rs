@@ -159,9 +159,34 @@ fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> 
     Ok(<Option<f64> as serde::Deserialize>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
-/// A finished episode as the window keeps it: (return, length [steps],
-/// success 0/1).
-pub type Episode = (f64, f64, f64);
+/// A finished episode as the window keeps it. In a checkpoint it is the array
+/// `[return, length, success]`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(from = "(f64, f64, f64)", into = "(f64, f64, f64)")]
+pub struct Episode {
+    /// The undiscounted return.
+    pub ret: f64,
+    /// Length [physics steps].
+    pub length: f64,
+    /// 1 for a success, 0 otherwise.
+    pub success: f64,
+}
+
+impl From<(f64, f64, f64)> for Episode {
+    fn from((ret, length, success): (f64, f64, f64)) -> Episode {
+        Episode {
+            ret,
+            length,
+            success,
+        }
+    }
+}
+
+impl From<Episode> for (f64, f64, f64) {
+    fn from(e: Episode) -> (f64, f64, f64) {
+        (e.ret, e.length, e.success)
+    }
+}
 
 /// The last (up to) [`WINDOW`] finished episodes, oldest first.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -210,17 +235,17 @@ impl EpisodeWindow {
 
     /// Mean return (NaN when empty).
     pub fn mean_return(&self) -> f64 {
-        self.mean(|e| e.0)
+        self.mean(|e| e.ret)
     }
 
     /// Mean length [steps] (NaN when empty).
     pub fn mean_length(&self) -> f64 {
-        self.mean(|e| e.1)
+        self.mean(|e| e.length)
     }
 
     /// Success rate (NaN when empty).
     pub fn success_rate(&self) -> f64 {
-        self.mean(|e| e.2)
+        self.mean(|e| e.success)
     }
 }
 
@@ -396,7 +421,8 @@ mod tests {
 
     #[test]
     fn window_keeps_the_last_hundred() {
-        let w = EpisodeWindow::from_episodes((0..150).map(|i| (f64::from(i), 1.0, 0.0)));
+        let w =
+            EpisodeWindow::from_episodes((0..150).map(|i| Episode::from((f64::from(i), 1.0, 0.0))));
         assert_eq!(w.len(), WINDOW);
         assert_eq!(w.mean_return(), (50..150).sum::<i32>() as f64 / 100.0);
         assert!(EpisodeWindow::default().success_rate().is_nan());

@@ -4,25 +4,8 @@
 
 use anyhow::{anyhow, Context};
 use plotters::prelude::*;
+use rfsr_common::staging::register_font;
 use std::path::Path;
-use std::sync::OnceLock;
-
-/// Where Debian's fonts-dejavu-core puts its sans-serif face.
-const FONT: &str = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf";
-
-/// Registers DejaVu Sans as plotters' "sans-serif" (once).
-pub(crate) fn register_font() -> anyhow::Result<()> {
-    static DONE: OnceLock<Result<(), String>> = OnceLock::new();
-    DONE.get_or_init(|| {
-        let bytes =
-            std::fs::read(FONT).map_err(|e| format!("unable to read the font {FONT} since {e}"))?;
-        let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-        plotters::style::register_font("sans-serif", FontStyle::Normal, bytes)
-            .map_err(|_| format!("unable to use the font {FONT}"))
-    })
-    .clone()
-    .map_err(|e| anyhow!(e))
-}
 
 /// One line of a plot: legend name, palette index, points (x, y).
 #[derive(Clone, Debug)]

@@ -25,31 +25,16 @@
 use crate::fused::loss;
 use crate::fused::mlp::{forward, Tape};
 use crate::fused::update::{FusedStep, Params};
+use crate::schedule::LearningRate;
+pub use crate::storage::Batch;
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 use rand::seq::SliceRandom;
 use rand::Rng;
-use rfsr_common::config::{LrSchedule, PpoSection};
+use rfsr_common::config::PpoSection;
 use rfsr_common::policy::{load_flat_parameters, renumber_parameters, ActorCritic, NetworkSpec};
 use std::path::Path;
-
-/// Training samples, row-major: the update's batch (`N` rows: every
-/// environment's steps of the rollouts trained on, in the storage's canonical
-/// order), and each minibatch gathered from it.
-#[derive(Clone, Debug, Default)]
-pub struct Batch {
-    /// Normalized observations, `[N, obs_dim]`.
-    pub obs: Vec<f32>,
-    /// Actions as sampled (before clipping to [-1, 1]), `[N, act_dim]`.
-    pub actions: Vec<f32>,
-    /// Log-probabilities under the collecting policy, `[N]`.
-    pub log_probs: Vec<f32>,
-    /// GAE advantages, `[N]`.
-    pub advantages: Vec<f32>,
-    /// Value targets, `[N]`.
-    pub returns: Vec<f32>,
-}
 
 /// What one update did, under cleanrl's names (the metrics record carries it
 /// as it is).
@@ -130,17 +115,9 @@ pub struct Ppo {
     minibatch: std::sync::Arc<Batch>,
     /// A one-unit network that holds `model`'s place while Adam steps it.
     stand_in: ActorCritic,
-    /// The current learning rate: set before each update by [`Ppo::schedule`]
-    /// under `ppo.lr_schedule = "linear"` and `"linear_kl"`, moved after each
-    /// epoch under `"adaptive_kl"`, fixed under `"constant"`.
-    lr: f64,
-    /// What `ppo.lr_schedule = "linear_kl"` multiplies the linear rate by, in
-    /// [`MIN_LR_FACTOR`, 1]; 1 under the other schedules.
-    lr_factor: f64,
+    /// The learning rate and its schedule (`ppo.lr_schedule`).
+    lr: LearningRate,
 }
-
-/// The lowest factor `ppo.lr_schedule = "linear_kl"` takes the rate down to.
-pub const MIN_LR_FACTOR: f64 = 1e-3;
 
 impl std::fmt::Debug for Ppo {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -170,42 +147,44 @@ struct ActorStep {
     finite: bool,
 }
 
+/// The diagnostics of the applied minibatches, summed (f64) for their means.
+#[derive(Default)]
+struct LossSums {
+    policy_loss: f64,
+    value_loss: f64,
+    entropy: f64,
+    clipped: f64,
+    minibatches: usize,
+}
+
+impl LossSums {
+    /// An applied minibatch's figures.
+    fn add(&mut self, policy_loss: f32, value_loss: f32, entropy: f32, clipped: f32) {
+        self.policy_loss += f64::from(policy_loss);
+        self.value_loss += f64::from(value_loss);
+        self.entropy += f64::from(entropy);
+        self.clipped += f64::from(clipped);
+        self.minibatches += 1;
+    }
+
+    /// The means into `stats` (left at 0 when no minibatch was applied).
+    fn means_into(&self, stats: &mut UpdateStats) {
+        if self.minibatches > 0 {
+            let k = self.minibatches as f64;
+            stats.policy_loss = (self.policy_loss / k) as f32;
+            stats.value_loss = (self.value_loss / k) as f32;
+            stats.entropy = (self.entropy / k) as f32;
+            stats.clip_fraction = (self.clipped / k) as f32;
+        }
+    }
+}
+
 /// The critic's half of one minibatch.
 struct CriticStep {
     grads: GradientsParams,
     norm_sq: f64,
     value_loss: f32,
     finite: bool,
-}
-
-/// rsl_rl's adaptive learning rate: ÷ 1.5 when the KL is above twice the
-/// target, x 1.5 when below half of it, within [1e-5, 1e-2]. Applied once per
-/// epoch to the epoch's mean minibatch KL (rsl_rl adapts per minibatch, but
-/// it runs ~20 large minibatches per update; with SB3's 640 minibatches of 64
-/// per update the per-minibatch rule drove the rate to its bounds within one
-/// update and the paper config learned nothing in 1.5 M steps — measured).
-fn adapt(lr: f64, kl: f64, target: f64) -> f64 {
-    if kl > 2.0 * target {
-        (lr / 1.5).max(1e-5)
-    } else if kl < target / 2.0 && kl > 0.0 {
-        (lr * 1.5).min(1e-2)
-    } else {
-        lr
-    }
-}
-
-/// `ppo.lr_schedule = "linear_kl"`'s factor after an update: ÷ 1.5 when the KL
-/// stop ended it, x 1.5 (at most 1) when it ran every epoch and its last
-/// minibatch's KL was under `target` / 2, else kept; within
-/// [`MIN_LR_FACTOR`, 1].
-fn follow_kl(factor: f64, stopped: bool, kl: f64, target: f64) -> f64 {
-    if stopped {
-        (factor / 1.5).max(MIN_LR_FACTOR)
-    } else if kl < target / 2.0 {
-        (factor * 1.5).min(1.0)
-    } else {
-        factor
-    }
 }
 
 /// The factor that scales gradients of squared global norm `norm_sq` down to
@@ -268,49 +247,20 @@ impl Ppo {
                 .then(|| FusedStep::new(config.learner_threads)),
             minibatch: std::sync::Arc::default(),
             stand_in,
-            lr: config.learning_rate,
-            lr_factor: 1.0,
+            lr: LearningRate::new(&config),
             config,
             spec,
         }
     }
 
-    /// The current learning rate.
-    pub fn learning_rate(&self) -> f64 {
-        self.lr
+    /// The learning rate and its schedule's state.
+    pub fn lr(&self) -> &LearningRate {
+        &self.lr
     }
 
-    /// Sets the learning rate (a resumed run's).
-    pub fn set_learning_rate(&mut self, lr: f64) {
-        self.lr = lr;
-    }
-
-    /// The factor `ppo.lr_schedule = "linear_kl"` has lowered the linear rate
-    /// by (1 under the other schedules).
-    pub fn lr_factor(&self) -> f64 {
-        self.lr_factor
-    }
-
-    /// Sets that factor (a resumed run's).
-    pub fn set_lr_factor(&mut self, factor: f64) {
-        self.lr_factor = factor;
-    }
-
-    /// Before an update, `done` env steps behind it: under `ppo.lr_schedule =
-    /// "linear"` sets the rate to `learning_rate x (1 - done / ppo.total_steps)`
-    /// (cleanrl's annealing; the config's total, not `--steps`, so a run
-    /// stopped early or resumed follows the same rates), under `"linear_kl"`
-    /// that times [`Ppo::lr_factor`]; the other schedules keep theirs.
-    pub fn schedule(&mut self, done: u64) {
-        let total = self.config.total_steps;
-        let linear = matches!(
-            self.config.lr_schedule,
-            LrSchedule::Linear | LrSchedule::LinearKl
-        );
-        if linear && total > 0 {
-            let left = 1.0 - (done.min(total) as f64 / total as f64);
-            self.lr = self.config.learning_rate * left * self.lr_factor;
-        }
+    /// The same, to move it (before an update) or restore it (on resume).
+    pub fn lr_mut(&mut self) -> &mut LearningRate {
+        &mut self.lr
     }
 
     /// Clamps the actor's log-std to `ppo.log_std_min` (a projection after the
@@ -550,8 +500,7 @@ impl Ppo {
         let mb = self.config.minibatch.min(n).max(1);
         let mut order: Vec<usize> = (0..n).collect();
         let mut stats = UpdateStats::default();
-        let mut sums = [0.0f64; 4];
-        let mut count = 0usize;
+        let mut sums = LossSums::default();
         'epochs: for epoch in 0..self.config.epochs {
             order.shuffle(rng);
             let (mut epoch_kl, mut epoch_count) = (0.0f64, 0usize);
@@ -568,15 +517,13 @@ impl Ppo {
                     stats.skipped += 1;
                     continue;
                 }
-                let (kl, target) = (f64::from(a.kl), self.config.target_kl);
-                // SB3's rule: this minibatch's KL (before its step) over the
-                // limit ends the update without applying the step.
-                if self.config.lr_schedule != LrSchedule::AdaptiveKl && kl > 1.5 * target {
+                let kl = f64::from(a.kl);
+                if self.lr.stops(kl) {
                     stats.epochs = epoch;
                     stats.approx_kl = a.kl;
                     break 'epochs;
                 }
-                let lr = self.lr;
+                let lr = self.lr.rate();
                 // Moved out (a stand-in holds the place), not cloned: Adam then
                 // holds the only reference to each tensor and updates it in place.
                 let stand_in = self.stand_in.clone();
@@ -589,11 +536,7 @@ impl Ppo {
                 if self.config.log_std_min > f64::NEG_INFINITY {
                     self.floor_log_std();
                 }
-                sums[0] += f64::from(a.policy_loss);
-                sums[1] += f64::from(c.value_loss);
-                sums[2] += f64::from(a.entropy);
-                sums[3] += f64::from(a.clipped);
-                count += 1;
+                sums.add(a.policy_loss, c.value_loss, a.entropy, a.clipped);
                 stats.applied += 1;
                 stats.samples += chunk.len();
                 stats.approx_kl = a.kl;
@@ -601,34 +544,19 @@ impl Ppo {
                 epoch_count += 1;
             }
             stats.epochs = epoch + 1;
-            if self.config.lr_schedule == LrSchedule::AdaptiveKl && epoch_count > 0 {
-                self.lr = adapt(
-                    self.lr,
-                    epoch_kl / epoch_count as f64,
-                    self.config.target_kl,
-                );
-            }
+            self.lr
+                .after_epoch((epoch_count > 0).then(|| epoch_kl / epoch_count as f64));
         }
-        if self.config.lr_schedule == LrSchedule::LinearKl {
-            // Fewer epochs than asked for: the KL stop ended the update.
-            self.lr_factor = follow_kl(
-                self.lr_factor,
-                stats.epochs < self.config.epochs,
-                f64::from(stats.approx_kl),
-                self.config.target_kl,
-            );
-        }
-        stats.learning_rate = self.lr;
+        // Fewer epochs than asked for: the KL stop ended the update.
+        self.lr.after_update(
+            stats.epochs < self.config.epochs,
+            f64::from(stats.approx_kl),
+        );
+        stats.learning_rate = self.lr.rate();
         if self.fused.is_some() {
             sweep_autodiff_graph(&self.device);
         }
-        if count > 0 {
-            let k = count as f64;
-            stats.policy_loss = (sums[0] / k) as f32;
-            stats.value_loss = (sums[1] / k) as f32;
-            stats.entropy = (sums[2] / k) as f32;
-            stats.clip_fraction = (sums[3] / k) as f32;
-        }
+        sums.means_into(&mut stats);
         stats
     }
 }
@@ -694,8 +622,9 @@ mod tests {
     //! scales the norm by f. The KL stop applies no step past the limit; the
     //! linear schedule's rates.
     use super::*;
+    use crate::schedule::MIN_LR_FACTOR;
     use rand::SeedableRng;
-    use rfsr_common::config::RunConfig;
+    use rfsr_common::config::{LrSchedule, RunConfig};
 
     fn tiny_batch(spec: &NetworkSpec, rows: usize, old_log_prob: f32) -> Batch {
         Batch {
@@ -740,47 +669,57 @@ mod tests {
         let mut ppo = Ppo::new(NetworkSpec::of(&c), c.ppo.clone());
         let lr0 = c.ppo.learning_rate;
         for (done, want) in [(0, lr0), (250, 0.75 * lr0), (1000, 0.0), (2000, 0.0)] {
-            ppo.schedule(done);
-            assert!((ppo.learning_rate() - want).abs() <= 1e-12 * lr0, "{done}");
+            ppo.lr_mut().before_update(done);
+            assert!((ppo.lr().rate() - want).abs() <= 1e-12 * lr0, "{done}");
         }
         c.ppo.lr_schedule = LrSchedule::Constant;
         let mut constant = Ppo::new(NetworkSpec::of(&c), c.ppo.clone());
-        constant.schedule(500);
-        assert_eq!(constant.learning_rate(), lr0);
+        constant.lr_mut().before_update(500);
+        assert_eq!(constant.lr().rate(), lr0);
         // linear_kl: the linear rate times the factor.
         c.ppo.lr_schedule = LrSchedule::LinearKl;
         let mut kl = Ppo::new(NetworkSpec::of(&c), c.ppo.clone());
-        kl.schedule(250);
-        assert!((kl.learning_rate() - 0.75 * lr0).abs() <= 1e-12 * lr0);
-        kl.set_lr_factor(0.25);
-        kl.schedule(250);
-        assert!((kl.learning_rate() - 0.1875 * lr0).abs() <= 1e-12 * lr0);
+        kl.lr_mut().before_update(250);
+        assert!((kl.lr().rate() - 0.75 * lr0).abs() <= 1e-12 * lr0);
+        kl.lr_mut().set_factor(0.25);
+        kl.lr_mut().before_update(250);
+        assert!((kl.lr().rate() - 0.1875 * lr0).abs() <= 1e-12 * lr0);
     }
 
     #[test]
     fn linear_kl_factor_falls_at_the_stop_and_recovers_below_half_the_target() {
-        let t = 0.075;
-        assert_eq!(follow_kl(1.0, true, 0.2, t), 1.0 / 1.5);
-        assert_eq!(follow_kl(1.0, false, 0.01, t), 1.0, "never above 1");
-        assert_eq!(follow_kl(0.4, false, 0.01, t), 0.4 * 1.5);
-        assert_eq!(follow_kl(0.4, false, 0.05, t), 0.4, "between: kept");
-        assert_eq!(follow_kl(MIN_LR_FACTOR, true, 0.2, t), MIN_LR_FACTOR);
+        let mut c = RunConfig::paper();
+        c.ppo.lr_schedule = LrSchedule::LinearKl;
+        c.ppo.target_kl = 0.075;
+        let after = |factor: f64, stopped: bool, kl: f64| {
+            let mut lr = LearningRate::new(&c.ppo);
+            lr.set_factor(factor);
+            lr.after_update(stopped, kl);
+            lr.factor()
+        };
+        assert_eq!(after(1.0, true, 0.2), 1.0 / 1.5);
+        assert_eq!(after(1.0, false, 0.01), 1.0, "never above 1");
+        assert_eq!(after(0.4, false, 0.01), 0.4 * 1.5);
+        assert_eq!(after(0.4, false, 0.05), 0.4, "between: kept");
+        assert_eq!(after(MIN_LR_FACTOR, true, 0.2), MIN_LR_FACTOR);
         // Real updates: old log-probabilities far from the policy's end the
         // update at the stop and lower the factor; its own, with a small
         // rate, run every epoch far under the target and raise it back to 1.
-        let mut c = RunConfig::paper();
-        c.ppo.lr_schedule = LrSchedule::LinearKl;
         c.ppo.minibatch = 8;
         c.ppo.learning_rate = 1e-6;
         let spec = NetworkSpec::of(&c);
         let mut ppo = Ppo::new(spec.clone(), c.ppo.clone());
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         let far = ppo.update(&tiny_batch(&spec, 32, -30.0), &mut rng);
-        assert_eq!((far.applied, ppo.lr_factor()), (0, 1.0 / 1.5), "{far:?}");
+        assert_eq!((far.applied, ppo.lr().factor()), (0, 1.0 / 1.5), "{far:?}");
         let near = -(spec.act_dim as f32) * 0.5 * (2.0 * std::f32::consts::PI).ln();
-        ppo.schedule(0);
+        ppo.lr_mut().before_update(0);
         let ok = ppo.update(&tiny_batch(&spec, 32, near), &mut rng);
-        assert_eq!((ok.epochs, ppo.lr_factor()), (c.ppo.epochs, 1.0), "{ok:?}");
+        assert_eq!(
+            (ok.epochs, ppo.lr().factor()),
+            (c.ppo.epochs, 1.0),
+            "{ok:?}"
+        );
         assert!((ok.learning_rate - 1e-6 / 1.5).abs() < 1e-18, "{ok:?}");
     }
 

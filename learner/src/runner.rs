@@ -281,24 +281,8 @@ fn train_over<S: Service>(config: &RunConfig, opts: &TrainOptions) -> anyhow::Re
     let p = &config.ppo;
     let workers = opts.workers();
     anyhow::ensure!(workers >= 1, "at least one worker is needed");
-    if p.eval_every > 0 {
-        let (_, episodes) = evaluation(config);
-        let eval = p.eval_seed..p.eval_seed.saturating_add(episodes as u64);
-        anyhow::ensure!(
-            !eval.contains(&p.seed),
-            "ppo.seed = {} is one of the evaluation seeds (ppo.eval_seed = {} .. + {episodes}): \
-             the evaluation would start where training does; choose another ppo.eval_seed",
-            p.seed,
-            p.eval_seed
-        );
-    }
-    let per_worker = env_range(p.envs, workers, 0)?.len();
-    let layout = RolloutLayout {
-        envs: per_worker,
-        steps: p.n_steps,
-        obs_dim: obs_dim(config),
-        act_dim: ACTION_DIM,
-    };
+    check_eval_seeds(config)?;
+    let layout = rollout_layout(config, workers)?;
     // The config as the run folder keeps it (URDF path absolute, as read back).
     let mut config = config.clone();
     if let Ok(full) = std::fs::canonicalize(&config.physics.urdf) {
@@ -311,11 +295,7 @@ fn train_over<S: Service>(config: &RunConfig, opts: &TrainOptions) -> anyhow::Re
     }
     let mut state = start_state(&config, opts, workers)?;
     let metrics = match run_dir {
-        Some(dir) => {
-            let text = toml::to_string(&config).context("unable to serialize the config")?;
-            rfsr_common::fsio::write_atomic(&dir.join("config.toml"), text.as_bytes())?;
-            Some(MetricsWriter::create(dir, &state.history)?)
-        }
+        Some(dir) => Some(write_run_config(dir, &config, &state)?),
         None => None,
     };
     let run = new_run_id();
@@ -367,9 +347,7 @@ fn train_over<S: Service>(config: &RunConfig, opts: &TrainOptions) -> anyhow::Re
     let result = runner
         .wait_for_remote_workers(&state)
         .and_then(|()| runner.run(&mut state));
-    // Tell the workers to stop whatever happened, then wait for them.
-    let _ = runner.publish(&state, true);
-    runner.supervisor.shutdown();
+    runner.stop_workers(&state);
     if let Some(hub) = hub {
         // The remote workers got the stop over the link; they leave at once.
         if let Err(e) = hub.close(Duration::from_secs(5)) {
@@ -377,6 +355,46 @@ fn train_over<S: Service>(config: &RunConfig, opts: &TrainOptions) -> anyhow::Re
         }
     }
     result
+}
+
+/// The evaluation during training must not start where training does.
+fn check_eval_seeds(config: &RunConfig) -> anyhow::Result<()> {
+    let p = &config.ppo;
+    if p.eval_every > 0 {
+        let (_, episodes) = evaluation(config);
+        let eval = p.eval_seed..p.eval_seed.saturating_add(episodes as u64);
+        anyhow::ensure!(
+            !eval.contains(&p.seed),
+            "ppo.seed = {} is one of the evaluation seeds (ppo.eval_seed = {} .. + {episodes}): \
+             the evaluation would start where training does; choose another ppo.eval_seed",
+            p.seed,
+            p.eval_seed
+        );
+    }
+    Ok(())
+}
+
+/// The rollout of each of `workers` workers (the run's environments split
+/// evenly).
+fn rollout_layout(config: &RunConfig, workers: usize) -> anyhow::Result<RolloutLayout> {
+    Ok(RolloutLayout {
+        envs: env_range(config.ppo.envs, workers, 0)?.len(),
+        steps: config.ppo.n_steps,
+        obs_dim: obs_dim(config),
+        act_dim: ACTION_DIM,
+    })
+}
+
+/// The run folder's `config.toml` (durably) and its metrics files, which
+/// continue the state's history.
+fn write_run_config(
+    dir: &Path,
+    config: &RunConfig,
+    state: &RunState,
+) -> anyhow::Result<MetricsWriter> {
+    let text = toml::to_string(config).context("unable to serialize the config")?;
+    rfsr_common::fsio::write_atomic(&dir.join("config.toml"), text.as_bytes())?;
+    MetricsWriter::create(dir, &state.history)
 }
 
 /// Listens for the run's remote workers: the link mirrors the run's services
@@ -526,7 +544,7 @@ impl<S: Service> Runner<'_, S> {
         let p = &self.config.ppo;
         let t = Instant::now();
         let assembled = self.store.assemble(
-            &state.ppo,
+            &|obs| state.ppo.values(obs),
             &state.norm,
             state.update as u64,
             p.gamma as f32,
@@ -535,7 +553,7 @@ impl<S: Service> Runner<'_, S> {
         );
         self.timing.prepare_s += t.elapsed().as_secs_f64();
         let t = Instant::now();
-        state.ppo.schedule(state.env_steps);
+        state.ppo.lr_mut().before_update(state.env_steps);
         let stats = state.ppo.update(&self.batch, &mut state.rng);
         self.store.release(&mut state.norm);
         self.timing.learn_s += t.elapsed().as_secs_f64();
@@ -640,6 +658,12 @@ impl<S: Service> Runner<'_, S> {
 
     /// Publishes the current policy (version = updates done) and the
     /// curriculum stage to act at, or stop.
+    /// Tells the workers to stop whatever happened, then waits for them.
+    fn stop_workers(&mut self, state: &RunState) {
+        let _ = self.publish(state, true);
+        self.supervisor.shutdown();
+    }
+
     fn publish(&self, state: &RunState, stop: bool) -> anyhow::Result<()> {
         let actor = flat_parameters(&state.ppo.model.actor.valid());
         let stage = curriculum_stage(&state.history, &self.config.task) as u32;

@@ -12,9 +12,8 @@
 //! nothing downstream depends on how the environments were split.
 
 use crate::metrics::Episode;
-use crate::ppo::{Batch, Ppo};
 use rfsr_common::rl::{gae, GaeInput, RunningNormalizer};
-use rfsr_common::rollout::{RolloutHeader, RolloutLayout};
+use rfsr_common::rollout::{RolloutHeader, RolloutLayout, EPISODE_FIELDS};
 
 /// What the pipeline did with the rollouts it saw.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -102,6 +101,27 @@ pub fn check_rollout(
     }
     Ok(())
 }
+
+/// Training samples, row-major: the update's batch (`N` rows: every
+/// environment's steps of the rollouts trained on, in the canonical order),
+/// and each minibatch gathered from it.
+#[derive(Clone, Debug, Default)]
+pub struct Batch {
+    /// Normalized observations, `[N, obs_dim]`.
+    pub obs: Vec<f32>,
+    /// Actions as sampled (before clipping to [-1, 1]), `[N, act_dim]`.
+    pub actions: Vec<f32>,
+    /// Log-probabilities under the collecting policy, `[N]`.
+    pub log_probs: Vec<f32>,
+    /// GAE advantages, `[N]`.
+    pub advantages: Vec<f32>,
+    /// Value targets, `[N]`.
+    pub returns: Vec<f32>,
+}
+
+/// Where a finished episode goes in the window: (the worker's round in the
+/// batch, step, global environment index).
+type EpisodeKey = (usize, usize, u64);
 
 /// What the assembly of one update's batch found besides the batch.
 #[derive(Clone, Debug, Default)]
@@ -230,24 +250,50 @@ impl RolloutStore {
 
     /// Assembles every pending rollout into `batch` in the canonical order
     /// (module doc): observations normalized with `norm` (the statistics the
-    /// workers acted with), the critic's values in one pass, GAE(γ, λ) per
+    /// workers acted with), the critic's `values` in one pass, GAE(γ, λ) per
     /// environment. The rollouts stay in their slots until [`Self::release`].
     pub fn assemble(
         &mut self,
-        ppo: &Ppo,
+        values: &dyn Fn(&[f32]) -> Vec<f32>,
         norm: &RunningNormalizer,
         version: u64,
         gamma: f32,
         lambda: f32,
         batch: &mut Batch,
     ) -> Assembled {
-        let l = self.layout;
-        let (k, steps, od, ad) = (l.envs, l.steps, l.obs_dim, l.act_dim);
+        self.take_pending();
+        let rows = self.taken.len() * self.layout.envs * self.layout.steps;
+        self.size_for(rows, batch);
+        let mut out = Assembled {
+            rollouts: self.taken.len(),
+            env_steps: rows as u64,
+            ..Assembled::default()
+        };
+        let mut keyed = Vec::new();
+        for b in 0..self.taken.len() {
+            let h = self.taken[b].1;
+            out.lag = out.lag.max(version - h.policy_version);
+            self.copy_rollout(b, batch);
+            self.rollout_episodes(b, &mut keyed);
+        }
+        keyed.sort_by_key(|(key, _)| *key);
+        out.episodes = keyed.into_iter().map(|(_, e)| e).collect();
+        out.explained_variance = self.advantages(values, norm, gamma, lambda, batch);
+        out
+    }
+
+    /// Moves the pending rollouts to `taken`, in (worker, sequence) order.
+    fn take_pending(&mut self) {
         self.taken.clear();
         self.taken.append(&mut self.pending);
         self.taken.sort_by_key(|(_, h)| (h.worker, h.sequence));
-        let rows = self.taken.len() * k * steps;
-        let envs = self.taken.len() * k;
+    }
+
+    /// Sizes the batch and the scratch for `rows` rows.
+    fn size_for(&mut self, rows: usize, batch: &mut Batch) {
+        let l = self.layout;
+        let (od, ad) = (l.obs_dim, l.act_dim);
+        let envs = self.taken.len() * l.envs;
         batch.obs.resize(rows * od, 0.0);
         batch.actions.resize(rows * ad, 0.0);
         batch.log_probs.resize(rows, 0.0);
@@ -262,75 +308,98 @@ impl RolloutStore {
         self.bootstrap_obs.resize(envs * od, 0.0);
         self.final_rows.clear();
         self.final_obs.clear();
-        let mut out = Assembled {
-            rollouts: self.taken.len(),
-            env_steps: rows as u64,
-            ..Assembled::default()
-        };
-        let mut keyed: Vec<((usize, usize, u64), Episode)> = Vec::new();
-        for b in 0..self.taken.len() {
-            let (slot, h) = self.taken[b];
-            out.lag = out.lag.max(version - h.policy_version);
-            let round = self.taken[..b]
-                .iter()
-                .filter(|(_, x)| x.worker == h.worker)
-                .count();
-            let data = &self.slots[slot * l.len()..(slot + 1) * l.len()];
-            let r = l.split(data);
-            for e in 0..k {
-                let env = b * k + e;
-                for t in 0..steps {
-                    let (row, i) = (env * steps + t, t * k + e);
-                    self.raw_obs[row * od..(row + 1) * od]
-                        .copy_from_slice(&r.obs[i * od..(i + 1) * od]);
-                    batch.actions[row * ad..(row + 1) * ad]
-                        .copy_from_slice(&r.actions[i * ad..(i + 1) * ad]);
-                    batch.log_probs[row] = r.log_probs[i];
-                    self.rewards[row] = r.rewards[i];
-                    self.terminated[row] = r.terminated[i] > 0.5;
-                    self.truncated[row] = r.truncated[i] > 0.5;
-                    if self.truncated[row] {
-                        self.final_rows.push(row);
-                        self.final_obs
-                            .extend_from_slice(&r.final_obs[i * od..(i + 1) * od]);
-                    }
-                }
-                self.bootstrap_obs[env * od..(env + 1) * od]
-                    .copy_from_slice(&r.bootstrap_obs[e * od..(e + 1) * od]);
-            }
-            // The j-th episode of a rollout ended at its j-th done flag, in
-            // (step, environment) order: that is its place in the window.
-            let global = h.worker as usize * k;
-            let mut j = 0;
+    }
+
+    /// Copies the `b`-th taken rollout from its time-major slot into the
+    /// batch's environment-major rows (and the scratch GAE reads).
+    fn copy_rollout(&mut self, b: usize, batch: &mut Batch) {
+        let l = self.layout;
+        let (k, steps, od, ad) = (l.envs, l.steps, l.obs_dim, l.act_dim);
+        let slot = self.taken[b].0;
+        let data = &self.slots[slot * l.len()..(slot + 1) * l.len()];
+        let r = l.split(data);
+        for e in 0..k {
+            let env = b * k + e;
             for t in 0..steps {
-                for e in 0..k {
-                    let i = t * k + e;
-                    if r.terminated[i] > 0.5 || r.truncated[i] > 0.5 {
-                        let ep = &r.episodes[3 * j..3 * j + 3];
-                        let key = (round, t, (global + e) as u64);
-                        keyed.push((key, (f64::from(ep[0]), f64::from(ep[1]), f64::from(ep[2]))));
-                        j += 1;
-                    }
+                let (row, i) = (env * steps + t, t * k + e);
+                self.raw_obs[row * od..(row + 1) * od]
+                    .copy_from_slice(&r.obs[i * od..(i + 1) * od]);
+                batch.actions[row * ad..(row + 1) * ad]
+                    .copy_from_slice(&r.actions[i * ad..(i + 1) * ad]);
+                batch.log_probs[row] = r.log_probs[i];
+                self.rewards[row] = r.rewards[i];
+                self.terminated[row] = r.terminated[i] > 0.5;
+                self.truncated[row] = r.truncated[i] > 0.5;
+                if self.truncated[row] {
+                    self.final_rows.push(row);
+                    self.final_obs
+                        .extend_from_slice(&r.final_obs[i * od..(i + 1) * od]);
+                }
+            }
+            self.bootstrap_obs[env * od..(env + 1) * od]
+                .copy_from_slice(&r.bootstrap_obs[e * od..(e + 1) * od]);
+        }
+    }
+
+    /// The episodes the `b`-th taken rollout finished, each keyed by its
+    /// place in the window: (the worker's round in this batch, step, global
+    /// environment). The j-th episode of a rollout ended at its j-th done
+    /// flag, in (step, environment) order.
+    fn rollout_episodes(&self, b: usize, keyed: &mut Vec<(EpisodeKey, Episode)>) {
+        let l = self.layout;
+        let (slot, h) = self.taken[b];
+        let round = self.taken[..b]
+            .iter()
+            .filter(|(_, x)| x.worker == h.worker)
+            .count();
+        let r = l.split(&self.slots[slot * l.len()..(slot + 1) * l.len()]);
+        let global = h.worker as usize * l.envs;
+        let mut j = 0;
+        for t in 0..l.steps {
+            for e in 0..l.envs {
+                let i = t * l.envs + e;
+                if r.terminated[i] > 0.5 || r.truncated[i] > 0.5 {
+                    let ep = &r.episodes[EPISODE_FIELDS * j..EPISODE_FIELDS * (j + 1)];
+                    let episode = Episode {
+                        ret: f64::from(ep[0]),
+                        length: f64::from(ep[1]),
+                        success: f64::from(ep[2]),
+                    };
+                    keyed.push(((round, t, (global + e) as u64), episode));
+                    j += 1;
                 }
             }
         }
-        keyed.sort_by_key(|(key, _)| *key);
-        out.episodes = keyed.into_iter().map(|(_, e)| e).collect();
+    }
+
+    /// Normalizes the batch's observations, evaluates the critic and writes
+    /// the advantages and returns by GAE per environment; returns the
+    /// explained variance.
+    fn advantages(
+        &mut self,
+        values: &dyn Fn(&[f32]) -> Vec<f32>,
+        norm: &RunningNormalizer,
+        gamma: f32,
+        lambda: f32,
+        batch: &mut Batch,
+    ) -> f64 {
+        let steps = self.layout.steps;
+        let envs = self.taken.len() * self.layout.envs;
         batch.obs.copy_from_slice(&self.raw_obs);
         norm.normalize(&mut batch.obs);
         norm.normalize(&mut self.bootstrap_obs);
         norm.normalize(&mut self.final_obs);
-        let values = ppo.values(&batch.obs);
-        let bootstrap = ppo.values(&self.bootstrap_obs);
-        for (&row, v) in self.final_rows.iter().zip(ppo.values(&self.final_obs)) {
-            self.final_values[row] = v;
+        let v = values(&batch.obs);
+        let bootstrap = values(&self.bootstrap_obs);
+        for (&row, fv) in self.final_rows.iter().zip(values(&self.final_obs)) {
+            self.final_values[row] = fv;
         }
         for env in 0..envs {
             let span = env * steps..(env + 1) * steps;
             gae(
                 &GaeInput {
                     rewards: &self.rewards[span.clone()],
-                    values: &values[span.clone()],
+                    values: &v[span.clone()],
                     terminated: &self.terminated[span.clone()],
                     truncated: &self.truncated[span.clone()],
                     final_values: &self.final_values[span.clone()],
@@ -343,8 +412,7 @@ impl RolloutStore {
                 &mut batch.returns[span],
             );
         }
-        out.explained_variance = explained_variance(&values, &batch.returns);
-        out
+        explained_variance(&v, &batch.returns)
     }
 
     /// After the update: the normalizer learns the raw observations of the

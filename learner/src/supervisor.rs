@@ -166,7 +166,6 @@ impl Supervisor {
                             state_dir: run_dir.map(|d| d.join("workers")),
                             start,
                             acked: None,
-                            remote: None,
                         };
                         let stop = stop.clone();
                         Some(std::thread::spawn(move || {

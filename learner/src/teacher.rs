@@ -83,7 +83,9 @@ fn demonstrate(
             let label = teacher.action(&mut env);
             let action: [f32; ACTION_DIM] = match student {
                 None => label,
-                Some((actor, norm)) => crate::eval::mean_action(actor, norm, &mut obs.clone()),
+                Some((actor, norm)) => {
+                    rfsr_common::policy::mean_action(actor, norm, &mut obs.clone())
+                }
             };
             let info = env.step(&action)?;
             d.obs.extend_from_slice(&obs);

@@ -2,8 +2,8 @@
 //! one environment ([`Env`]), a batch of them stepped in one call with the GIL
 //! released ([`VecEnv`]), and a trained policy ([`Policy`]). The Gymnasium
 //! classes in `rfsr/__init__.py` wrap these; everything physical is rfsr's own
-//! code (`rfsr-common`, and the learner's checkpoint, evaluation action and
-//! staging figure), so a step here is the step `sim-worker replay` and training
+//! code (`rfsr-common`: the environment, the policy network, its checkpoint
+//! file, the evaluation action and the staging drawing), so a step here is the step `sim-worker replay` and training
 //! take, bit for bit.
 //!
 //! Configs are named (`"paper"`, `"robust"`, ...: the repository's `configs/`,
@@ -12,17 +12,17 @@
 //! an exception carrying the Rust message: `ValueError` for bad input (config,
 //! shapes, NaN actions), `RuntimeError` for a physics failure.
 
-use learner::checkpoint::Checkpoint;
-use learner::staging::{Frame, Staging};
 use numpy::{
     PyArray1, PyArray2, PyArray3, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods,
 };
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use rayon::prelude::*;
+use rfsr_common::checkpoint::Checkpoint;
 use rfsr_common::env::{Env as RustEnv, EnvError, RunConfig, VecEnv as RustVecEnv, ACTION_DIM};
 use rfsr_common::policy::Actor;
 use rfsr_common::rl::RunningNormalizer;
+use rfsr_common::staging::{Frame, Staging};
 use rfsr_common::Model;
 use std::path::{Component, Path, PathBuf};
 use std::sync::Arc;
@@ -602,9 +602,9 @@ impl Policy {
     fn load(path: &str) -> PyResult<Policy> {
         let checkpoint = match POLICIES.iter().find(|(name, _)| *name == path) {
             Some((name, text)) => {
-                Checkpoint::from_json(text, &format!("the shipped policy {name}"))
+                <Checkpoint>::from_json(text, &format!("the shipped policy {name}"))
             }
-            None => Checkpoint::load(Path::new(path)),
+            None => <Checkpoint>::load(Path::new(path)),
         }
         .map_err(|e| value_error(format!("{e:#}")))?;
         let actor = checkpoint.actor();
@@ -642,7 +642,7 @@ impl Policy {
         let mut row = vec![0.0f32; d];
         for r in 0..rows {
             row.copy_from_slice(&flat[r * d..(r + 1) * d]);
-            out.extend(learner::eval::mean_action(
+            out.extend(rfsr_common::policy::mean_action(
                 &self.actor,
                 &self.norm,
                 &mut row,

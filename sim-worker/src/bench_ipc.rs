@@ -51,132 +51,195 @@ fn actor_len() -> usize {
 pub fn run(seconds: f64, link: Option<&str>) -> anyhow::Result<()> {
     anyhow::ensure!(seconds > 0.0, "--seconds must be > 0");
     let exe = std::env::current_exe().context("unable to locate sim-worker")?;
-    let (mut bytes, mut medians, mut woken_medians) = (Vec::new(), Vec::new(), Vec::new());
-    let mut weights_medians = Vec::new();
     let actor = vec![0.25f32; if link.is_some() { actor_len() } else { 0 }];
-    for envs in ENVS {
-        let l = layout(envs);
-        let run = format!("bench-{:x}-{envs}", std::process::id());
-        let port = LearnerPort::<ipc::Service>::create(
-            &run,
-            Sizing {
-                workers: 1,
-                rollouts_per_version: 1,
-                rollout_len: l.len(),
-                weights_len: transport::weights_len(actor.len(), 1),
-                remote_workers: usize::from(link.is_some()),
-            },
-        )?;
-        let _link = match link {
-            Some(endpoint) => {
-                let session =
-                    open_session(session_config(None, endpoint, Side::Listen)?, endpoint)?;
-                Some((
-                    LinkThread::spawn::<ipc::Service>(&session, ipc_domain(), &run)?,
-                    session,
-                ))
-            }
-            None => None,
-        };
-        let child = Command::new(&exe)
-            .args(["bench-ipc-publisher", &run, &envs.to_string()])
-            .args(link.map(|e| format!("--connect={e}")))
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .context("unable to start the publishing process")?;
-        let mut norm = RunningNormalizer::new(1, 10.0);
-        let mut version = 0u64;
-        let mut measure = |poll: bool| -> anyhow::Result<Vec<u64>> {
-            let mut times = Vec::new();
-            let start = Instant::now();
-            while start.elapsed().as_secs_f64() < seconds / 2.0 || times.len() < 5 {
-                if times.len() >= 20_000 {
-                    break;
-                }
-                norm.count = now_ns() as f64;
-                port.publish_weights(version, 0, &actor, &norm, false)?;
-                version += 1;
-                let mut n = 0;
-                let deadline = Instant::now() + Duration::from_secs(10);
-                let mut last_publish = Instant::now();
-                let mut take = |_: &RolloutHeader, data: &[f32]| {
-                    let t = now_ns();
-                    let sent = u64::from(data[0].to_bits()) | (u64::from(data[1].to_bits()) << 32);
-                    times.push(t.saturating_sub(sent));
-                };
-                while n == 0 {
-                    anyhow::ensure!(Instant::now() < deadline, "no rollout from the publisher");
-                    // Over the link the first weights may precede the child's
-                    // subscription (zenoh keeps no history): send them again.
-                    if link.is_some() && last_publish.elapsed() > Duration::from_secs(1) {
-                        norm.count = now_ns() as f64;
-                        port.publish_weights(version - 1, 0, &actor, &norm, false)?;
-                        last_publish = Instant::now();
-                    }
-                    n += if poll {
-                        port.try_receive(&mut take)?
-                    } else {
-                        port.receive(Duration::from_millis(500), &mut take)?
-                            .rollouts
-                    };
-                }
-            }
-            times.sort_unstable();
-            Ok(times)
-        };
-        let _warm_up = measure(false)?; // the child connects, pages are mapped
-        let polled = measure(true)?;
-        let woken = measure(false)?;
-        port.publish_weights(version, 0, &actor, &norm, true)?;
-        let out = child.wait_with_output()?;
-        let median = |t: &[u64]| t[t.len() / 2];
-        let mbps = |t: &[u64]| (l.len() * 4) as f64 / (median(t) as f64 / 1e9) / 1e6;
-        // Shared memory moves no bytes (zero-copy): a rate only for the link.
-        let rate = match link {
-            Some(_) => format!(" = {:.0} MB/s", mbps(&polled)),
-            None => String::new(),
-        };
-        eprintln!(
-            "{envs:>3} envs x 512 steps: {:>9} bytes, publish -> receive median {:>9.1} µs{rate} (data path, {} samples), {:>9.1} µs (event-driven, with wake-up, {} samples)",
-            l.len() * 4,
-            median(&polled) as f64 / 1e3,
-            polled.len(),
-            median(&woken) as f64 / 1e3,
-            woken.len(),
-        );
-        if link.is_some() {
-            let mut w: Vec<u64> =
-                serde_json::from_slice(&out.stdout).context("the publisher's weights timings")?;
-            w.sort_unstable();
-            anyhow::ensure!(!w.is_empty(), "the publisher timed no weights");
-            eprintln!(
-                "    weights ({} actor parameters, {} bytes): publish -> in the worker's hands median {:.1} µs ({} samples)",
-                actor.len(),
-                transport::weights_len(actor.len(), 1) * 8,
-                median(&w) as f64 / 1e3,
-                w.len()
-            );
-            weights_medians.push(median(&w));
-        }
-        bytes.push(l.len() * 4);
-        medians.push(median(&polled));
-        woken_medians.push(median(&woken));
-    }
+    let timings = ENVS
+        .into_iter()
+        .map(|envs| time_envs(&exe, envs, seconds, link, &actor))
+        .collect::<anyhow::Result<Vec<Timing>>>()?;
     let mut out = serde_json::json!({
         "envs": ENVS,
-        "bytes": bytes,
-        "publish_receive_ns": medians,
-        "publish_wake_receive_ns": woken_medians,
+        "bytes": timings.iter().map(|t| t.bytes).collect::<Vec<_>>(),
+        "publish_receive_ns": timings.iter().map(|t| t.polled).collect::<Vec<_>>(),
+        "publish_wake_receive_ns": timings.iter().map(|t| t.woken).collect::<Vec<_>>(),
     });
     if let Some(endpoint) = link {
         out["link"] = endpoint.into();
         out["weights_bytes"] = (transport::weights_len(actor.len(), 1) * 8).into();
-        out["weights_publish_receive_ns"] = weights_medians.into();
+        out["weights_publish_receive_ns"] = timings
+            .iter()
+            .filter_map(|t| t.weights)
+            .collect::<Vec<_>>()
+            .into();
     }
     println!("{out}");
     Ok(())
+}
+
+/// One rollout size's medians [ns].
+struct Timing {
+    /// The rollout's size [bytes].
+    bytes: usize,
+    /// Publish → receive, the receiver polling (the data path).
+    polled: u64,
+    /// Publish → receive, the receiver sleeping on the event (with wake-up).
+    woken: u64,
+    /// Weights publish → in the worker's hands (over the link only).
+    weights: Option<u64>,
+}
+
+fn median(t: &[u64]) -> u64 {
+    t[t.len() / 2]
+}
+
+/// Times rollouts of `envs` environments from a publishing child process
+/// (over the link at `link`'s endpoint where given) and reports them on stderr.
+fn time_envs(
+    exe: &std::path::Path,
+    envs: usize,
+    seconds: f64,
+    link: Option<&str>,
+    actor: &[f32],
+) -> anyhow::Result<Timing> {
+    let l = layout(envs);
+    let run = format!("bench-{:x}-{envs}", std::process::id());
+    let port = LearnerPort::<ipc::Service>::create(
+        &run,
+        Sizing {
+            workers: 1,
+            rollouts_per_version: 1,
+            rollout_len: l.len(),
+            weights_len: transport::weights_len(actor.len(), 1),
+            remote_workers: usize::from(link.is_some()),
+        },
+    )?;
+    let _link = match link {
+        Some(endpoint) => {
+            let session = open_session(session_config(None, endpoint, Side::Listen)?, endpoint)?;
+            Some((
+                LinkThread::spawn::<ipc::Service>(&session, ipc_domain(), &run)?,
+                session,
+            ))
+        }
+        None => None,
+    };
+    let child = Command::new(exe)
+        .args(["bench-ipc-publisher", &run, &envs.to_string()])
+        .args(link.map(|e| format!("--connect={e}")))
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .context("unable to start the publishing process")?;
+    let mut pinger = Pinger {
+        port: &port,
+        norm: RunningNormalizer::new(1, 10.0),
+        version: 0,
+        actor,
+        over_link: link.is_some(),
+    };
+    let _warm_up = pinger.measure(seconds, false)?; // the child connects, pages are mapped
+    let polled = pinger.measure(seconds, true)?;
+    let woken = pinger.measure(seconds, false)?;
+    port.publish_weights(pinger.version, 0, actor, &pinger.norm, true)?;
+    let out = child.wait_with_output()?;
+    let mbps = |t: &[u64]| (l.len() * 4) as f64 / (median(t) as f64 / 1e9) / 1e6;
+    // Shared memory moves no bytes (zero-copy): a rate only for the link.
+    let rate = match link {
+        Some(_) => format!(" = {:.0} MB/s", mbps(&polled)),
+        None => String::new(),
+    };
+    eprintln!(
+        "{envs:>3} envs x 512 steps: {:>9} bytes, publish -> receive median {:>9.1} µs{rate} (data path, {} samples), {:>9.1} µs (event-driven, with wake-up, {} samples)",
+        l.len() * 4,
+        median(&polled) as f64 / 1e3,
+        polled.len(),
+        median(&woken) as f64 / 1e3,
+        woken.len(),
+    );
+    let weights = if link.is_some() {
+        let mut w: Vec<u64> =
+            serde_json::from_slice(&out.stdout).context("the publisher's weights timings")?;
+        w.sort_unstable();
+        anyhow::ensure!(!w.is_empty(), "the publisher timed no weights");
+        eprintln!(
+            "    weights ({} actor parameters, {} bytes): publish -> in the worker's hands median {:.1} µs ({} samples)",
+            actor.len(),
+            transport::weights_len(actor.len(), 1) * 8,
+            median(&w) as f64 / 1e3,
+            w.len()
+        );
+        Some(median(&w))
+    } else {
+        None
+    };
+    Ok(Timing {
+        bytes: l.len() * 4,
+        polled: median(&polled),
+        woken: median(&woken),
+        weights,
+    })
+}
+
+/// The learner's side of the round trips: weights out (the send time in the
+/// normalizer's count), the publisher's rollout back (the time it was sent in
+/// its first two entries).
+struct Pinger<'a> {
+    port: &'a LearnerPort<ipc::Service>,
+    norm: RunningNormalizer,
+    version: u64,
+    actor: &'a [f32],
+    over_link: bool,
+}
+
+impl Pinger<'_> {
+    /// Publish → receive times [ns], sorted: for about `seconds / 2` (at
+    /// least 5, at most 20 000), the receiver polling or sleeping on the event.
+    fn measure(&mut self, seconds: f64, poll: bool) -> anyhow::Result<Vec<u64>> {
+        let mut times = Vec::new();
+        let start = Instant::now();
+        while start.elapsed().as_secs_f64() < seconds / 2.0 || times.len() < 5 {
+            if times.len() >= 20_000 {
+                break;
+            }
+            self.norm.count = now_ns() as f64;
+            self.port
+                .publish_weights(self.version, 0, self.actor, &self.norm, false)?;
+            self.version += 1;
+            let mut n = 0;
+            let deadline = Instant::now() + Duration::from_secs(10);
+            let mut last_publish = Instant::now();
+            let mut take = |_: &RolloutHeader, data: &[f32]| {
+                let t = now_ns();
+                let sent = u64::from(data[0].to_bits()) | (u64::from(data[1].to_bits()) << 32);
+                times.push(t.saturating_sub(sent));
+            };
+            while n == 0 {
+                anyhow::ensure!(Instant::now() < deadline, "no rollout from the publisher");
+                // Over the link the first weights may precede the child's
+                // subscription (zenoh keeps no history): send them again.
+                if self.over_link && last_publish.elapsed() > Duration::from_secs(1) {
+                    self.norm.count = now_ns() as f64;
+                    self.port.publish_weights(
+                        self.version - 1,
+                        0,
+                        self.actor,
+                        &self.norm,
+                        false,
+                    )?;
+                    last_publish = Instant::now();
+                }
+                n += if poll {
+                    self.port.try_receive(&mut take)?
+                } else {
+                    self.port
+                        .receive(Duration::from_millis(500), &mut take)?
+                        .rollouts
+                };
+            }
+        }
+        times.sort_unstable();
+        Ok(times)
+    }
 }
 
 fn ipc_domain() -> &'static iceoryx2::config::Config {

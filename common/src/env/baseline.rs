@@ -20,7 +20,8 @@
 //! Gains and caps: the config's `[baseline]` section ([`BaselineSection`]).
 
 use super::ik::{reached, solve_ik};
-use super::task::{Env, ACTION_DIM};
+use super::task::Env;
+use super::{ACTION_DIM, WHEELS};
 use crate::config::BaselineSection;
 use crate::dynamics::crba;
 use crate::spatial::Se3;
@@ -63,7 +64,7 @@ impl BaselineController {
         let state = env.state().clone();
         let joints = *env.action_joints();
         let scales = *env.action_scales();
-        let arm = &joints[3..];
+        let arm = &joints[WHEELS..];
         // Arm: track an IK solution for the current base pose.
         if self.plan.is_none() || self.steps % g.replan_every == 0 {
             let (p, r) = env.target();
@@ -100,11 +101,11 @@ impl BaselineController {
         let mut rates = [0.0; ACTION_DIM];
         for (slot, &k) in arm.iter().enumerate() {
             let i = env.model().bodies[k + 1].idx_q;
-            rates[3 + slot] = g.joint * (plan[i] - state.q[i]);
+            rates[WHEELS + slot] = g.joint * (plan[i] - state.q[i]);
         }
-        let peak = rates[3..].iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        let peak = rates[WHEELS..].iter().fold(0.0f64, |m, x| m.max(x.abs()));
         if peak > g.max_joint_rate {
-            rates[3..]
+            rates[WHEELS..]
                 .iter_mut()
                 .for_each(|x| *x *= g.max_joint_rate / peak);
         }
@@ -125,12 +126,12 @@ impl BaselineController {
         }
         // ω_b = c_ω - Σ_arm W_ω θ̇ - W_ω,wheels θ̇_w  =>  W_ω,wheels θ̇_w = rhs.
         let mut rhs: Vector3<f64> = c.fixed_rows::<3>(3).into_owned() - omega_des;
-        for slot in 3..ACTION_DIM {
+        for slot in WHEELS..ACTION_DIM {
             rhs -= w(slot).fixed_rows::<3>(3) * rates[slot];
         }
         let ww = Matrix3::from_columns(&[0, 1, 2].map(|s| w(s).fixed_rows::<3>(3).into_owned()));
         let wheel = ww.lu().solve(&rhs).unwrap_or_else(Vector3::zeros);
-        rates[..3].copy_from_slice(wheel.as_slice());
+        rates[..WHEELS].copy_from_slice(wheel.as_slice());
         let mut action = [0.0f64; ACTION_DIM];
         for k in 0..ACTION_DIM {
             action[k] = rates[k] / scales[k];

@@ -20,7 +20,7 @@
 //! this step ([`project`]). What is left of an error is the model's: the motors
 //! are solved together and may fall short of the box used here.
 
-use super::task::ACTION_DIM;
+use super::{ACTION_DIM, WHEELS};
 use crate::dynamics::{base_rotation, crba_from_placements, Data};
 use crate::physics::State;
 use crate::Model;
@@ -180,8 +180,9 @@ pub fn shield_action(
     gains: &ShieldGains,
 ) -> f64 {
     let r0: [f64; ACTION_DIM] = std::array::from_fn(|k| action[k] * scales[k]);
-    let d: [f64; ACTION_DIM] =
-        std::array::from_fn(|k| scales[k] * scales[k] * if k < 3 { 1.0 } else { gains.arm_weight });
+    let d: [f64; ACTION_DIM] = std::array::from_fn(|k| {
+        scales[k] * scales[k] * if k < WHEELS { 1.0 } else { gains.arm_weight }
+    });
     let Some(r) = project(barrier, &r0, &d) else {
         return 0.0;
     };

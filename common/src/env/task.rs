@@ -10,6 +10,7 @@
 use super::ik::{reached, IkSolver, UPRIGHT};
 use super::reward::{reward, Errors};
 use super::shield::{barrier, shield_action, ShieldGains};
+use super::{ACTION_DIM, ARM_JOINTS, PAPER_OBS_DIM, WHEELS};
 use crate::config::{ObservationKind, RunConfig};
 use crate::dynamics::{forward_kinematics_velocity, frame_placement};
 use crate::physics::{PhysicsError, Simulator, State};
@@ -39,11 +40,6 @@ pub struct EnvSnapshot {
     /// The environment's random stream, at its position.
     pub rng: ChaCha8Rng,
 }
-
-/// Number of actions: 3 wheels + 6 arm joints.
-pub const ACTION_DIM: usize = 9;
-/// Length of the paper's observation.
-pub const PAPER_OBS_DIM: usize = 20;
 
 /// Why the environment could not be built or stepped.
 #[derive(Debug, thiserror::Error)]
@@ -217,7 +213,7 @@ impl Env {
                 name: name.clone(),
             })?;
             action_joint[k] = body - 1;
-            action_scale[k] = if k < 3 {
+            action_scale[k] = if k < WHEELS {
                 config.action.wheel_speed
             } else {
                 config.action.joint_speed
@@ -228,7 +224,7 @@ impl Env {
         let ik = config
             .reset
             .reachable_targets
-            .then(|| Box::new(IkSolver::new(&model, &action_joint[3..])));
+            .then(|| Box::new(IkSolver::new(&model, &action_joint[WHEELS..])));
         let sim = Simulator::new(model, config.physics_config());
         let mut env = Env {
             config: config.clone(),
@@ -281,7 +277,7 @@ impl Env {
             } else {
                 0.0
             };
-            s.q[model.bodies[self.action_joint[3 + k] + 1].idx_q] = angle + noise;
+            s.q[model.bodies[self.action_joint[WHEELS + k] + 1].idx_q] = angle + noise;
         }
         if c.reset.base_rate_noise > 0.0 {
             let rate = random_rotation(&mut self.rng, c.reset.base_rate_noise).scaled_axis();
@@ -474,7 +470,7 @@ impl Env {
         };
         let base = crate::dynamics::base_rotation(q.as_slice());
         canonical(&base).into_iter().for_each(&mut put);
-        for j in 3..ACTION_DIM {
+        for j in WHEELS..ACTION_DIM {
             put(q[model.bodies[self.action_joint[j] + 1].idx_q]);
         }
         self.tool_pose.trans.iter().for_each(|&x| put(x));
@@ -489,10 +485,11 @@ impl Env {
                 .into_iter()
                 .for_each(&mut put);
             if o.joint_rates {
-                (3..ACTION_DIM).for_each(|j| put(v[model.bodies[self.action_joint[j] + 1].idx_v]));
+                (WHEELS..ACTION_DIM)
+                    .for_each(|j| put(v[model.bodies[self.action_joint[j] + 1].idx_v]));
             }
             if o.wheel_speeds {
-                (0..3).for_each(|j| put(v[model.bodies[self.action_joint[j] + 1].idx_v]));
+                (0..WHEELS).for_each(|j| put(v[model.bodies[self.action_joint[j] + 1].idx_v]));
             }
             if o.tool_errors || !o.fine_errors.is_empty() {
                 let [p, r] = self.tool_errors();
@@ -631,8 +628,8 @@ pub fn obs_dim(config: &RunConfig) -> usize {
         ObservationKind::Extended => {
             PAPER_OBS_DIM
                 + 7
-                + if o.joint_rates { 6 } else { 0 }
-                + if o.wheel_speeds { 3 } else { 0 }
+                + if o.joint_rates { ARM_JOINTS } else { 0 }
+                + if o.wheel_speeds { WHEELS } else { 0 }
                 + if o.tool_errors { 6 } else { 0 }
                 + if o.fine_errors.is_empty() { 0 } else { 6 }
         }

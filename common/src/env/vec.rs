@@ -8,7 +8,8 @@
 //! Stepping allocates nothing.
 
 use super::reward::Errors;
-use super::task::{Env, EnvError, EnvSnapshot, ACTION_DIM};
+use super::task::{Env, EnvError, EnvSnapshot};
+use super::ACTION_DIM;
 use crate::config::RunConfig;
 use crate::Model;
 

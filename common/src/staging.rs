@@ -7,14 +7,33 @@
 //! `<cylinder>` radii) and the run config (wheel and arm joint names, tool frame);
 //! poses from forward kinematics of recorded configurations. World frame, metres.
 
+use crate::dynamics::{forward_kinematics, frame_placement};
+use crate::env::RunConfig;
+use crate::model::JointKind;
+use crate::{Data, Model};
 use anyhow::Context;
 use nalgebra::Vector3;
 use plotters::prelude::*;
-use rfsr_common::dynamics::{forward_kinematics, frame_placement};
-use rfsr_common::env::RunConfig;
-use rfsr_common::model::JointKind;
-use rfsr_common::{Data, Model};
 use std::path::Path;
+use std::sync::OnceLock;
+
+/// Where Debian's fonts-dejavu-core puts its sans-serif face.
+const FONT: &str = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf";
+
+/// Registers DejaVu Sans as plotters' "sans-serif" (once): the text of every
+/// figure rfsr draws (this drawing, the learner's plots).
+pub fn register_font() -> anyhow::Result<()> {
+    static DONE: OnceLock<Result<(), String>> = OnceLock::new();
+    DONE.get_or_init(|| {
+        let bytes =
+            std::fs::read(FONT).map_err(|e| format!("unable to read the font {FONT} since {e}"))?;
+        let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+        plotters::style::register_font("sans-serif", FontStyle::Normal, bytes)
+            .map_err(|_| format!("unable to use the font {FONT}"))
+    })
+    .clone()
+    .map_err(|e| anyhow::anyhow!(e))
+}
 
 /// What is drawn and where it comes from.
 pub struct Staging {
@@ -177,7 +196,7 @@ impl Staging {
         DB::ErrorType: 'static,
     {
         let (edges, discs, chain) = self.shapes(&frame.q);
-        crate::plot::register_font()?;
+        register_font()?;
         let font = ("sans-serif", 18).into_font();
         let mut chart = ChartBuilder::on(area)
             .caption(title, font)
@@ -280,7 +299,7 @@ mod tests {
     //! wheel's radius from its centre in the plane normal to its axis, and the
     //! arm chain ends at the tool frame (tolerance 1e-9 m).
     use super::*;
-    use rfsr_common::env::Env;
+    use crate::env::Env;
 
     #[test]
     fn shapes_match_the_urdf_geometry() {
