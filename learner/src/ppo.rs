@@ -1,10 +1,8 @@
 //! The PPO update (docs/DESIGN.md §5): clipped surrogate, value loss, entropy bonus,
 //! per-minibatch advantage normalization, *global* gradient-norm clipping (burn's
 //! own clipping is per tensor), approximate-KL early stop as SB3 (a minibatch
-//! whose KL before its step is over 1.5 x `target_kl` ends the update unapplied;
-//! with `ppo.lr_schedule = "adaptive_kl"`, a rate that follows the KL instead;
-//! with `"linear"`, a rate falling to 0 over the run; with `"linear_kl"`, that
-//! rate lowered while updates end at the stop), Adam, an
+//! whose KL before its step is over 1.5 x `target_kl` ends the update
+//! unapplied), Adam at the rate of [`crate::schedule::LearningRate`], an
 //! optional floor on the log-std. Non-finite losses or gradients skip the
 //! minibatch instead of being applied.
 //!

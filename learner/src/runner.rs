@@ -15,11 +15,14 @@ use crate::eval::Controller;
 use crate::metrics::{progress_message, Clock, EvalRecord, MetricsWriter, UpdateRecord};
 use crate::ppo::{Batch, UpdateStats};
 use crate::storage::{Assembled, Counters, RolloutStore};
-use crate::supervisor::{build_commit, new_run_id, write_run_info, Launch, Supervisor};
+#[cfg(feature = "remote")]
+use crate::supervisor::build_commit;
+use crate::supervisor::{new_run_id, write_run_info, Launch, Supervisor};
 use anyhow::Context;
 use burn::module::Module;
 use rfsr_common::config::{RunConfig, TaskSection};
 use rfsr_common::env::{obs_dim, ACTION_DIM};
+#[cfg(feature = "remote")]
 use rfsr_common::link::{build_id, Hub, HubEvent, Offer};
 use rfsr_common::policy::flat_parameters;
 use rfsr_common::rollout::RolloutLayout;
@@ -179,6 +182,7 @@ const WAKE: Duration = Duration::from_millis(200);
 
 /// With remote workers: how long rollouts may be missing before the current
 /// weights go out again.
+#[cfg(feature = "remote")]
 const REPUBLISH: Duration = Duration::from_secs(1);
 
 /// Set by Ctrl-C / SIGTERM (see [`stop_on_signal`]): training ends after the
@@ -281,6 +285,12 @@ fn train_over<S: Service>(config: &RunConfig, opts: &TrainOptions) -> anyhow::Re
     let p = &config.ppo;
     let workers = opts.workers();
     anyhow::ensure!(workers >= 1, "at least one worker is needed");
+    #[cfg(not(feature = "remote"))]
+    anyhow::ensure!(
+        opts.remote.is_none(),
+        "this learner was built without workers on other machines: build it with \
+         `cargo build --release -p learner --features remote` (docs/REMOTE.md)"
+    );
     check_eval_seeds(config)?;
     let layout = rollout_layout(config, workers)?;
     // The config as the run folder keeps it (URDF path absolute, as read back).
@@ -318,6 +328,7 @@ fn train_over<S: Service>(config: &RunConfig, opts: &TrainOptions) -> anyhow::Re
     if let Some(dir) = run_dir {
         write_run_info(dir, &run, &supervisor.pids())?;
     }
+    #[cfg(feature = "remote")]
     let hub = match &opts.remote {
         Some(r) => Some(remote_hub::<S>(
             r,
@@ -341,6 +352,7 @@ fn train_over<S: Service>(config: &RunConfig, opts: &TrainOptions) -> anyhow::Re
         timing: Timing::default(),
         guard: NonFiniteGuard::default(),
         checkpoint: None,
+        #[cfg(feature = "remote")]
         hub: hub.as_ref(),
         published: std::cell::Cell::new(Instant::now()),
     };
@@ -348,6 +360,7 @@ fn train_over<S: Service>(config: &RunConfig, opts: &TrainOptions) -> anyhow::Re
         .wait_for_remote_workers(&state)
         .and_then(|()| runner.run(&mut state));
     runner.stop_workers(&state);
+    #[cfg(feature = "remote")]
     if let Some(hub) = hub {
         // The remote workers got the stop over the link; they leave at once.
         if let Err(e) = hub.close(Duration::from_secs(5)) {
@@ -397,6 +410,7 @@ fn write_run_config(
     MetricsWriter::create(dir, &state.history)
 }
 
+#[cfg(feature = "remote")]
 /// Listens for the run's remote workers: the link mirrors the run's services
 /// (created above) and the join queryable hands out the config, the robot
 /// description and the slots after the `local` local workers.
@@ -465,6 +479,7 @@ struct Runner<'a, S: Service> {
     guard: NonFiniteGuard,
     checkpoint: Option<(usize, PathBuf)>,
     /// The remote workers' end of the link, if the run takes any.
+    #[cfg(feature = "remote")]
     hub: Option<&'a Hub>,
     /// When weights were last published.
     published: std::cell::Cell<Instant>,
@@ -580,6 +595,7 @@ impl<S: Service> Runner<'_, S> {
                 );
                 receive_s += t.elapsed().as_secs_f64();
             })?;
+            #[cfg(feature = "remote")]
             if let Some(hub) = self.hub {
                 hub.note_acked(&state.last_sequence);
                 self.remote_events(hub, Some(&mut state.counters));
@@ -606,8 +622,15 @@ impl<S: Service> Runner<'_, S> {
         Ok(self.store.ready())
     }
 
+    /// Without the `remote` feature there are none to wait for.
+    #[cfg(not(feature = "remote"))]
+    fn wait_for_remote_workers(&mut self, _: &RunState) -> anyhow::Result<()> {
+        Ok(())
+    }
+
     /// Blocks until every remote worker joined (or a stop is asked for),
     /// saying who joined.
+    #[cfg(feature = "remote")]
     fn wait_for_remote_workers(&mut self, state: &RunState) -> anyhow::Result<()> {
         let Some(hub) = self.hub else {
             return Ok(());
@@ -631,6 +654,7 @@ impl<S: Service> Runner<'_, S> {
     }
 
     /// Reports what happened to the remote workers; counts the lost ones.
+    #[cfg(feature = "remote")]
     fn remote_events(&self, hub: &Hub, counters: Option<&mut crate::storage::Counters>) {
         let mut lost = 0;
         for e in hub.events() {
