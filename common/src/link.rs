@@ -793,7 +793,7 @@ pub fn join(
         prepared.rollout_len(),
     )
     .map_err(WorkerError::from)?;
-    let _link = LinkThread::spawn::<transport::local::Service>(&session, &domain, &options.run)?;
+    let link = LinkThread::spawn::<transport::local::Service>(&session, &domain, &options.run)?;
     prepared.continue_after(reply.acked);
     let summary = serve(
         &options,
@@ -802,6 +802,9 @@ pub fn join(
         Learner::Flag(&learner_alive),
         stop,
     )?;
+    // The link stops and the worker's services go before the session closes.
+    drop(link);
+    drop(port);
     // Give the link a moment to carry the last notifications, then close.
     let _ = session.close().wait();
     Ok(Joined { reply, summary })
