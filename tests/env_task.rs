@@ -707,3 +707,34 @@ fn action_repeat_holds_the_command_for_its_physics_steps() {
     let err = held.validate().unwrap_err().to_string();
     assert!(err.contains("action.repeat"), "{err}");
 }
+
+/// Every shipped config names each observation entry once, in the order
+/// `observe` writes them: as many names as entries, none twice, the paper's
+/// groups first; the Panda's joints under their own names.
+#[test]
+fn observation_names_cover_every_entry() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+    let mut seen = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().and_then(|e| e.to_str()) != Some("toml") {
+            continue;
+        }
+        let c = rfsr_common::config::RunConfig::from_file(&path).unwrap();
+        let names = rfsr_common::env::obs_names(&c);
+        assert_eq!(
+            names.len(),
+            rfsr_common::env::obs_dim(&c),
+            "{}",
+            path.display()
+        );
+        let unique: std::collections::HashSet<_> = names.iter().collect();
+        assert_eq!(unique.len(), names.len(), "{}: {names:?}", path.display());
+        assert_eq!(names[..4], ["base_qx", "base_qy", "base_qz", "base_qw"]);
+        assert!(names.contains(&format!("angle/{}", c.task.arm_joints[0])));
+        seen += 1;
+    }
+    assert!(seen >= 10, "{seen} configs");
+    let panda = rfsr_common::env::obs_names(&rfsr_tests::panda_config());
+    assert!(panda.iter().any(|n| n == "rate/panda_joint7"), "{panda:?}");
+}

@@ -1021,6 +1021,11 @@ section! {
         /// PPO, as the paper; k > 0: each worker may publish up to k + 1
         /// rollouts on one version while the learner trains (asynchronous).
         max_policy_lag: usize = 0, "versions", Between(0, 16);
+        /// TensorBoard event files in the run folder beside `metrics.jsonl`
+        /// (`tensorboard --logdir runs`): every logged scalar under
+        /// cleanrl's groups (`charts/`, `losses/`, `eval/`), the env steps as
+        /// the step axis. false: none.
+        tensorboard: bool = true, "-", BOOL;
     }
 }
 

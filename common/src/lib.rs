@@ -6,7 +6,8 @@
 //! ([`physics`]), the RFSR environment ([`env`]), the run config ([`config`]),
 //! learning numerics ([`rl`]) and durable file writes ([`fsio`]).
 //! Feature `nn` (burn): the policy network ([`policy`]) and its checkpoint file
-//! ([`checkpoint`]). Feature `render` (plotters): the staging drawing
+//! ([`checkpoint`]). Feature `onnx` (prost): the policy as an ONNX graph
+//! ([`onnx`]). Feature `render` (plotters): the staging drawing
 //! ([`staging`]). Feature `pipeline` (iceoryx2): rollouts ([`rollout`]), the
 //! transport ([`transport`]) and the sim worker ([`worker`]). Feature `remote`
 //! (zenoh): workers on other machines ([`link`]).
@@ -21,6 +22,8 @@ pub mod fsio;
 #[cfg(feature = "remote")]
 pub mod link;
 pub mod model;
+#[cfg(feature = "onnx")]
+pub mod onnx;
 pub mod physics;
 #[cfg(feature = "nn")]
 pub mod policy;

@@ -77,6 +77,19 @@ pub struct Actor {
     pub log_std: Param<Tensor<1>>,
 }
 
+/// One linear layer's parameters (see [`Actor::layers`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct LayerWeights {
+    /// Input width.
+    pub inputs: usize,
+    /// Output width.
+    pub outputs: usize,
+    /// `[inputs, outputs]`, row-major.
+    pub weight: Vec<f32>,
+    /// `[outputs]`.
+    pub bias: Vec<f32>,
+}
+
 /// State-value function.
 #[derive(Module, Debug)]
 pub struct Critic {
@@ -191,6 +204,30 @@ impl Actor {
         let z = (actions - mean) / log_std.clone().exp();
         let per = z.square() * -0.5 - log_std - LN_2PI * 0.5;
         per.sum_dim(1).squeeze_dim::<1>(1)
+    }
+
+    /// The mean network's layers in order, each as its weight (`[inputs,
+    /// outputs]`, row-major: `y = x W + b`) and bias (`[outputs]`): tanh
+    /// between them, none after the last. What an exported graph holds.
+    pub fn layers(&self) -> Vec<LayerWeights> {
+        let values = |d: TensorData| d.try_to_vec::<f32>().expect("f32 parameters");
+        self.mlp
+            .layers
+            .iter()
+            .map(|l| {
+                let w = l.weight.val();
+                let [inputs, outputs] = w.dims();
+                LayerWeights {
+                    inputs,
+                    outputs,
+                    weight: values(w.into_data()),
+                    bias: l
+                        .bias
+                        .as_ref()
+                        .map_or_else(|| vec![0.0; outputs], |b| values(b.val().into_data())),
+                }
+            })
+            .collect()
     }
 
     /// The log-std entries [ln(action units)], read out of the tensor.

@@ -5,7 +5,8 @@
 //! window, metrics files), [`supervisor`] (starting, restarting and stopping
 //! the workers), [`checkpoint`] (the run state, saved and restored), and the
 //! tools around training: [`eval`], [`sweep`], [`compare`], [`plot`],
-//! [`bench`]; [`teacher`] (the behaviour-cloning warm start from the baseline). The `learner` binary parses flags and calls in here.
+//! [`bench`]; [`teacher`] (the behaviour-cloning warm start from the baseline);
+//! [`tensorboard`] (the run's TensorBoard event file). The `learner` binary parses flags and calls in here.
 
 pub mod bench;
 pub mod checkpoint;
@@ -21,3 +22,4 @@ pub mod storage;
 pub mod supervisor;
 pub mod sweep;
 pub mod teacher;
+pub mod tensorboard;

@@ -135,10 +135,37 @@ fn bench_end_to_end(a: &BenchArgs, steps: u64) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// `learner export`: the policy without its training state.
+/// `learner export`: the policy without its training state, as rfsr's JSON
+/// or as an ONNX graph.
 fn export(a: ExportArgs) -> anyhow::Result<()> {
     let c = learner::checkpoint::Checkpoint::load(&a.checkpoint)?.policy_only();
-    c.save(&a.out)?;
+    match a.format {
+        ExportFormat::Json => c.save(&a.out)?,
+        ExportFormat::Onnx => {
+            // The run folder's config.toml where no --config is named.
+            let config_path = match &a.config {
+                Some(p) => p.clone(),
+                None => {
+                    let beside = a.checkpoint.with_file_name("config.toml");
+                    anyhow::ensure!(
+                        beside.is_file(),
+                        "unable to export {} as ONNX: no config.toml beside it; pass the \
+                         config the policy was trained with as --config (a shipped \
+                         policy's is configs/<name>.toml)",
+                        a.checkpoint.display()
+                    );
+                    beside
+                }
+            };
+            let config = RunConfig::from_file(&config_path)?;
+            rfsr_common::onnx::write_policy(
+                &c,
+                &config,
+                &config_path.display().to_string(),
+                &a.out,
+            )?;
+        }
+    }
     eprintln!(
         "wrote {} ({} updates, {} env steps)",
         a.out.display(),
@@ -372,12 +399,31 @@ struct CompareArgs {
 /// `learner export`'s arguments.
 #[derive(clap::Args)]
 struct ExportArgs {
-    /// Checkpoint written by `learner train`.
+    /// Checkpoint written by `learner train` (or a shipped policy).
     #[arg(long)]
     checkpoint: PathBuf,
     /// The policy file to write.
     #[arg(long)]
     out: PathBuf,
+    /// What to write: rfsr's policy file (JSON, what `learner eval` and
+    /// Python load) or an ONNX graph of the deterministic policy
+    /// (docs/DEPLOY.md).
+    #[arg(long, value_enum, default_value = "json")]
+    format: ExportFormat,
+    /// With --format onnx: the config the policy was trained with (its
+    /// observation layout goes into the model's metadata). Default: the
+    /// config.toml beside the checkpoint.
+    #[arg(long)]
+    config: Option<PathBuf>,
+}
+
+/// `learner export --format`.
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum ExportFormat {
+    /// rfsr's policy file.
+    Json,
+    /// ONNX (opset 17, float32).
+    Onnx,
 }
 
 /// `learner train`'s arguments.

@@ -249,19 +249,26 @@ impl EpisodeWindow {
     }
 }
 
-/// The metrics files of a run folder, appended one record per update.
+/// The metrics files of a run folder, appended one record per update, and
+/// its TensorBoard event file where the config keeps one (`ppo.tensorboard`).
 #[derive(Debug)]
 pub struct MetricsWriter {
     jsonl: std::fs::File,
     csv: std::fs::File,
     /// Whether the CSV header is written.
     header: bool,
+    events: Option<crate::tensorboard::EventWriter>,
 }
 
 impl MetricsWriter {
-    /// Creates `metrics.jsonl` and `metrics.csv` in `dir`, holding `history`
-    /// (what a resumed run keeps).
-    pub fn create(dir: &Path, history: &[UpdateRecord]) -> anyhow::Result<MetricsWriter> {
+    /// Creates `metrics.jsonl` and `metrics.csv` in `dir` (and with
+    /// `tensorboard` its event file), holding `history` (what a resumed run
+    /// keeps).
+    pub fn create(
+        dir: &Path,
+        history: &[UpdateRecord],
+        tensorboard: bool,
+    ) -> anyhow::Result<MetricsWriter> {
         let open = |name: &str| {
             let path = dir.join(name);
             std::fs::File::create(&path)
@@ -271,7 +278,12 @@ impl MetricsWriter {
             jsonl: open("metrics.jsonl")?,
             csv: open("metrics.csv")?,
             header: false,
+            events: None,
         };
+        if tensorboard {
+            let before_s = history.last().map_or(0.0, |r| r.wall_s);
+            m.events = Some(crate::tensorboard::EventWriter::create(dir, before_s)?);
+        }
         for r in history {
             m.write(r)?;
         }
@@ -285,6 +297,9 @@ impl MetricsWriter {
         let serde_json::Value::Object(fields) = value else {
             anyhow::bail!("a metrics record is a JSON object");
         };
+        if let Some(events) = &mut self.events {
+            events.write(r.env_steps, r.wall_s, &fields)?;
+        }
         if !self.header {
             let names: Vec<String> = fields.keys().map(|k| csv_name(k)).collect();
             writeln!(self.csv, "{}", names.join(","))?;
@@ -379,7 +394,7 @@ mod tests {
     fn both_files_come_from_one_record() {
         let dir = std::env::temp_dir().join(format!("rfsr-metrics-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let mut m = MetricsWriter::create(&dir, &[record(1, f64::NAN)]).unwrap();
+        let mut m = MetricsWriter::create(&dir, &[record(1, f64::NAN)], false).unwrap();
         m.write(&record(2, 0.75)).unwrap();
         drop(m);
         let back = read_history(&dir, 10).unwrap();

@@ -407,7 +407,7 @@ fn write_run_config(
 ) -> anyhow::Result<MetricsWriter> {
     let text = toml::to_string(config).context("unable to serialize the config")?;
     rfsr_common::fsio::write_atomic(&dir.join("config.toml"), text.as_bytes())?;
-    MetricsWriter::create(dir, &state.history)
+    MetricsWriter::create(dir, &state.history, config.ppo.tensorboard)
 }
 
 #[cfg(feature = "remote")]

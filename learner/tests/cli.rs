@@ -125,6 +125,57 @@ fn train_then_eval_the_checkpoint_and_the_baseline() {
         serde_json::from_str(&std::fs::read_to_string(&policy).unwrap()).unwrap();
     assert!(full.get("train").is_some() && small.get("train").is_none());
     assert_eq!(full["actor"], small["actor"]);
+    // ONNX: the run folder's config.toml by default; a bare policy file
+    // needs --config; an unwritable path is named (the numbers are checked
+    // in onnxruntime by python/tests/test_deploy.py).
+    let onnx = dir.join("policy.onnx");
+    let (code, _, err) = learner(&[
+        "export",
+        "--format",
+        "onnx",
+        "--checkpoint",
+        ckpt.to_str().unwrap(),
+        "--out",
+        onnx.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        std::fs::metadata(&onnx).unwrap().len()
+            > 4 * small["actor"].as_array().unwrap().len() as u64
+    );
+    let (code, _, err) = learner(&[
+        "export",
+        "--format",
+        "onnx",
+        "--checkpoint",
+        policy.to_str().unwrap(),
+        "--out",
+        onnx.to_str().unwrap(),
+    ]);
+    assert_ne!(code, 0);
+    assert!(
+        err.contains("no config.toml beside it") && err.contains("--config"),
+        "{err}"
+    );
+    let (code, _, err) = learner(&[
+        "export",
+        "--format",
+        "onnx",
+        "--checkpoint",
+        ckpt.to_str().unwrap(),
+        "--out",
+        "/no/such/folder/policy.onnx",
+    ]);
+    assert_ne!(code, 0);
+    assert!(err.contains("/no/such/folder/policy.onnx"), "{err}");
+    // TensorBoard: one event per update beside metrics.jsonl, plus the
+    // file's version event.
+    let events = learner::tensorboard::read(&run.join(learner::tensorboard::FILE_NAME)).unwrap();
+    let lines = std::fs::read_to_string(run.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .count();
+    assert_eq!(events.len(), lines + 1);
     // A config whose observation the policy does not take: one clear error.
     let (code, _, err) = learner(&[
         "eval",

@@ -278,6 +278,17 @@ class Policy:
             ).astype(np.float32)
         return mean[0] if o.ndim == 1 else mean
 
+    def to_onnx(self, path: PathLike, config: Optional[PathLike] = None) -> None:
+        """Writes the deterministic policy as one ONNX graph (opset 17,
+        float32; input ``obs`` ``(batch, obs_dim)``, output ``action``
+        ``(batch, action_dim)``; the observation layout in its metadata), as
+        ``learner export --format onnx`` does. ``config``: the config it was
+        trained with (a shipped name or a TOML file); a shipped policy's own
+        by default."""
+        self._policy.to_onnx(
+            _config_arg(path), None if config is None else _config_arg(config)
+        )
+
     def predict(self, obs: Any, deterministic: bool = True) -> tuple[np.ndarray, None]:
         """stable-baselines3's ``predict`` signature: ``(actions, None)``."""
         return self(obs, deterministic=deterministic), None

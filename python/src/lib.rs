@@ -640,6 +640,9 @@ struct Policy {
     actor: Actor,
     norm: RunningNormalizer,
     log_std: Vec<f32>,
+    checkpoint: Checkpoint,
+    /// The shipped policy's name (its config has the same name).
+    shipped: Option<&'static str>,
 }
 
 #[pymethods]
@@ -649,7 +652,8 @@ impl Policy {
     /// `"shielded"`).
     #[staticmethod]
     fn load(path: &str) -> PyResult<Policy> {
-        let checkpoint = match POLICIES.iter().find(|(name, _)| *name == path) {
+        let shipped = POLICIES.iter().find(|(name, _)| *name == path);
+        let checkpoint = match shipped {
             Some((name, text)) => {
                 <Checkpoint>::from_json(text, &format!("the shipped policy {name}"))
             }
@@ -662,7 +666,30 @@ impl Policy {
             actor,
             norm: checkpoint.normalizer(),
             log_std,
+            checkpoint,
+            shipped: shipped.map(|(name, _)| *name),
         })
+    }
+
+    /// Writes the deterministic policy as an ONNX graph to `path` (as
+    /// `learner export --format onnx`); `config` (a shipped config's name or
+    /// a TOML file) is the one it was trained with, by default a shipped
+    /// policy's own.
+    #[pyo3(signature = (path, config=None))]
+    fn to_onnx(&self, path: &str, config: Option<&str>) -> PyResult<()> {
+        let config = match (config, self.shipped) {
+            (Some(c), _) => c,
+            (None, Some(name)) => name,
+            (None, None) => {
+                return Err(value_error(
+                    "to_onnx needs the config the policy was trained with: \
+                     to_onnx(path, config=...) (its run folder's config.toml)",
+                ))
+            }
+        };
+        let setup = Setup::load(config)?;
+        rfsr_common::onnx::write_policy(&self.checkpoint, &setup.config, config, Path::new(path))
+            .map_err(|e| value_error(format!("{e:#}")))
     }
 
     /// The deterministic actions (the Gaussian's mean, clamped to [-1, 1]) of

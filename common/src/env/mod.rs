@@ -23,7 +23,7 @@ pub use reward::{penalty, reward, scheduled, Errors};
 pub use roles::{RoleError, Roles};
 pub use shield::{barrier, Barrier, Projector, Shield, ShieldGains};
 pub use target::TargetMotion;
-pub use task::{obs_dim, target_rotation, Env, EnvError, EnvSnapshot, StepInfo};
+pub use task::{obs_dim, obs_names, target_rotation, Env, EnvError, EnvSnapshot, StepInfo};
 pub use vec::{VecEnv, VecEnvSnapshot};
 
 /// Length of the paper's observation for an arm of `arm_joints` joints: base

@@ -1006,6 +1006,49 @@ fn noise_len(config: &RunConfig) -> usize {
     24 + 2 * config.arm_joints() + config.wheels()
 }
 
+/// The name of each observation entry for `config`, in [`Env::observe`]'s
+/// order (length [`obs_dim`]): `base_q{x,y,z,w}`, `angle/<arm joint>`
+/// [rad], `tool_{x,y,z}` [m, world], `tool_q{x,y,z,w}`, `base_w{x,y,z}`
+/// [rad/s, base frame]; extended: `target_{x,y,z}`, `target_q{x,y,z,w}`,
+/// `target_v{x,y,z}` [m/s] and `target_w{x,y,z}` [rad/s, world], `rate/<arm
+/// joint>` and `rate/<wheel joint>` [rad/s], `error_{x,y,z}` [m] and
+/// `error_r{x,y,z}` [rad] (tool frame), `fine_error_{x,y,z,rx,ry,rz}`
+/// (tanh-squashed, unitless). What an exported policy's metadata carries.
+pub fn obs_names(config: &RunConfig) -> Vec<String> {
+    let xyz = |prefix: &str| ["x", "y", "z"].map(|a| format!("{prefix}{a}"));
+    let quat = |prefix: &str| ["x", "y", "z", "w"].map(|a| format!("{prefix}q{a}"));
+    let task = &config.task;
+    let mut names: Vec<String> = quat("base_").into();
+    names.extend(task.arm_joints.iter().map(|j| format!("angle/{j}")));
+    names.extend(xyz("tool_"));
+    names.extend(quat("tool_"));
+    names.extend(xyz("base_w"));
+    let o = &config.observation;
+    if o.kind == ObservationKind::Extended {
+        names.extend(xyz("target_"));
+        names.extend(quat("target_"));
+        if o.target_velocity {
+            names.extend(xyz("target_v"));
+            names.extend(xyz("target_w"));
+        }
+        if o.joint_rates {
+            names.extend(task.arm_joints.iter().map(|j| format!("rate/{j}")));
+        }
+        if o.wheel_speeds {
+            names.extend(task.wheel_joints.iter().map(|j| format!("rate/{j}")));
+        }
+        if o.tool_errors {
+            names.extend(xyz("error_"));
+            names.extend(xyz("error_r"));
+        }
+        if !o.fine_errors.is_empty() {
+            names.extend(xyz("fine_error_"));
+            names.extend(xyz("fine_error_r"));
+        }
+    }
+    names
+}
+
 /// Observation length for `config`.
 pub fn obs_dim(config: &RunConfig) -> usize {
     let o = &config.observation;

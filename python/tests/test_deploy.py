@@ -1,0 +1,144 @@
+"""What rfsr hands to other tools, read back by those tools: the ONNX policy
+in onnxruntime against `learner eval`'s actions, and the TensorBoard event
+files through TensorBoard's own reader against `metrics.jsonl`."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import onnxruntime
+import pytest
+
+import rfsr
+from test_rfsr import REPO, cargo_run
+
+# float32 end to end, where rfsr normalizes in float64 and takes tanh through
+# exp: 1e-5 on actions in [-1, 1] is the issue's bound.
+ONNX_TOL = 1e-5
+
+
+def onnx_actions(path: Path, obs: np.ndarray) -> np.ndarray:
+    session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    (action,) = session.run(["action"], {"obs": np.ascontiguousarray(obs, dtype=np.float32)})
+    return action
+
+
+def random_observations(policy_json: Path, n: int, seed: int) -> np.ndarray:
+    """Observations around the policy's normalizer statistics, out to 4
+    standard deviations and some beyond its clip (to reach every branch)."""
+    c = json.loads(policy_json.read_text())
+    mean = np.array(c["obs_mean"])
+    std = np.sqrt(np.array(c["obs_var"]) + 1e-8)
+    rng = np.random.default_rng(seed)
+    scale = np.where(rng.random((n, 1)) < 0.1, 15.0, 4.0)
+    return (mean + std * scale * rng.standard_normal((n, mean.size))).astype(np.float32)
+
+
+def test_onnx_export_gives_learner_evals_actions(tmp_path):
+    policy = REPO / "assets" / "policies" / "paper.json"
+    config = REPO / "configs" / "paper.toml"
+    onnx_path = tmp_path / "paper.onnx"
+    cargo_run(
+        "learner", "export", "--format", "onnx", "--checkpoint", str(policy),
+        "--config", str(config), "--out", str(onnx_path),
+    )
+    # learner eval's episode, its observations replayed through the env.
+    out = tmp_path / "eval"
+    cargo_run(
+        "learner", "eval", "--checkpoint", str(policy), "--config", str(config),
+        "--episodes", "1", "--out", str(out),
+    )
+    header = (out / "episode_0.csv").read_text().splitlines()[0].split(",")
+    rows = np.loadtxt(out / "episode_0.csv", delimiter=",", skiprows=1, ndmin=2)
+    a0 = header.index("a0")
+    eval_actions = rows[:, a0 : a0 + 9].astype(np.float32)
+    env = rfsr.Env("paper", seed=0)
+    obs, _ = env.reset()
+    observations = []
+    for a in eval_actions:
+        observations.append(obs)
+        obs, *_ = env.step(a)
+    got = onnx_actions(onnx_path, np.stack(observations))
+    assert got.shape == eval_actions.shape
+    assert np.max(np.abs(got - eval_actions)) <= ONNX_TOL
+    # 1000 observations off the episode.
+    obs = random_observations(policy, 1000, seed=1)
+    want = rfsr.Policy.load(policy)(obs)
+    assert np.max(np.abs(onnx_actions(onnx_path, obs) - want)) <= ONNX_TOL
+    # The model states its opset and layout.
+    import onnx
+
+    model = onnx.load(str(onnx_path))
+    onnx.checker.check_model(model, full_check=True)
+    assert [o.version for o in model.opset_import] == [17]
+    meta = {p.key: p.value for p in model.metadata_props}
+    names = json.loads(meta["rfsr.observation"])
+    assert len(names) == 20 and names[:2] == ["base_qx", "base_qy"]
+    assert json.loads(meta["rfsr.action"])[0] == "wheel/rw_x_joint"
+
+
+@pytest.mark.parametrize("name", rfsr.policies())
+def test_every_shipped_policy_exports(tmp_path, name):
+    policy = rfsr.Policy.load(name)
+    path = tmp_path / f"{name}.onnx"
+    policy.to_onnx(path)
+    env = rfsr.Env(name, seed=3)
+    obs, _ = env.reset()
+    rows = []
+    for _ in range(200):
+        rows.append(obs)
+        obs, _, terminated, truncated, _ = env.step(policy(obs))
+        if terminated or truncated:
+            obs, _ = env.reset()
+    obs = np.concatenate([np.stack(rows), random_observations(REPO / "assets" / "policies" / f"{name}.json", 300, 2)])
+    got = onnx_actions(path, obs)
+    assert got.shape == (len(obs), policy.action_dim)
+    assert np.max(np.abs(got - policy(obs))) <= ONNX_TOL
+
+
+def test_onnx_export_refuses_bad_input(tmp_path):
+    with pytest.raises(ValueError, match=r"takes 20 observation entries, but shielded describes 36"):
+        rfsr.Policy.load("paper").to_onnx(tmp_path / "x.onnx", config="shielded")
+    with pytest.raises(ValueError, match=r"needs the config the policy was trained with"):
+        rfsr.Policy.load(REPO / "assets" / "policies" / "paper.json").to_onnx(tmp_path / "x.onnx")
+    with pytest.raises(ValueError, match=r"unable to write the ONNX model .*no-such-folder"):
+        rfsr.Policy.load("paper").to_onnx(tmp_path / "no-such-folder" / "x.onnx")
+
+
+def test_tensorboard_events_equal_the_metrics(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    config = tmp_path / "tb.toml"
+    config.write_text(
+        f'extends = "{REPO / "configs" / "paper.toml"}"\n'
+        "[ppo]\nenvs = 4\nn_steps = 64\nminibatch = 64\nepochs = 2\neval_every = 2\n"
+    )
+    run = tmp_path / "run"
+    cargo_run(
+        "learner", "train", "--config", str(config), "--steps", "1024",
+        "--single-process", "--run-dir", str(run),
+    )
+    records = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert len(records) == 4
+    acc = EventAccumulator(str(run), size_guidance={"scalars": 0})
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    assert {"charts/steps_per_s", "losses/value_loss", "losses/explained_variance", "eval/success_rate"} <= tags
+    logged = 0
+    for key in records[0]:
+        tag = key if "/" in key else ("losses/" + key if key == "explained_variance" else "charts/" + key)
+        want = [(r["env_steps"], r[key]) for r in records if r[key] is not None]
+        got = [(e.step, e.value) for e in acc.Scalars(tag)] if want else []
+        # TensorBoard's scalars are float32 (as PyTorch's SummaryWriter writes).
+        assert got == [(s, float(np.float32(v))) for s, v in want], key
+        logged += len(got)
+    assert logged > 4 * 20
+    # Off by the config key: no event file.
+    config.write_text(config.read_text() + "tensorboard = false\n")
+    quiet = tmp_path / "quiet"
+    cargo_run(
+        "learner", "train", "--config", str(config), "--steps", "256",
+        "--single-process", "--run-dir", str(quiet),
+    )
+    assert (quiet / "metrics.jsonl").exists()
+    assert not list(quiet.glob("*tfevents*"))
