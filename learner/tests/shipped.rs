@@ -171,12 +171,12 @@ fn capture_policy_grasps_the_tumbling_fixture_within_2_cm() {
 }
 
 /// docs/RESULTS.md §10: the policy trained on drawn robots with noisy
-/// sensing and delayed commands (`configs/uncertain.toml`; seed 42's
+/// sensing and delayed commands (`configs/uncertain.toml`; seed 45's
 /// `best.json`) on the 1000 wide starts (robots, noise and delays drawn):
-/// 99.6 % in 377 steps, no violation; here the first 100 (measured: 100 %,
-/// 358 steps, 0.1070 rad, the layer 1.0 %; the layer off: 100 %, 0
+/// 99.8 % in 376 steps, no violation; here the first 100 (measured: 100 %,
+/// 363 steps, 0.1120 rad, the layer 1.2 %; the layer off: 100 %, 0
 /// violations), and at the ranges' corners (every factor high, every
-/// factor low: 99.8 % each over 1000).
+/// factor low: 100 % each over 1000; the first 50 here).
 #[test]
 fn uncertain_policy_holds_on_drawn_robots_and_at_their_corners() {
     let s = holds_the_base_itself("uncertain.toml", "uncertain.json", 100);

@@ -413,6 +413,56 @@ impl Env {
     fn config_toml(&self) -> PyResult<String> {
         toml_of(&self.setup.config)
     }
+
+    /// The robot's URDF text (what the environment's model was read from).
+    #[getter]
+    fn urdf(&self) -> &str {
+        &self.setup.urdf
+    }
+
+    /// The URDF's link names, in the order of [`Env::link_poses`]'s rows.
+    fn link_names(&self) -> Vec<String> {
+        self.setup.model.frames.iter().map(|f| f.name.clone()).collect()
+    }
+
+    /// Every URDF link's frame in the world now, one row each: position [m]
+    /// and orientation quaternion (x, y, z, w), shape `(links, 7)`.
+    fn link_poses<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let model = &self.setup.model;
+        let mut data = rfsr_common::Data::new(model);
+        rfsr_common::dynamics::forward_kinematics(model, &mut data, self.env.state().q.as_slice());
+        let rows: Vec<f64> = (0..model.frames.len())
+            .flat_map(|f| pose_row(&rfsr_common::dynamics::frame_placement(model, &data, f)))
+            .collect();
+        PyArray1::from_vec(py, rows).reshape([model.frames.len(), 7])
+    }
+
+    /// The tool frame (`task.tool_frame`) in the world: position [m] and
+    /// quaternion (x, y, z, w).
+    fn tool_pose<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        PyArray1::from_vec(py, pose_row(&self.env.tool_pose()).to_vec())
+    }
+
+    /// The target pose the tool must reach, as `tool_pose` (true, not as
+    /// sensed).
+    fn target_pose<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        let (p, r) = self.env.target();
+        let q = r.coords;
+        PyArray1::from_vec(py, vec![p.x, p.y, p.z, q.x, q.y, q.z, q.w])
+    }
+
+    /// The centre of the client body that carries a moving target [m,
+    /// world]; None for a target at rest.
+    fn client_centre(&self) -> Option<[f64; 3]> {
+        self.env.target_client_centre().map(Into::into)
+    }
+}
+
+/// A pose as (x, y, z, qx, qy, qz, qw).
+fn pose_row(pose: &rfsr_common::spatial::Se3) -> [f64; 7] {
+    let q = rfsr_common::spatial::quaternion_of(&pose.rot).coords;
+    let t = pose.trans;
+    [t.x, t.y, t.z, q.x, q.y, q.z, q.w]
 }
 
 fn toml_of(config: &RunConfig) -> PyResult<String> {

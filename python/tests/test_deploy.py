@@ -4,6 +4,7 @@ files through TensorBoard's own reader against `metrics.jsonl`."""
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import onnxruntime
@@ -142,3 +143,111 @@ def test_tensorboard_events_equal_the_metrics(tmp_path):
     )
     assert (quiet / "metrics.jsonl").exists()
     assert not list(quiet.glob("*tfevents*"))
+
+
+def rrd_columns(path: Path) -> dict[str, dict[str, dict[int, Any]]]:
+    """A recording read back with rerun's own reader: entity -> column ->
+    step -> value (a one-instance row as that instance; static rows under
+    step -1)."""
+    import rerun as rr
+
+    out: dict[str, dict[str, dict[int, Any]]] = {}
+    for chunk in rr.chunk.RrdReader(path).stream():
+        batch = chunk.to_record_batch()
+        cols = batch.schema.names
+        steps = batch.column("step").to_numpy().tolist() if "step" in cols else [-1] * batch.num_rows
+        entity = out.setdefault(chunk.entity_path, {})
+        for c in cols:
+            if ":" not in c or c.startswith("rerun."):
+                continue
+            values = batch.column(c).to_pylist()
+            one = [v[0] if isinstance(v, list) and len(v) == 1 else v for v in values]
+            entity.setdefault(c, {}).update({s: v for s, v in zip(steps, one) if v is not None})
+    return out
+
+
+def test_replay_records_the_episodes_poses_and_errors(tmp_path):
+    from rfsr import replay
+
+    out = tmp_path / "tumbling.rrd"
+    (summary,) = replay.record(rfsr.Policy.load("tumbling"), "tumbling", out, seed=5)
+    # The same episode again, read off the environment step by step.
+    env = rfsr.Env("tumbling", seed=5)
+    policy = rfsr.Policy.load("tumbling")
+    obs, _ = env.reset()
+    links, tools, targets, errors, actions = [], [], [], [], []
+    done = False
+    while not done:
+        links.append(env._env.link_poses())
+        tools.append(env._env.tool_pose())
+        targets.append(env._env.target_pose())
+        a = policy(obs)
+        actions.append(a)
+        obs, _, terminated, truncated, info = env.step(a)
+        errors.append((info["e_p"], info["e_ee"], info["e_b"]))
+        done = terminated or truncated
+    links.append(env._env.link_poses())
+    tools.append(env._env.tool_pose())
+    targets.append(env._env.target_pose())
+    steps = len(errors)
+    assert summary["steps"] == steps and summary["success"] == info["is_success"]
+    cols = rrd_columns(out)
+    names = env._env.link_names()
+    # Poses are stored as float32: equal to the episode's within 1e-6 m.
+    for k in (0, steps // 2, steps):
+        for i, name in enumerate(names):
+            t = cols[f"/world/links/{name}"]
+            np.testing.assert_allclose(t["Transform3D:translation"][k], links[k][i, :3], atol=1e-6)
+            np.testing.assert_allclose(t["Transform3D:quaternion"][k], links[k][i, 3:], atol=1e-6)
+        np.testing.assert_allclose(cols["/world/tool"]["Transform3D:translation"][k], tools[k][:3], atol=1e-6)
+        np.testing.assert_allclose(cols["/world/target"]["Transform3D:translation"][k], targets[k][:3], atol=1e-6)
+    assert len(cols["/world/links/satellite"]["Transform3D:translation"]) == steps + 1
+    # Errors and commands are float64 series: equal.
+    for j, name in enumerate(["position", "orientation", "base_attitude"]):
+        series = cols[f"/errors/{name}"]["Scalars:scalars"]
+        assert [series[k + 1] for k in range(steps)] == [e[j] for e in errors], name
+    a0 = cols["/commands/a0"]["Scalars:scalars"]
+    assert [a0[k] for k in range(steps)] == [float(a[0]) for a in actions]
+    # The satellite's box and the wheels' discs, from the URDF.
+    box = cols["/world/links/satellite/visual_0"]["Boxes3D:half_sizes"][-1]
+    np.testing.assert_allclose(box, [0.3, 0.3, 0.25])
+    assert "Cylinders3D:radii" in cols["/world/links/rw_x_link/visual_0"]
+    assert "Points3D:positions" in cols["/world/client"]
+
+
+def test_replay_command_line_and_its_errors(tmp_path, monkeypatch, capsys):
+    from rfsr import replay
+
+    out = tmp_path / "paper.rrd"
+    assert replay.main(["--policy", "paper", "--config", "paper", "--out", str(out), "--episodes", "2"]) == 0
+    assert "episode 1:" in capsys.readouterr().out
+    assert "/episode_1/world/links/satellite" in rrd_columns(out)
+    assert replay.main(["--policy", "paper", "--config", "paper", "--out", str(tmp_path / "no" / "x.rrd")]) == 2
+    assert "no folder" in capsys.readouterr().err
+    monkeypatch.setitem(__import__("sys").modules, "rerun", None)
+    assert replay.main(["--policy", "paper", "--config", "paper", "--out", str(out)]) == 2
+    assert 'pip install "rfsr[replay]"' in capsys.readouterr().err
+
+
+def test_video_example_writes_the_episode(tmp_path):
+    import importlib.util
+
+    from moviepy import VideoFileClip
+
+    spec = importlib.util.spec_from_file_location("record_video", REPO / "python" / "examples" / "record_video.py")
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    r = example.record("paper", "paper", tmp_path / "videos", seed=0, fps=60)
+    assert r["success"]
+    (video,) = (tmp_path / "videos").glob("*.mp4")
+    clip = VideoFileClip(str(video))
+    frames = list(clip.iter_frames())
+    # One frame per step and the reset's; H.264 is lossy, so the first frame
+    # is compared with the drawing of the start on average.
+    assert abs(len(frames) - (r["steps"] + 1)) <= 1
+    assert frames[0].shape == (480, 560, 3)
+    env = rfsr.Env("paper", seed=0, render_mode="rgb_array")
+    env.reset(seed=0)
+    start = env.render().astype(float)
+    assert np.mean(np.abs(frames[0].astype(float) - start)) < 8.0
+    clip.close()
