@@ -20,10 +20,9 @@ use crate::config::RunConfig;
 use anyhow::Context;
 use std::path::Path;
 
-/// The ONNX operator set the graph uses (`Clip` with tensor bounds needs 11;
-/// onnxruntime 1.14 and later run 17).
+/// The ONNX operator set the graph uses (`Clip` with tensor bounds needs 11).
 pub const OPSET: i64 = 17;
-/// The ONNX IR version written (8: onnxruntime 1.14 and later).
+/// The ONNX IR version written (8, which opset 17 belongs to).
 pub const IR_VERSION: i64 = 8;
 /// `TensorProto.DataType.FLOAT`.
 const FLOAT: i32 = 1;

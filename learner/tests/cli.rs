@@ -3,6 +3,7 @@
 //! the baseline on the same starts and prints its summary; bad input is one
 //! clear error line.
 
+use std::path::Path;
 use std::process::Command;
 
 fn learner(args: &[&str]) -> (i32, String, String) {
@@ -129,43 +130,28 @@ fn train_then_eval_the_checkpoint_and_the_baseline() {
     // needs --config; an unwritable path is named (the numbers are checked
     // in onnxruntime by python/tests/test_deploy.py).
     let onnx = dir.join("policy.onnx");
-    let (code, _, err) = learner(&[
-        "export",
-        "--format",
-        "onnx",
-        "--checkpoint",
-        ckpt.to_str().unwrap(),
-        "--out",
-        onnx.to_str().unwrap(),
-    ]);
+    let to_onnx = |checkpoint: &Path, out: &Path| {
+        learner(&[
+            "export",
+            "--format",
+            "onnx",
+            "--checkpoint",
+            checkpoint.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ])
+    };
+    let (code, _, err) = to_onnx(&ckpt, &onnx);
     assert_eq!(code, 0, "{err}");
-    assert!(
-        std::fs::metadata(&onnx).unwrap().len()
-            > 4 * small["actor"].as_array().unwrap().len() as u64
-    );
-    let (code, _, err) = learner(&[
-        "export",
-        "--format",
-        "onnx",
-        "--checkpoint",
-        policy.to_str().unwrap(),
-        "--out",
-        onnx.to_str().unwrap(),
-    ]);
+    let params = small["actor"].as_array().unwrap().len() as u64;
+    assert!(std::fs::metadata(&onnx).unwrap().len() > 4 * params);
+    let (code, _, err) = to_onnx(&policy, &onnx);
     assert_ne!(code, 0);
     assert!(
         err.contains("no config.toml beside it") && err.contains("--config"),
         "{err}"
     );
-    let (code, _, err) = learner(&[
-        "export",
-        "--format",
-        "onnx",
-        "--checkpoint",
-        ckpt.to_str().unwrap(),
-        "--out",
-        "/no/such/folder/policy.onnx",
-    ]);
+    let (code, _, err) = to_onnx(&ckpt, Path::new("/no/such/folder/policy.onnx"));
     assert_ne!(code, 0);
     assert!(err.contains("/no/such/folder/policy.onnx"), "{err}");
     // TensorBoard: one event per update beside metrics.jsonl, plus the

@@ -182,5 +182,26 @@ fn resumed_equals_straight(c: &RunConfig, name: &str) {
             .collect::<Vec<_>>()
     };
     assert_eq!(losses(&straight), losses(&second), "metrics history");
+    // The resumed run's TensorBoard file holds each update once, with the
+    // straight run's values (wall times differ).
+    let scalars = |dir: &str| {
+        learner::tensorboard::read(&base.join(dir).join(learner::tensorboard::FILE_NAME))
+            .unwrap()
+            .into_iter()
+            .map(|e| {
+                let values = e.summary.map(|s| {
+                    s.value
+                        .into_iter()
+                        .filter(|v| v.tag.starts_with("losses/"))
+                        .map(|v| (v.tag, v.simple_value.map(f32::to_bits)))
+                        .collect::<Vec<_>>()
+                });
+                (e.step, values)
+            })
+            .collect::<Vec<_>>()
+    };
+    let halves = scalars("halves");
+    assert_eq!(halves.len(), 7, "the version event and 6 updates");
+    assert_eq!(scalars("straight"), halves);
     let _ = std::fs::remove_dir_all(&base);
 }

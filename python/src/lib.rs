@@ -422,7 +422,12 @@ impl Env {
 
     /// The URDF's link names, in the order of [`Env::link_poses`]'s rows.
     fn link_names(&self) -> Vec<String> {
-        self.setup.model.frames.iter().map(|f| f.name.clone()).collect()
+        self.setup
+            .model
+            .frames
+            .iter()
+            .map(|f| f.name.clone())
+            .collect()
     }
 
     /// Every URDF link's frame in the world now, one row each: position [m]
