@@ -103,6 +103,20 @@ pub enum TransportError {
     RunId(String),
 }
 
+/// A listener's wait, where a signal that cuts it short (Ctrl-C, SIGTERM:
+/// iceoryx2 reports `InterruptSignal`) is an ordinary early wakeup: the
+/// caller's loop sees the stop flag the signal's handler set and stops
+/// cleanly, as it would after a timeout.
+fn interruptible(
+    wait: Result<u64, iceoryx2::port::listener::ListenerWaitError>,
+    what: &str,
+) -> Result<(), TransportError> {
+    match wait {
+        Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(()),
+        Err(e) => Err(iox(what)(e)),
+    }
+}
+
 fn iox<E: std::fmt::Debug>(what: impl Into<String>) -> impl FnOnce(E) -> TransportError {
     let what = what.into();
     move |e| TransportError::Iceoryx {
@@ -421,15 +435,16 @@ impl<S: Service> LearnerPort<S> {
         drain(&mut wake)?;
         if wake.rollouts == 0 {
             let (mut dead, mut woken) = (false, false);
-            self.rollout_ready
-                .timed_wait(
+            interruptible(
+                self.rollout_ready.timed_wait(
                     |e| {
                         woken = true;
                         dead |= e.id == EventId::new(DEAD_NOTIFIER);
                     },
                     timeout,
-                )
-                .map_err(iox("wait for rollouts"))?;
+                ),
+                "wait for rollouts",
+            )?;
             wake.dead_worker = dead;
             drain(&mut wake)?;
             if woken && !dead && wake.rollouts == 0 && self.remote_rollouts.is_some() {
@@ -583,9 +598,10 @@ impl<S: Service> WorkerPort<S> {
         let mut newest = self.newest_weights()?;
         if newest.is_none() && !timeout.is_zero() {
             let mut woken = false;
-            self.weights_ready
-                .timed_wait(|_| woken = true, timeout)
-                .map_err(iox("wait for weights"))?;
+            interruptible(
+                self.weights_ready.timed_wait(|_| woken = true, timeout),
+                "wait for weights",
+            )?;
             newest = self.newest_weights()?;
             if woken && self.remote && newest.is_none() {
                 grace(|| {

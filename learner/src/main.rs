@@ -510,6 +510,8 @@ fn process_launch(workers: usize, worker_bin: Option<PathBuf>) -> anyhow::Result
 }
 
 fn train(a: TrainArgs) -> anyhow::Result<()> {
+    // First: a stop asked for at any moment from here on is a clean stop.
+    learner::runner::stop_on_signal()?;
     let mut cfg = RunConfig::from_file(&a.config)?;
     if let Some(s) = a.seed {
         cfg.ppo.seed = s;
@@ -520,7 +522,6 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
     } else {
         process_launch(a.workers.unwrap_or(cfg.ppo.workers), a.worker_bin)?
     };
-    learner::runner::stop_on_signal()?;
     let opts = TrainOptions {
         total_steps: a.steps.unwrap_or(cfg.ppo.total_steps),
         run_dir: Some(a.run_dir.unwrap_or_else(learner::runner::default_run_dir)),

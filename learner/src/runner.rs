@@ -580,6 +580,7 @@ impl<S: Service> Runner<'_, S> {
     fn gather(&mut self, state: &mut RunState) -> anyhow::Result<bool> {
         let version = state.update as u64;
         self.store.expire(version, &mut state.counters);
+        let settled = (state.last_sequence.clone(), state.counters.accepted);
         let t0 = Instant::now();
         let mut receive_s = 0.0;
         while !self.store.ready() && !stopping() {
@@ -619,6 +620,13 @@ impl<S: Service> Runner<'_, S> {
         }
         self.timing.wait_s += t0.elapsed().as_secs_f64() - receive_s;
         self.timing.receive_s += receive_s;
+        if !self.store.ready() {
+            // Asked to stop mid-gather: this update's rollouts will not be
+            // trained, so the checkpoint must not count them as received;
+            // the resumed workers send them again from their snapshots and
+            // would be refused as duplicates.
+            (state.last_sequence, state.counters.accepted) = settled;
+        }
         Ok(self.store.ready())
     }
 

@@ -1,0 +1,124 @@
+//! A stop signal at any moment is a clean stop: `learner train` with worker
+//! processes gets SIGTERM (to the learner alone) or SIGINT (to its whole
+//! process group, as Ctrl-C in a terminal sends it) at moments spread over
+//! its run (starting, waiting for rollouts, learning, evaluating,
+//! checkpointing), and each time exits 0 with a checkpoint that `--resume`
+//! continues to the same networks, bit for bit, as a run never stopped,
+//! with every rollout accepted and trained once.
+
+use std::os::unix::process::CommandExt;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+const STEPS: &str = "1536"; // 6 updates of 4 envs x 64 steps
+
+fn train(config: &Path, run: &Path, resume: bool) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_learner"));
+    c.args([
+        "train",
+        "--config",
+        config.to_str().unwrap(),
+        "--steps",
+        STEPS,
+    ])
+    .args(["--workers", "2", "--run-dir", run.to_str().unwrap()])
+    .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+    .stdout(Stdio::piped())
+    .stderr(Stdio::piped());
+    if resume {
+        c.arg("--resume");
+    }
+    c
+}
+
+/// The actor's parameters (bits) and the rollouts accepted and trained.
+fn finished(run: &Path) -> (Vec<u32>, u64, u64) {
+    let text = std::fs::read_to_string(run.join("checkpoint.json")).unwrap();
+    let c: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let bits = c["actor"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| (x.as_f64().unwrap() as f32).to_bits())
+        .collect();
+    let n = &c["train"]["counters"];
+    (
+        bits,
+        n["accepted"].as_u64().unwrap(),
+        n["trained"].as_u64().unwrap(),
+    )
+}
+
+#[test]
+fn a_stop_signal_at_any_moment_is_a_clean_stop() {
+    let dir = std::env::temp_dir().join(format!("rfsr-signals-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let config = dir.join("small.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "extends = \"{}/../configs/paper.toml\"\n[ppo]\nenvs = 4\nn_steps = 64\n\
+             minibatch = 64\nepochs = 2\neval_every = 1\ncheckpoint_every = 2\n",
+            env!("CARGO_MANIFEST_DIR")
+        ),
+    )
+    .unwrap();
+    let straight = dir.join("straight");
+    let out = train(&config, &straight, false).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let want = finished(&straight);
+    assert_eq!(want.1, want.2, "every accepted rollout trained once");
+    let mut stopped_early = 0;
+    for (k, ms) in [150u64, 300, 450, 600, 800, 1000, 1300, 1600, 2000, 2500]
+        .into_iter()
+        .enumerate()
+    {
+        let run = dir.join(format!("run{k}"));
+        let group = k % 2 == 1;
+        let mut cmd = train(&config, &run, false);
+        cmd.process_group(0);
+        let child = cmd.spawn().unwrap();
+        std::thread::sleep(Duration::from_millis(ms));
+        let (signal, target) = if group {
+            ("-INT", format!("-{}", child.id()))
+        } else {
+            ("-TERM", child.id().to_string())
+        };
+        let _ = Command::new("kill").args([signal, "--", &target]).status();
+        let out = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            out.status.success(),
+            "{signal} after {ms} ms: {:?}\n{err}",
+            out.status
+        );
+        assert!(!err.contains("error"), "{signal} after {ms} ms:\n{err}");
+        let summary: serde_json::Value =
+            serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().last().unwrap())
+                .unwrap();
+        if summary["updates"].as_u64().unwrap() < 6 {
+            stopped_early += 1;
+        }
+        let out = train(&config, &run, true).output().unwrap();
+        assert!(
+            out.status.success(),
+            "resume after {signal} at {ms} ms: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        // The same networks, and the rollouts of the two sessions add up:
+        // each accepted once and trained once.
+        assert_eq!(finished(&run), want, "{signal} after {ms} ms, resumed");
+    }
+    // The moments reached into the run, not only past its end.
+    assert!(
+        stopped_early >= 5,
+        "{stopped_early} of 10 stopped before the end"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
