@@ -3,7 +3,8 @@
 //! `config.toml` and `run.json`): write a temporary file beside the target,
 //! flush it to disk, rename it over the target, then flush the folder so that
 //! the rename itself survives a power loss or an OS crash. At every instant the
-//! target holds either its old or its new content, never a mix or nothing.
+//! target holds either its old or its new content, never a mix or nothing;
+//! a write that fails (a full disk) removes its temporary file.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -27,10 +28,17 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), WriteError> {
     let mut name = path.file_name().unwrap_or_default().to_os_string();
     name.push(".tmp");
     let tmp = path.with_file_name(name);
-    let mut file = std::fs::File::create(&tmp).map_err(err(&tmp))?;
-    file.write_all(bytes).map_err(err(&tmp))?;
-    file.sync_all().map_err(err(&tmp))?;
-    drop(file);
+    let written = (|| {
+        let mut file = std::fs::File::create(&tmp)?;
+        file.write_all(bytes)?;
+        file.sync_all()
+    })();
+    if let Err(source) = written {
+        // A full disk or a failing device: the target keeps its old content,
+        // and no half-written temporary file is left beside it.
+        let _ = std::fs::remove_file(&tmp);
+        return Err(WriteError { path: tmp, source });
+    }
     std::fs::rename(&tmp, path).map_err(err(path))?;
     sync_folder(path).map_err(err(path))
 }

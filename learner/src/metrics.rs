@@ -249,12 +249,57 @@ impl EpisodeWindow {
     }
 }
 
+/// Where a metrics file's bytes go: a buffer while a file is made anew with
+/// the run's history (then written in one atomic replacement, so a failure
+/// leaves the old file whole), the file itself after, appended to.
+#[derive(Debug)]
+pub(crate) enum Sink {
+    /// The new file's content so far.
+    Buffer(Vec<u8>),
+    /// The file, opened to append.
+    File(std::fs::File),
+}
+
+impl Sink {
+    /// Replaces `path` with the buffered bytes (atomically and durably), then
+    /// appends to it.
+    pub(crate) fn persist(&mut self, path: &Path) -> anyhow::Result<()> {
+        if let Sink::Buffer(bytes) = self {
+            rfsr_common::fsio::write_atomic(path, bytes)?;
+            let file = std::fs::OpenOptions::new()
+                .append(true)
+                .open(path)
+                .with_context(|| format!("unable to open {} to append", path.display()))?;
+            *self = Sink::File(file);
+        }
+        Ok(())
+    }
+}
+
+impl Write for Sink {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        match self {
+            Sink::Buffer(b) => b.write(buf),
+            Sink::File(f) => f.write(buf),
+        }
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        match self {
+            Sink::Buffer(_) => Ok(()),
+            Sink::File(f) => f.flush(),
+        }
+    }
+}
+
 /// The metrics files of a run folder, appended one record per update, and
 /// its TensorBoard event file where the config keeps one (`ppo.tensorboard`).
 #[derive(Debug)]
 pub struct MetricsWriter {
-    jsonl: std::fs::File,
-    csv: std::fs::File,
+    jsonl: Sink,
+    csv: Sink,
+    /// The folder, for errors.
+    dir: std::path::PathBuf,
     /// Whether the CSV header is written.
     header: bool,
     events: Option<crate::tensorboard::EventWriter>,
@@ -263,20 +308,17 @@ pub struct MetricsWriter {
 impl MetricsWriter {
     /// Creates `metrics.jsonl` and `metrics.csv` in `dir` (and with
     /// `tensorboard` its event file), holding `history` (what a resumed run
-    /// keeps).
+    /// keeps). Each file is replaced whole: one that cannot be written keeps
+    /// its old content.
     pub fn create(
         dir: &Path,
         history: &[UpdateRecord],
         tensorboard: bool,
     ) -> anyhow::Result<MetricsWriter> {
-        let open = |name: &str| {
-            let path = dir.join(name);
-            std::fs::File::create(&path)
-                .with_context(|| format!("unable to create {}", path.display()))
-        };
         let mut m = MetricsWriter {
-            jsonl: open("metrics.jsonl")?,
-            csv: open("metrics.csv")?,
+            jsonl: Sink::Buffer(Vec::new()),
+            csv: Sink::Buffer(Vec::new()),
+            dir: dir.to_path_buf(),
             header: false,
             events: None,
         };
@@ -287,13 +329,23 @@ impl MetricsWriter {
         for r in history {
             m.write(r)?;
         }
+        m.jsonl.persist(&dir.join("metrics.jsonl"))?;
+        m.csv.persist(&dir.join("metrics.csv"))?;
+        if let Some(events) = &mut m.events {
+            events.persist()?;
+        }
         Ok(m)
     }
 
     /// Appends one record to both files (the CSV header before the first).
     pub fn write(&mut self, r: &UpdateRecord) -> anyhow::Result<()> {
+        self.append(r)
+            .with_context(|| format!("unable to append to the metrics in {}", self.dir.display()))
+    }
+
+    fn append(&mut self, r: &UpdateRecord) -> anyhow::Result<()> {
         let value = serde_json::to_value(r)?;
-        writeln!(self.jsonl, "{value}")?;
+        writeln!(self.jsonl, "{value}").context("metrics.jsonl")?;
         let serde_json::Value::Object(fields) = value else {
             anyhow::bail!("a metrics record is a JSON object");
         };
@@ -302,7 +354,7 @@ impl MetricsWriter {
         }
         if !self.header {
             let names: Vec<String> = fields.keys().map(|k| csv_name(k)).collect();
-            writeln!(self.csv, "{}", names.join(","))?;
+            writeln!(self.csv, "{}", names.join(",")).context("metrics.csv")?;
             self.header = true;
         }
         let cells: Vec<String> = fields
@@ -312,7 +364,7 @@ impl MetricsWriter {
                 v => v.to_string(),
             })
             .collect();
-        writeln!(self.csv, "{}", cells.join(","))?;
+        writeln!(self.csv, "{}", cells.join(",")).context("metrics.csv")?;
         Ok(())
     }
 }
@@ -330,6 +382,12 @@ pub fn read_history(dir: &Path, updates: usize) -> anyhow::Result<Vec<UpdateReco
         .with_context(|| format!("unable to read {}", path.display()))?;
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate() {
+        if out.len() == updates {
+            // Lines past the checkpoint (a session that stopped before its
+            // next checkpoint, a line torn by a full disk) are not the run's
+            // history: the resumed run writes them again.
+            break;
+        }
         let r: UpdateRecord = serde_json::from_str(line)
             .with_context(|| format!("{} line {}: not a metrics record", path.display(), i + 1))?;
         if r.update <= updates {

@@ -351,7 +351,12 @@ fn train_over<S: Service>(config: &RunConfig, opts: &TrainOptions) -> anyhow::Re
         bar: progress_bar(opts, state.env_steps),
         timing: Timing::default(),
         guard: NonFiniteGuard::default(),
-        checkpoint: None,
+        // A resumed run's checkpoint holds the update it resumed from.
+        checkpoint: opts
+            .run_dir
+            .as_deref()
+            .filter(|_| opts.resume)
+            .map(|d| (state.update, d.join("checkpoint.json"))),
         #[cfg(feature = "remote")]
         hub: hub.as_ref(),
         published: std::cell::Cell::new(Instant::now()),
@@ -783,7 +788,15 @@ impl<S: Service> Runner<'_, S> {
         let Some(dir) = self.opts.run_dir.as_deref() else {
             return Ok(());
         };
-        let path = state.save(dir)?;
+        let path = state.save(dir).with_context(|| match &self.checkpoint {
+            Some((update, path)) => format!(
+                "unable to checkpoint update {}; {} still holds update {update} \
+                 (`--resume` continues from it once the disk has room)",
+                state.update,
+                path.display()
+            ),
+            None => format!("unable to checkpoint update {}", state.update),
+        })?;
         self.checkpoint = Some((state.update, path));
         // Plots are a convenience: a failure is reported, training goes on.
         if let Err(e) = crate::plot::training_curves(dir, &state.history) {

@@ -102,7 +102,7 @@ pub fn scalars(record: &serde_json::Map<String, serde_json::Value>) -> Vec<Summa
 /// A run folder's event file, appended one event per update.
 #[derive(Debug)]
 pub struct EventWriter {
-    file: std::fs::File,
+    out: crate::metrics::Sink,
     path: PathBuf,
     /// Unix seconds of the run's wall-clock zero (this session's start less
     /// the earlier sessions' seconds), so that `wall_time` = zero + `wall_s`.
@@ -110,17 +110,16 @@ pub struct EventWriter {
 }
 
 impl EventWriter {
-    /// Creates the event file in `dir` with its version event; `before_s` is
-    /// the wall-clock seconds of the run's earlier sessions.
+    /// The event file of `dir` with its version event, buffered until
+    /// [`EventWriter::persist`] replaces the file with it; `before_s` is the
+    /// wall-clock seconds of the run's earlier sessions.
     pub fn create(dir: &Path, before_s: f64) -> anyhow::Result<EventWriter> {
         let path = dir.join(FILE_NAME);
-        let file = std::fs::File::create(&path)
-            .with_context(|| format!("unable to create {}", path.display()))?;
         let now = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0.0, |d| d.as_secs_f64());
         let mut w = EventWriter {
-            file,
+            out: crate::metrics::Sink::Buffer(Vec::new()),
             path,
             zero: now - before_s,
         };
@@ -131,6 +130,11 @@ impl EventWriter {
             summary: None,
         })?;
         Ok(w)
+    }
+
+    /// Writes what is buffered as the file (atomically), then appends to it.
+    pub fn persist(&mut self) -> anyhow::Result<()> {
+        self.out.persist(&self.path)
     }
 
     /// Appends the scalars of one metrics record at `env_steps`, `wall_s`
@@ -153,7 +157,7 @@ impl EventWriter {
 
     fn append(&mut self, event: &Event) -> anyhow::Result<()> {
         let payload = prost::Message::encode_to_vec(event);
-        self.file
+        self.out
             .write_all(&record(&payload))
             .with_context(|| format!("unable to write {}", self.path.display()))
     }
@@ -218,6 +222,7 @@ mod tests {
         });
         let fields = record.as_object().unwrap();
         let mut w = EventWriter::create(&dir, 10.0).unwrap();
+        w.persist().unwrap();
         w.write(24_576, 12.0, fields).unwrap();
         let events = read(&dir.join(FILE_NAME)).unwrap();
         assert_eq!(events.len(), 2);
