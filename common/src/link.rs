@@ -68,6 +68,19 @@ pub enum LinkError {
         /// The link's error.
         detail: String,
     },
+    /// A listener reachable from other hosts without authentication.
+    #[error(
+        "refusing to listen at {endpoint} without authentication: whoever reaches it could join \
+         the run, read its config and weights and feed it rollouts. Use a tls/ (or quic/) \
+         endpoint with a --zenoh-config that turns on mutual TLS (transport.link.tls: \
+         root_ca_certificate, listen_certificate, listen_private_key, enable_mtls: true; \
+         docs/REMOTE.md, \"TLS\"), listen on a loopback address, or pass --insecure on a \
+         network you trust"
+    )]
+    Unauthenticated {
+        /// The endpoint asked for.
+        endpoint: String,
+    },
     /// No learner answered within the join timeout.
     #[error("no rfsr learner answered at {endpoint} within {seconds:.0} s (is `learner train --listen` running there, and the address reachable?)")]
     NoLearner {
@@ -170,6 +183,43 @@ pub fn session_config(
         }
     }
     Ok(config)
+}
+
+/// Whether a listener at `endpoint` with session `config` may start:
+/// loopback addresses always (nothing off this host reaches them); any other
+/// address only with authentication, a `tls/` or `quic/` endpoint whose
+/// config turns on mutual TLS (`transport/link/tls/enable_mtls`), unless
+/// `insecure` (the user's explicit choice). Redis's protected mode and
+/// Jupyter's token follow the same rule: a listener refuses strangers by
+/// default.
+pub fn check_listen(
+    endpoint: &str,
+    config: &zenoh::Config,
+    insecure: bool,
+) -> Result<(), LinkError> {
+    let (protocol, address) = endpoint.split_once('/').unwrap_or(("", endpoint));
+    // `host:port`, `[v6]:port`, possibly with `?`/`#` options after.
+    let address = address.split(['?', '#']).next().unwrap_or_default();
+    let host = address
+        .rsplit_once(':')
+        .map_or(address, |(h, _)| h)
+        .trim_start_matches('[')
+        .trim_end_matches(']');
+    let loopback = host.eq_ignore_ascii_case("localhost")
+        || host
+            .parse::<std::net::IpAddr>()
+            .is_ok_and(|ip| ip.is_loopback());
+    let mtls = matches!(protocol, "tls" | "quic")
+        && config
+            .get_json("transport/link/tls/enable_mtls")
+            .is_ok_and(|v| v.trim() == "true");
+    if loopback || mtls || insecure {
+        Ok(())
+    } else {
+        Err(LinkError::Unauthenticated {
+            endpoint: endpoint.into(),
+        })
+    }
 }
 
 /// Opens a zenoh session on `config` (`endpoint` names it in errors).
@@ -456,17 +506,19 @@ impl std::fmt::Debug for Hub {
 impl Hub {
     /// Listens at `endpoint` (zenoh config from `zenoh_config` if given) and
     /// bridges the services of `offer.run` in `domain`, which must exist.
+    /// Refused ([`check_listen`]) where other hosts could reach it without
+    /// authentication, unless `insecure`.
     pub fn listen<S: Service>(
         endpoint: &str,
         zenoh_config: Option<&Path>,
+        insecure: bool,
         domain: &Config,
         offer: Offer,
     ) -> Result<Hub, LinkError> {
         transport::quiet();
-        let session = open_session(
-            session_config(zenoh_config, endpoint, Side::Listen)?,
-            endpoint,
-        )?;
+        let config = session_config(zenoh_config, endpoint, Side::Listen)?;
+        check_listen(endpoint, &config, insecure)?;
+        let session = open_session(config, endpoint)?;
         let state = Arc::new(Mutex::new(HubState {
             first: offer.first_slot,
             slots: vec![Slot::Vacant; offer.count as usize],
@@ -893,5 +945,55 @@ impl Workdir {
 impl Drop for Workdir {
     fn drop(&mut self) {
         let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config(endpoint: &str, mtls: Option<bool>) -> zenoh::Config {
+        let mut c = session_config(None, endpoint, Side::Listen).unwrap();
+        if let Some(on) = mtls {
+            c.insert_json5("transport/link/tls/enable_mtls", &on.to_string())
+                .unwrap();
+        }
+        c
+    }
+
+    #[test]
+    fn a_listener_other_hosts_reach_needs_mutual_tls_or_insecure() {
+        let ok = |e: &str, mtls, insecure| check_listen(e, &config(e, mtls), insecure).is_ok();
+        for loopback in [
+            "tcp/127.0.0.1:7447",
+            "tcp/localhost:7447",
+            "tcp/[::1]:7447",
+            "tcp/127.0.0.2:1",
+        ] {
+            assert!(ok(loopback, None, false), "{loopback}");
+        }
+        for open in [
+            "tcp/0.0.0.0:7447",
+            "tcp/10.0.0.5:7447",
+            "udp/[::]:7447",
+            "tcp/example.org:7447",
+        ] {
+            assert!(!ok(open, None, false), "{open}");
+            assert!(ok(open, None, true), "{open} with --insecure");
+        }
+        // TLS alone authenticates the learner, not the worker: mTLS it is.
+        assert!(!ok("tls/0.0.0.0:7447", None, false));
+        assert!(!ok("tls/0.0.0.0:7447", Some(false), false));
+        assert!(ok("tls/0.0.0.0:7447", Some(true), false));
+        assert!(ok("quic/0.0.0.0:7447", Some(true), false));
+        // mTLS settings do not make plain tcp authenticated.
+        assert!(!ok("tcp/0.0.0.0:7447", Some(true), false));
+        let e = check_listen("tcp/0.0.0.0:7447", &config("tcp/0.0.0.0:7447", None), false)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("tcp/0.0.0.0:7447") && e.contains("enable_mtls") && e.contains("--insecure"),
+            "{e}"
+        );
     }
 }

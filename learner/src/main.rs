@@ -475,6 +475,11 @@ struct TrainArgs {
     /// TLS certificates (README, "Workers on other machines").
     #[arg(long, requires = "listen", value_name = "PATH")]
     zenoh_config: Option<PathBuf>,
+    /// Listen on an address other hosts reach without authentication
+    /// (without it, --listen on anything but a loopback address needs a
+    /// tls/ or quic/ endpoint with mutual TLS in --zenoh-config).
+    #[arg(long, requires = "listen")]
+    insecure: bool,
 }
 
 /// The `sim-worker` next to this executable; without one, this executable in
@@ -536,6 +541,7 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
                     listen,
                     workers,
                     zenoh_config: a.zenoh_config,
+                    insecure: a.insecure,
                 })
             }
             _ => None,

@@ -67,6 +67,9 @@ pub struct RemoteWorkers {
     pub workers: usize,
     /// A zenoh config file to start from (TLS, say).
     pub zenoh_config: Option<PathBuf>,
+    /// Listen on a non-loopback address without authentication (the user's
+    /// explicit choice; refused otherwise).
+    pub insecure: bool,
 }
 
 impl TrainOptions {
@@ -230,6 +233,13 @@ impl NonFiniteGuard {
 /// Trains PPO on `config` until `opts.total_steps` environment steps; stops early
 /// (with a checkpoint) on Ctrl-C once [`stop_on_signal`] was called.
 pub fn train(config: &RunConfig, opts: &TrainOptions) -> anyhow::Result<Outcome> {
+    // An unauthenticated listener is refused before anything is made.
+    #[cfg(feature = "remote")]
+    if let Some(r) = &opts.remote {
+        use rfsr_common::link::{check_listen, session_config, Side};
+        let session = session_config(r.zenoh_config.as_deref(), &r.listen, Side::Listen)?;
+        check_listen(&r.listen, &session, r.insecure)?;
+    }
     match opts.launch {
         Launch::Threads(_) => train_over::<local::Service>(config, opts),
         Launch::Processes { .. } => {
@@ -444,6 +454,7 @@ fn remote_hub<S: Service>(
     let hub = Hub::listen::<S>(
         &r.listen,
         r.zenoh_config.as_deref(),
+        r.insecure,
         iceoryx2::config::Config::global_config(),
         offer,
     )

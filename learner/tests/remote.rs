@@ -81,6 +81,7 @@ fn one_local_and_one_remote_worker_train_like_two_local() {
                     listen: endpoint.clone(),
                     workers: 1,
                     zenoh_config: None,
+                    insecure: false,
                 }),
                 ..TrainOptions::single(steps)
             },
@@ -130,6 +131,7 @@ fn other_builds_other_runs_and_no_learner_are_refused_clearly() {
                         listen: endpoint.clone(),
                         workers: 1,
                         zenoh_config: None,
+                        insecure: false,
                     }),
                     ..TrainOptions::single((c.ppo.n_steps * c.ppo.envs) as u64)
                 },
@@ -354,6 +356,7 @@ fn a_cut_link_connection_is_counted_and_the_slot_rejoined() {
                         listen: endpoint.clone(),
                         workers: 1,
                         zenoh_config: None,
+                        insecure: false,
                     }),
                     ..TrainOptions::single((updates * c.ppo.n_steps * c.ppo.envs) as u64)
                 },
@@ -378,4 +381,37 @@ fn a_cut_link_connection_is_counted_and_the_slot_rejoined() {
     assert_eq!(second.reply.slot, 1);
     assert!(second.reply.acked >= 3, "the slot continues its sequence");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `--listen` on an address other hosts reach is refused without
+/// authentication (one error line saying how to set it up, before any
+/// worker starts); `--insecure` is the user's explicit way past it.
+#[test]
+fn listening_off_this_host_needs_authentication() {
+    let out = Command::new(env!("CARGO_BIN_EXE_learner"))
+        .args([
+            "train",
+            "--config",
+            "configs/paper.toml",
+            "--single-process",
+        ])
+        .args([
+            "--steps",
+            "512",
+            "--listen",
+            "tcp/0.0.0.0:7447",
+            "--remote-workers",
+            "1",
+        ])
+        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    let line = err.lines().last().unwrap();
+    assert!(
+        line.contains("refusing to listen at tcp/0.0.0.0:7447 without authentication")
+            && line.contains("--insecure"),
+        "{err}"
+    );
 }
