@@ -84,9 +84,27 @@ impl<T: Serialize + serde::de::DeserializeOwned> Checkpoint<T> {
     pub fn from_json(text: &str, name: &str) -> anyhow::Result<Self> {
         let c: Self = serde_json::from_str(text)
             .with_context(|| format!("{name} is not an rfsr checkpoint"))?;
-        let expected = Actor::new(&c.spec(), &Device::flex()).num_params();
+        // The shape's count first, computed, not built: a file that claims
+        // a huge network must not make rfsr allocate one.
+        let counted = c.spec().counted_actor_params();
+        let consistent = counted == Some(c.actor.len())
+            && c.obs_mean.len() == c.obs_dim
+            && c.obs_var.len() == c.obs_dim;
         anyhow::ensure!(
-            c.actor.len() == expected && c.obs_mean.len() == c.obs_dim && c.obs_var.len() == c.obs_dim,
+            c.actor.iter().all(|x| x.is_finite())
+                && c.obs_mean.iter().all(|x| x.is_finite())
+                && c.obs_var.iter().all(|v| v.is_finite() && *v >= 0.0)
+                && c.obs_clip > 0.0,
+            "{name} is not a usable policy: a parameter, normalizer mean or variance that is \
+             not finite, a negative variance, or an observation clip <= 0"
+        );
+        let expected = if consistent {
+            Actor::new(&c.spec(), &Device::flex()).num_params()
+        } else {
+            counted.unwrap_or(usize::MAX)
+        };
+        anyhow::ensure!(
+            consistent && c.actor.len() == expected,
             "{name} is inconsistent: {} actor parameters for a {}-{:?}-{} network (expected {expected})",
             c.actor.len(),
             c.obs_dim,
@@ -127,5 +145,86 @@ impl<T> Checkpoint<T> {
     pub fn policy_only(mut self) -> Self {
         self.train = None;
         self
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! Outside bytes: a checkpoint file is checked before it is believed.
+    use super::*;
+    use proptest::prelude::*;
+
+    fn small() -> String {
+        let spec = NetworkSpec {
+            obs_dim: 3,
+            act_dim: 2,
+            hidden: vec![4],
+            log_std_init: 0.0,
+        };
+        let actor = Actor::new(&spec, &Device::flex());
+        let c: Checkpoint = Checkpoint {
+            obs_dim: 3,
+            act_dim: 2,
+            hidden: vec![4],
+            actor: crate::policy::flat_parameters(&actor),
+            critic: Vec::new(),
+            obs_mean: vec![0.0; 3],
+            obs_var: vec![1.0; 3],
+            obs_count: 1.0,
+            obs_clip: 10.0,
+            updates: 1,
+            env_steps: 8,
+            train: None,
+        };
+        serde_json::to_string(&c).unwrap()
+    }
+
+    #[test]
+    fn a_claimed_shape_is_counted_before_it_is_built() {
+        let text = small();
+        assert!(<Checkpoint>::from_json(&text, "small").is_ok());
+        // A file claiming a network of 10^18 weights: an error at once, no
+        // allocation of that size (this test would run out of memory).
+        let huge = text.replace("\"hidden\":[4]", "\"hidden\":[1000000000,1000000000]");
+        let e = <Checkpoint>::from_json(&huge, "huge")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("huge is inconsistent"), "{e}");
+        let overflow = text.replace("\"hidden\":[4]", "\"hidden\":[18446744073709551615,2]");
+        assert!(<Checkpoint>::from_json(&overflow, "overflow").is_err());
+        let negative = text.replace("\"obs_var\":[1.0,", "\"obs_var\":[-1.0,");
+        let e = <Checkpoint>::from_json(&negative, "neg")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("negative variance"), "{e}");
+    }
+
+    proptest! {
+        // 256 cases; more with PROPTEST_CASES.
+        #![proptest_config(ProptestConfig {
+            cases: std::env::var("PROPTEST_CASES").ok().and_then(|n| n.parse().ok()).unwrap_or(256),
+            ..ProptestConfig::default()
+        })]
+
+        /// Bytes of a valid file replaced, deleted or inserted: a value or
+        /// an error, never a panic.
+        #[test]
+        fn mutated_checkpoints_never_panic(
+            edits in prop::collection::vec((0.0..1.0f64, 0u8..3, prop::sample::select(
+                b"0123456789-+.e,:[]{}\"x ".to_vec())), 1..6),
+        ) {
+            let mut bytes = small().into_bytes();
+            for (at, op, b) in edits {
+                let i = ((at * bytes.len() as f64) as usize).min(bytes.len() - 1);
+                match op {
+                    0 => bytes[i] = b,
+                    1 if bytes.len() > 1 => { bytes.remove(i); }
+                    _ => bytes.insert(i, b),
+                }
+            }
+            if let Ok(text) = String::from_utf8(bytes) {
+                let _ = <Checkpoint>::from_json(&text, "mutated");
+            }
+        }
     }
 }

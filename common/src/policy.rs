@@ -134,6 +134,20 @@ impl NetworkSpec {
     pub fn actor_params(&self) -> usize {
         Actor::new(self, &Device::flex()).num_params()
     }
+
+    /// The actor's parameter count computed from the shape alone, without
+    /// building it (each layer's weights and bias, then the log-std); None
+    /// where it overflows. What a file claiming a shape is checked against
+    /// before anything of that size is allocated.
+    pub fn counted_actor_params(&self) -> Option<usize> {
+        let sizes: Vec<usize> = std::iter::once(self.obs_dim)
+            .chain(self.hidden.iter().copied())
+            .chain([self.act_dim])
+            .collect();
+        sizes.windows(2).try_fold(self.act_dim, |n, w| {
+            n.checked_add(w[0].checked_mul(w[1])?.checked_add(w[1])?)
+        })
+    }
 }
 
 /// burn's flex backend draws initial weights from one process-wide generator;

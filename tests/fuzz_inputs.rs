@@ -1,0 +1,110 @@
+//! Outside bytes never panic the loaders: the config loader and the URDF
+//! loader get arbitrary text and valid files mutated at random (characters
+//! deleted, inserted, replaced; lines dropped or repeated) and must answer
+//! with a value or an error, never a panic. proptest, 256 cases each in
+//! `cargo test`; a longer run: `PROPTEST_CASES=100000 cargo test -p
+//! rfsr-tests --test fuzz_inputs --release`.
+
+use proptest::prelude::*;
+use rfsr_common::config::RunConfig;
+use rfsr_common::Model;
+
+const PAPER: &str = include_str!("../configs/paper.toml");
+const SHIELDED: &str = include_str!("../configs/shielded_hold.toml");
+const URDF: &str = include_str!("../assets/rfsr.urdf");
+const PANDA: &str = include_str!("../assets/panda.urdf");
+
+/// One edit: at a fraction of the text, delete, insert or replace a
+/// character, or drop or repeat the line there.
+#[derive(Clone, Debug)]
+enum Edit {
+    Delete(f64),
+    Insert(f64, char),
+    Replace(f64, char),
+    DropLine(f64),
+    RepeatLine(f64),
+}
+
+fn edit() -> impl Strategy<Value = Edit> {
+    // Characters that matter to TOML and XML, and any other.
+    let special = prop::sample::select(vec![
+        '"', '\'', '=', '[', ']', '{', '}', ',', '.', '-', '+', 'e', '<', '>', '/', '&', ';', '\n',
+        ' ', '0', '9', '#', '\\', '\u{0}', 'é',
+    ]);
+    let ch = prop_oneof![special, any::<char>()];
+    let at = 0.0..1.0f64;
+    prop_oneof![
+        at.clone().prop_map(Edit::Delete),
+        (at.clone(), ch.clone()).prop_map(|(a, c)| Edit::Insert(a, c)),
+        (at.clone(), ch).prop_map(|(a, c)| Edit::Replace(a, c)),
+        at.clone().prop_map(Edit::DropLine),
+        at.prop_map(Edit::RepeatLine),
+    ]
+}
+
+fn apply(text: &str, edits: &[Edit]) -> String {
+    let mut chars: Vec<char> = text.chars().collect();
+    for e in edits {
+        let at = |f: f64, n: usize| ((f * n as f64) as usize).min(n.saturating_sub(1));
+        match *e {
+            Edit::Delete(f) if !chars.is_empty() => {
+                chars.remove(at(f, chars.len()));
+            }
+            Edit::Insert(f, c) => chars.insert(at(f, chars.len() + 1), c),
+            Edit::Replace(f, c) if !chars.is_empty() => {
+                let i = at(f, chars.len());
+                chars[i] = c;
+            }
+            Edit::DropLine(f) | Edit::RepeatLine(f) => {
+                let s: String = chars.iter().collect();
+                let mut lines: Vec<&str> = s.split('\n').collect();
+                let i = at(f, lines.len());
+                if matches!(e, Edit::DropLine(_)) {
+                    lines.remove(i);
+                } else {
+                    lines.insert(i, lines[i]);
+                }
+                chars = lines.join("\n").chars().collect();
+            }
+            _ => {}
+        }
+    }
+    chars.into_iter().collect()
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig {
+        cases: std::env::var("PROPTEST_CASES").ok().and_then(|n| n.parse().ok()).unwrap_or(256),
+        ..ProptestConfig::default()
+    })]
+
+    #[test]
+    fn the_config_loader_never_panics_on_mutated_configs(
+        edits in prop::collection::vec(edit(), 1..8),
+        shielded in any::<bool>(),
+    ) {
+        // shielded_hold.toml's `extends` is resolved against no folder here:
+        // a clear error too.
+        let text = apply(if shielded { SHIELDED } else { PAPER }, &edits);
+        let _ = RunConfig::from_toml_str(&text);
+    }
+
+    #[test]
+    fn the_config_loader_never_panics_on_arbitrary_text(text in ".{0,400}") {
+        let _ = RunConfig::from_toml_str(&text);
+    }
+
+    #[test]
+    fn the_urdf_loader_never_panics_on_mutated_robots(
+        edits in prop::collection::vec(edit(), 1..8),
+        panda in any::<bool>(),
+    ) {
+        let text = apply(if panda { PANDA } else { URDF }, &edits);
+        let _ = Model::from_urdf_str(&text);
+    }
+
+    #[test]
+    fn the_urdf_loader_never_panics_on_arbitrary_text(text in "(<[a-z]{0,8}( [a-z]{1,6}=\"[-0-9. a-z]{0,12}\")*/?>|.){0,60}") {
+        let _ = Model::from_urdf_str(&text);
+    }
+}
