@@ -5,6 +5,8 @@
 //! then continues to the same networks, bit for bit, as a run that never
 //! failed; a metrics line torn by such a failure does not stop a resume.
 
+mod support;
+
 use std::path::Path;
 use std::process::Command;
 
@@ -36,19 +38,7 @@ fn checkpoint(run: &Path) -> serde_json::Value {
 }
 
 fn setup(name: &str) -> (std::path::PathBuf, std::path::PathBuf, serde_json::Value) {
-    let dir = std::env::temp_dir().join(format!("rfsr-full-disk-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    let config = dir.join("small.toml");
-    std::fs::write(
-        &config,
-        format!(
-            "extends = \"{}/../configs/paper.toml\"\n[ppo]\nenvs = 4\nn_steps = 64\n\
-             minibatch = 64\nepochs = 2\neval_every = 2\ncheckpoint_every = 1\n",
-            env!("CARGO_MANIFEST_DIR")
-        ),
-    )
-    .unwrap();
+    let (dir, config) = support::small_config_file(&format!("full-disk-{name}"), 2, 1);
     let (ok, err) = learner(&config, &dir.join("straight"), 4, false);
     assert!(ok, "{err}");
     let straight = checkpoint(&dir.join("straight"));

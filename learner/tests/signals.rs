@@ -6,6 +6,8 @@
 //! continues to the same networks, bit for bit, as a run never stopped,
 //! with every rollout accepted and trained once.
 
+mod support;
+
 use std::os::unix::process::CommandExt;
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -52,19 +54,7 @@ fn finished(run: &Path) -> (Vec<u32>, u64, u64) {
 
 #[test]
 fn a_stop_signal_at_any_moment_is_a_clean_stop() {
-    let dir = std::env::temp_dir().join(format!("rfsr-signals-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    let config = dir.join("small.toml");
-    std::fs::write(
-        &config,
-        format!(
-            "extends = \"{}/../configs/paper.toml\"\n[ppo]\nenvs = 4\nn_steps = 64\n\
-             minibatch = 64\nepochs = 2\neval_every = 1\ncheckpoint_every = 2\n",
-            env!("CARGO_MANIFEST_DIR")
-        ),
-    )
-    .unwrap();
+    let (dir, config) = support::small_config_file("signals", 1, 2);
     let straight = dir.join("straight");
     let out = train(&config, &straight, false).output().unwrap();
     assert!(

@@ -101,3 +101,29 @@ pub fn fingerprint(out: &Outcome, c: &Checkpoint) -> String {
         history
     )
 }
+
+/// A fresh temporary folder `rfsr-<name>-<pid>` holding `small.toml`: the
+/// paper config with 4 envs x 64 steps an update (256 env steps), 2 epochs,
+/// and the given evaluation and checkpoint periods [updates]. For tests that
+/// run the `learner` binary.
+pub fn small_config_file(
+    name: &str,
+    eval_every: usize,
+    checkpoint_every: usize,
+) -> (PathBuf, PathBuf) {
+    let dir = std::env::temp_dir().join(format!("rfsr-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let config = dir.join("small.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "extends = \"{}/../configs/paper.toml\"\n[ppo]\nenvs = 4\nn_steps = 64\n\
+             minibatch = 64\nepochs = 2\neval_every = {eval_every}\n\
+             checkpoint_every = {checkpoint_every}\n",
+            env!("CARGO_MANIFEST_DIR")
+        ),
+    )
+    .unwrap();
+    (dir, config)
+}
