@@ -601,15 +601,35 @@ impl<S: Service> Runner<'_, S> {
         let mut receive_s = 0.0;
         while !self.store.ready() && !stopping() {
             let store = &mut self.store;
+            let bar = &self.bar;
             let wake = self.port.receive(WAKE, |h, data| {
                 let t = Instant::now();
-                store.accept(
+                let rejected = store.accept(
                     h,
                     data,
                     version,
                     &mut state.last_sequence,
                     &mut state.counters,
                 );
+                // The first ones in words (a misbehaving worker would
+                // flood the log); every one is counted in the metrics.
+                if let Some(why) = rejected {
+                    let n = state.counters.invalid;
+                    if n <= REJECTIONS_SAID {
+                        let more = if n == REJECTIONS_SAID {
+                            " (further ones only counted)"
+                        } else {
+                            ""
+                        };
+                        say(
+                            bar,
+                            format!(
+                                "rejected a rollout from worker slot {}: {why}{more}",
+                                h.worker
+                            ),
+                        );
+                    }
+                }
                 receive_s += t.elapsed().as_secs_f64();
             })?;
             #[cfg(feature = "remote")]
@@ -819,6 +839,9 @@ impl<S: Service> Runner<'_, S> {
         Ok(())
     }
 }
+
+/// Invalid rollouts a run describes in its log (the rest are counted).
+const REJECTIONS_SAID: u64 = 10;
 
 /// A line for the user: above the progress bar, or on stderr where the bar is
 /// hidden (stderr not a terminal: a log file keeps the line).

@@ -48,8 +48,8 @@ impl Counters {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Rejection {
     /// Wrong shape, non-finite values, bad flags, an unknown worker or a
-    /// version from the future.
-    Invalid,
+    /// version from the future: which, in words.
+    Invalid(&'static str),
     /// Older than the allowed policy lag.
     Stale,
     /// A sequence number already accepted.
@@ -67,16 +67,22 @@ pub fn check_rollout(
     max_lag: u64,
     last_sequence: &[u64],
 ) -> Result<(), Rejection> {
-    let fits = h.envs as usize == layout.envs
+    let shape = h.envs as usize == layout.envs
         && h.steps as usize == layout.steps
         && h.obs_dim as usize == layout.obs_dim
         && h.act_dim as usize == layout.act_dim
-        && data.len() == layout.len()
-        && (h.worker as usize) < workers
-        && h.episodes as usize <= layout.envs * layout.steps
-        && h.policy_version <= version;
-    if !fits {
-        return Err(Rejection::Invalid);
+        && data.len() == layout.len();
+    if !shape {
+        return Err(Rejection::Invalid("a shape that is not the run's"));
+    }
+    if h.worker as usize >= workers {
+        return Err(Rejection::Invalid("a worker slot the run does not have"));
+    }
+    if h.episodes as usize > layout.envs * layout.steps {
+        return Err(Rejection::Invalid("more episodes than steps"));
+    }
+    if h.policy_version > version {
+        return Err(Rejection::Invalid("a policy version from the future"));
     }
     if version - h.policy_version > max_lag {
         return Err(Rejection::Stale);
@@ -92,12 +98,16 @@ pub fn check_rollout(
         .zip(r.truncated)
         .filter(|(a, b)| **a == 1.0 || **b == 1.0)
         .count();
-    if !data.iter().all(|x| x.is_finite())
-        || !r.terminated.iter().all(flag)
-        || !r.truncated.iter().all(flag)
-        || ends != h.episodes as usize
-    {
-        return Err(Rejection::Invalid);
+    if !data.iter().all(|x| x.is_finite()) {
+        return Err(Rejection::Invalid("a value that is not finite"));
+    }
+    if !r.terminated.iter().all(flag) || !r.truncated.iter().all(flag) {
+        return Err(Rejection::Invalid("an episode-end flag that is not 0 or 1"));
+    }
+    if ends != h.episodes as usize {
+        return Err(Rejection::Invalid(
+            "episode records that do not match its episode ends",
+        ));
     }
     Ok(())
 }
@@ -209,6 +219,8 @@ impl RolloutStore {
 
     /// Validates a received sample and, if it passes, copies it into a slot
     /// (the one copy the learner makes) and records its sequence number.
+    /// An invalid one is counted and its reason returned (the caller logs
+    /// it with the worker's slot).
     pub fn accept(
         &mut self,
         h: &RolloutHeader,
@@ -216,7 +228,7 @@ impl RolloutStore {
         version: u64,
         last_sequence: &mut [u64],
         counters: &mut Counters,
-    ) {
+    ) -> Option<&'static str> {
         let verdict = check_rollout(
             h,
             data,
@@ -229,7 +241,10 @@ impl RolloutStore {
         // Synchronous PPO takes one rollout per worker and update.
         let again = self.max_lag == 0 && self.pending.iter().any(|(_, x)| x.worker == h.worker);
         match verdict {
-            Err(Rejection::Invalid) => counters.invalid += 1,
+            Err(Rejection::Invalid(why)) => {
+                counters.invalid += 1;
+                return Some(why);
+            }
             Err(Rejection::Stale) => counters.stale += 1,
             Err(Rejection::Duplicate) => counters.duplicate += 1,
             Ok(()) if again => counters.duplicate += 1,
@@ -243,9 +258,13 @@ impl RolloutStore {
                 }
                 // More in flight than the lag allows: cannot happen with
                 // well-behaved workers; never trained on.
-                None => counters.invalid += 1,
+                None => {
+                    counters.invalid += 1;
+                    return Some("more rollouts in flight than the policy lag allows");
+                }
             },
         }
+        None
     }
 
     /// Assembles every pending rollout into `batch` in the canonical order
@@ -473,7 +492,7 @@ mod tests {
     fn verdict(h: &RolloutHeader, data: &[f32], max_lag: u64) -> &'static str {
         match check_rollout(h, data, &layout(), 2, 5, max_lag, &[0, 7]) {
             Ok(()) => "ok",
-            Err(Rejection::Invalid) => "invalid",
+            Err(Rejection::Invalid(why)) => why,
             Err(Rejection::Stale) => "stale",
             Err(Rejection::Duplicate) => "duplicate",
         }
@@ -485,26 +504,39 @@ mod tests {
         assert_eq!(verdict(&header(), &good, 0), "ok");
         let mut nan = good.clone();
         nan[3] = f32::NAN;
-        assert_eq!(verdict(&header(), &nan, 0), "invalid");
+        assert_eq!(verdict(&header(), &nan, 0), "a value that is not finite");
         let mut flag = good.clone();
         let r = layout();
         let at = r.len() - 3 * 6 - 2 * 4 - 6 * 4 - 6; // first truncated flag
         flag[at] = 0.5;
-        assert_eq!(verdict(&header(), &flag, 0), "invalid");
+        assert_eq!(
+            verdict(&header(), &flag, 0),
+            "an episode-end flag that is not 0 or 1"
+        );
         // A done flag without its episode record (and the record with it).
         flag[at] = 1.0;
-        assert_eq!(verdict(&header(), &flag, 0), "invalid");
+        assert_eq!(
+            verdict(&header(), &flag, 0),
+            "episode records that do not match its episode ends"
+        );
         let one = RolloutHeader {
             episodes: 1,
             ..header()
         };
         assert_eq!(verdict(&one, &flag, 0), "ok");
-        assert_eq!(verdict(&header(), &good[1..], 0), "invalid", "short slice");
+        assert_eq!(
+            verdict(&header(), &good[1..], 0),
+            "a shape that is not the run's",
+            "short slice"
+        );
         let future = RolloutHeader {
             policy_version: 6,
             ..header()
         };
-        assert_eq!(verdict(&future, &good, 0), "invalid");
+        assert_eq!(
+            verdict(&future, &good, 0),
+            "a policy version from the future"
+        );
         let stale = RolloutHeader {
             policy_version: 4,
             ..header()
@@ -520,16 +552,19 @@ mod tests {
             worker: 2,
             ..header()
         };
-        assert_eq!(verdict(&stranger, &good, 0), "invalid");
+        assert_eq!(
+            verdict(&stranger, &good, 0),
+            "a worker slot the run does not have"
+        );
         let dims = RolloutHeader {
             obs_dim: 5,
             ..header()
         };
-        assert_eq!(verdict(&dims, &good, 0), "invalid");
+        assert_eq!(verdict(&dims, &good, 0), "a shape that is not the run's");
         let episodes = RolloutHeader {
             episodes: 7,
             ..header()
         };
-        assert_eq!(verdict(&episodes, &good, 0), "invalid");
+        assert_eq!(verdict(&episodes, &good, 0), "more episodes than steps");
     }
 }
