@@ -10,7 +10,6 @@
 use crate::policy::{load_flat_parameters, Actor, NetworkSpec};
 use crate::rl::RunningNormalizer;
 use anyhow::Context;
-use burn::module::Module;
 use burn::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -84,12 +83,20 @@ impl<T: Serialize + serde::de::DeserializeOwned> Checkpoint<T> {
     pub fn from_json(text: &str, name: &str) -> anyhow::Result<Self> {
         let c: Self = serde_json::from_str(text)
             .with_context(|| format!("{name} is not an rfsr checkpoint"))?;
-        // The shape's count first, computed, not built: a file that claims
-        // a huge network must not make rfsr allocate one.
-        let counted = c.spec().counted_actor_params();
-        let consistent = counted == Some(c.actor.len())
-            && c.obs_mean.len() == c.obs_dim
-            && c.obs_var.len() == c.obs_dim;
+        // The shape's parameter count is computed, not built: a file that
+        // claims a huge network must not make rfsr allocate one.
+        let expected = c.spec().counted_actor_params();
+        anyhow::ensure!(
+            expected == Some(c.actor.len())
+                && c.obs_mean.len() == c.obs_dim
+                && c.obs_var.len() == c.obs_dim,
+            "{name} is inconsistent: {} actor parameters for a {}-{:?}-{} network (expected {})",
+            c.actor.len(),
+            c.obs_dim,
+            c.hidden,
+            c.act_dim,
+            expected.map_or("more than fit in memory".into(), |n| n.to_string())
+        );
         anyhow::ensure!(
             c.actor.iter().all(|x| x.is_finite())
                 && c.obs_mean.iter().all(|x| x.is_finite())
@@ -97,19 +104,6 @@ impl<T: Serialize + serde::de::DeserializeOwned> Checkpoint<T> {
                 && c.obs_clip > 0.0,
             "{name} is not a usable policy: a parameter, normalizer mean or variance that is \
              not finite, a negative variance, or an observation clip <= 0"
-        );
-        let expected = if consistent {
-            Actor::new(&c.spec(), &Device::flex()).num_params()
-        } else {
-            counted.unwrap_or(usize::MAX)
-        };
-        anyhow::ensure!(
-            consistent && c.actor.len() == expected,
-            "{name} is inconsistent: {} actor parameters for a {}-{:?}-{} network (expected {expected})",
-            c.actor.len(),
-            c.obs_dim,
-            c.hidden,
-            c.act_dim
         );
         Ok(c)
     }

@@ -421,6 +421,25 @@ mod tests {
 
     /// The exp-based tanh equals tanh to 1e-6 on [-20, 20] and saturates to ±1.
     #[test]
+    fn the_counted_parameters_are_burns() {
+        for (obs_dim, hidden, act_dim) in
+            [(20, vec![128, 64, 64], 9), (3, vec![4], 2), (7, vec![], 1)]
+        {
+            let spec = NetworkSpec {
+                obs_dim,
+                act_dim,
+                hidden,
+                log_std_init: 0.0,
+            };
+            assert_eq!(
+                spec.counted_actor_params(),
+                Some(spec.actor_params()),
+                "{spec:?}"
+            );
+        }
+    }
+
+    #[test]
     fn exp_tanh_equals_tanh() {
         let xs: Vec<f32> = (-400..=400)
             .map(|i| i as f32 * 0.05)
