@@ -73,9 +73,10 @@ pub enum LinkError {
         "refusing to listen at {endpoint} without authentication: whoever reaches it could join \
          the run, read its config and weights and feed it rollouts. Use a tls/ (or quic/) \
          endpoint with a --zenoh-config that turns on mutual TLS (transport.link.tls: \
-         root_ca_certificate, listen_certificate, listen_private_key, enable_mtls: true; \
-         docs/REMOTE.md, \"TLS\"), listen on a loopback address, or pass --insecure on a \
-         network you trust"
+         root_ca_certificate, listen_certificate, listen_private_key, enable_mtls: true), or \
+         one with a shared secret (transport.auth.usrpwd.dictionary_file on the learner, \
+         user and password on the workers; docs/REMOTE.md, \"Security\"), listen on a \
+         loopback address, or pass --insecure on a network you trust"
     )]
     Unauthenticated {
         /// The endpoint asked for.
@@ -187,11 +188,14 @@ pub fn session_config(
 
 /// Whether a listener at `endpoint` with session `config` may start:
 /// loopback addresses always (nothing off this host reaches them); any other
-/// address only with authentication, a `tls/` or `quic/` endpoint whose
-/// config turns on mutual TLS (`transport/link/tls/enable_mtls`), unless
-/// `insecure` (the user's explicit choice). Redis's protected mode and
-/// Jupyter's token follow the same rule: a listener refuses strangers by
-/// default.
+/// address only with authentication, unless `insecure` (the user's explicit
+/// choice). Authentication is either mutual TLS (a `tls/` or `quic/`
+/// endpoint whose config sets `transport/link/tls/enable_mtls`) or zenoh's
+/// user-password authentication (`transport/auth/usrpwd/dictionary_file`:
+/// every peer must prove it knows a password of the dictionary before its
+/// session opens, the join and the link's keys alike). Redis's protected
+/// mode and Jupyter's token follow the same rule: a listener refuses
+/// strangers by default.
 pub fn check_listen(
     endpoint: &str,
     config: &zenoh::Config,
@@ -213,7 +217,10 @@ pub fn check_listen(
         && config
             .get_json("transport/link/tls/enable_mtls")
             .is_ok_and(|v| v.trim() == "true");
-    if loopback || mtls || insecure {
+    let usrpwd = config
+        .get_json("transport/auth/usrpwd/dictionary_file")
+        .is_ok_and(|v| v.trim() != "null");
+    if loopback || mtls || usrpwd || insecure {
         Ok(())
     } else {
         Err(LinkError::Unauthenticated {
@@ -988,6 +995,18 @@ mod tests {
         assert!(ok("quic/0.0.0.0:7447", Some(true), false));
         // mTLS settings do not make plain tcp authenticated.
         assert!(!ok("tcp/0.0.0.0:7447", Some(true), false));
+        // A password dictionary does, on any protocol; credentials alone
+        // (a worker's side) do not.
+        let with = |key: &str, value: &str| {
+            let mut c = config("tcp/0.0.0.0:7447", None);
+            c.insert_json5(key, value).unwrap();
+            check_listen("tcp/0.0.0.0:7447", &c, false).is_ok()
+        };
+        assert!(with(
+            "transport/auth/usrpwd/dictionary_file",
+            "\"/etc/rfsr/passwords\""
+        ));
+        assert!(!with("transport/auth/usrpwd/user", "\"worker\""));
         let e = check_listen("tcp/0.0.0.0:7447", &config("tcp/0.0.0.0:7447", None), false)
             .unwrap_err()
             .to_string();

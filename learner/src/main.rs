@@ -472,12 +472,13 @@ struct TrainArgs {
     #[arg(long, requires = "listen", value_name = "M")]
     remote_workers: Option<usize>,
     /// A zenoh config file (JSON5) to start the link's session from, e.g. with
-    /// TLS certificates (README, "Workers on other machines").
+    /// TLS certificates or a password dictionary (docs/REMOTE.md, "Security").
     #[arg(long, requires = "listen", value_name = "PATH")]
     zenoh_config: Option<PathBuf>,
     /// Listen on an address other hosts reach without authentication
-    /// (without it, --listen on anything but a loopback address needs a
-    /// tls/ or quic/ endpoint with mutual TLS in --zenoh-config).
+    /// (without it, --listen on anything but a loopback address needs, in
+    /// --zenoh-config, mutual TLS on a tls/ or quic/ endpoint or a password
+    /// dictionary).
     #[arg(long, requires = "listen")]
     insecure: bool,
 }

@@ -32,7 +32,8 @@ enum Command {
         /// Only join this run id (printed by the learner); any run otherwise.
         #[arg(long)]
         run: Option<String>,
-        /// A zenoh config file (JSON5) to start from, e.g. with TLS certificates.
+        /// A zenoh config file (JSON5) to start from, e.g. with TLS certificates
+        /// or the run's user and password (docs/REMOTE.md, "Security").
         #[arg(long, value_name = "PATH")]
         zenoh_config: Option<PathBuf>,
     },
