@@ -27,7 +27,9 @@
 
 use crate::config::RunConfig;
 use crate::transport::{self, Service, TransportError};
-use crate::worker::{prepare, serve, Learner, Start, WorkerError, WorkerOptions, WorkerSummary};
+use crate::worker::{
+    prepare, serve, Learner, Start, Tamper, WorkerError, WorkerOptions, WorkerSummary,
+};
 use iceoryx2::config::Config;
 use iceoryx2::prelude::*;
 use iceoryx2_integrations_zenoh_link_carrier::ZenohCarrier;
@@ -465,6 +467,17 @@ pub enum HubEvent {
         /// The worker's host.
         host: String,
     },
+    /// The worker in `slot` was dropped: it sent a rollout that failed
+    /// validation. Its slot waits for another worker; it is told, and its
+    /// nonce is not taken again.
+    Dropped {
+        /// The slot.
+        slot: u32,
+        /// The worker's host.
+        host: String,
+        /// Why.
+        reason: String,
+    },
     /// A worker was refused.
     Refused {
         /// Its host.
@@ -623,6 +636,38 @@ impl Hub {
         }
     }
 
+    /// Drops the worker in `slot` (none: every remote worker) for `reason`:
+    /// its slot is vacant again, its nonce is refused from now on, and it is
+    /// told on `rfsr/drop/<nonce>` (it stops and does not join again).
+    pub fn drop_worker(&self, slot: Option<u32>, reason: &str) {
+        let dropped: Vec<u64> = {
+            let mut s = self.state.lock().expect("hub state");
+            let first = s.first;
+            let mut nonces = Vec::new();
+            for k in 0..s.slots.len() {
+                let index = first + k as u32;
+                if slot.is_some_and(|x| x != index) {
+                    continue;
+                }
+                if let Slot::Taken { nonce, host } = std::mem::take(&mut s.slots[k]) {
+                    s.gone.insert(nonce);
+                    s.events.push(HubEvent::Dropped {
+                        slot: index,
+                        host,
+                        reason: reason.into(),
+                    });
+                    nonces.push(nonce);
+                }
+            }
+            nonces
+        };
+        for nonce in dropped {
+            if let Err(e) = self.session.put(drop_key(nonce), reason).wait() {
+                eprintln!("warning: unable to tell a dropped worker ({e})");
+            }
+        }
+    }
+
     /// What happened since the last call.
     pub fn events(&self) -> Vec<HubEvent> {
         std::mem::take(&mut self.state.lock().expect("hub state").events)
@@ -648,6 +693,11 @@ impl Hub {
             .wait()
             .map_err(zerr("close the session"))
     }
+}
+
+/// Where the learner tells the worker with liveliness `nonce` it was dropped.
+fn drop_key(nonce: u64) -> String {
+    format!("rfsr/drop/{nonce}")
 }
 
 /// The worker with liveliness `nonce` vanished: its slot is vacant again.
@@ -747,6 +797,8 @@ pub struct JoinOptions {
     /// The iceoryx2 prefix of the worker's own domain (unique per process
     /// when none is given).
     pub domain: Option<String>,
+    /// Fault injection for tests: see [`WorkerOptions::tamper`].
+    pub tamper: Option<Tamper>,
 }
 
 /// What a joined worker did.
@@ -820,6 +872,20 @@ pub fn join(
         })
         .wait()
         .map_err(zerr("watch the learner's liveliness"))?;
+    let dropped = Arc::new(Mutex::new(None::<String>));
+    let _dropped = session
+        .declare_subscriber(drop_key(nonce))
+        .callback({
+            let (dropped, alive) = (dropped.clone(), learner_alive.clone());
+            move |sample| {
+                let why = sample.payload().try_to_string().map(|s| s.into_owned());
+                *dropped.lock().expect("drop reason") =
+                    Some(why.unwrap_or_else(|_| "no reason given".into()));
+                alive.store(false, Ordering::SeqCst);
+            }
+        })
+        .wait()
+        .map_err(zerr("listen for the learner dropping this worker"))?;
     let work = Workdir::new()?;
     let mut config = RunConfig::from_toml_str(&reply.config).map_err(|e| LinkError::Message {
         what: "run config",
@@ -839,6 +905,7 @@ pub fn join(
         state_dir: None,
         start: Start::Fresh,
         acked: Some(reply.acked),
+        tamper: opts.tamper,
     };
     on_joined(&reply);
     let mut prepared = prepare(&options)?;
@@ -860,7 +927,14 @@ pub fn join(
         &port,
         Learner::Flag(&learner_alive),
         stop,
-    )?;
+    );
+    if let Some(reason) = dropped.lock().expect("drop reason").take() {
+        return Err(LinkError::Refused {
+            endpoint: endpoint.clone(),
+            reason: format!("dropped from slot {} ({reason})", reply.slot),
+        });
+    }
+    let summary = summary?;
     // The link stops and the worker's services go before the session closes.
     drop(link);
     drop(port);

@@ -408,24 +408,26 @@ impl<S: Service> LearnerPort<S> {
     /// time the data path with it); returns how many.
     pub fn try_receive(
         &self,
-        mut f: impl FnMut(&RolloutHeader, &[f32]),
+        mut f: impl FnMut(Route, &RolloutHeader, &[f32]),
     ) -> Result<usize, TransportError> {
         let mut n = 0;
-        for subscriber in std::iter::once(&self.rollouts).chain(&self.remote_rollouts) {
+        let remote = self.remote_rollouts.iter().map(|s| (Route::Remote, s));
+        for (route, subscriber) in std::iter::once((Route::Local, &self.rollouts)).chain(remote) {
             while let Some(sample) = subscriber.receive().map_err(iox("receive a rollout"))? {
-                f(sample.user_header(), sample.payload());
+                f(route, sample.user_header(), sample.payload());
                 n += 1;
             }
         }
         Ok(n)
     }
 
-    /// Hands every waiting rollout to `f` (header, slice), in arrival order;
+    /// Hands every waiting rollout to `f` (the service it came on, header,
+    /// slice), in arrival order;
     /// sleeps up to `timeout` for the first one. Each sample is released after `f`.
     pub fn receive(
         &self,
         timeout: Duration,
-        mut f: impl FnMut(&RolloutHeader, &[f32]),
+        mut f: impl FnMut(Route, &RolloutHeader, &[f32]),
     ) -> Result<Wakeup, TransportError> {
         let mut wake = Wakeup::default();
         let mut drain = |wake: &mut Wakeup| -> Result<(), TransportError> {
@@ -790,7 +792,7 @@ mod tests {
             assert!(sent, "the learner subscribed");
             let mut got = Vec::new();
             let wake = learner
-                .receive(Duration::from_secs(1), |h, data| {
+                .receive(Duration::from_secs(1), |_, h, data| {
                     got.push((*h, data.to_vec()));
                 })
                 .unwrap();

@@ -24,7 +24,7 @@
 use crate::config::{ConfigError, RunConfig};
 use crate::env::EnvError;
 use crate::policy::{Actor, NetworkSpec};
-use crate::rollout::{ProducerSnapshot, RolloutProducer};
+use crate::rollout::{ProducerSnapshot, RolloutHeader, RolloutProducer};
 use crate::transport::{Service, TransportError, WorkerPort};
 use burn::prelude::*;
 use std::ffi::OsString;
@@ -178,7 +178,16 @@ pub struct WorkerOptions {
     /// On a restart: the last sequence number the learner accepted from this
     /// worker.
     pub acked: Option<u64>,
+    /// Fault injection for tests (none in every rfsr binary): called on each
+    /// rollout after it is collected and before it is sent, with the count
+    /// of rollouts sent before it. The learner's validation tests corrupt
+    /// one field of a rollout with it.
+    pub tamper: Option<Tamper>,
 }
+
+/// A test's corruption of an outgoing rollout: (rollouts sent before it,
+/// its header, its buffer).
+pub type Tamper = fn(u64, &mut RolloutHeader, &mut [f32]);
 
 /// Why a worker stopped with an error.
 #[derive(Debug, thiserror::Error)]
@@ -484,7 +493,10 @@ pub fn serve<S: Service>(
         // rollout the learner holds is always covered by the snapshot a restart
         // continues from.
         let delivered = port.publish(|buf| -> Result<_, WorkerError> {
-            let header = producer.collect(buf)?;
+            let mut header = producer.collect(buf)?;
+            if let Some(tamper) = opts.tamper {
+                tamper(summary.rollouts, &mut header, buf);
+            }
             if let Some(dir) = &opts.state_dir {
                 write_snapshot(
                     dir,
@@ -514,6 +526,7 @@ pub fn run_process(args: &WorkerArgs) -> Result<WorkerSummary, WorkerError> {
         state_dir: args.state_dir.clone(),
         start: args.start,
         acked: args.acked,
+        tamper: None,
     };
     let summary = run_worker::<crate::transport::ipc::Service>(&opts, &AtomicBool::new(false))?;
     eprintln!(

@@ -14,20 +14,20 @@ use crate::checkpoint::RunState;
 use crate::eval::Controller;
 use crate::metrics::{progress_message, Clock, EvalRecord, MetricsWriter, UpdateRecord};
 use crate::ppo::{Batch, UpdateStats};
-use crate::storage::{Assembled, Counters, RolloutStore};
+use crate::storage::{Assembled, Counters, RolloutStore, Rules};
 #[cfg(feature = "remote")]
 use crate::supervisor::build_commit;
 use crate::supervisor::{new_run_id, write_run_info, Launch, Supervisor};
 use anyhow::Context;
 use burn::module::Module;
 use rfsr_common::config::{RunConfig, TaskSection};
-use rfsr_common::env::obs_dim;
+use rfsr_common::env::{obs_dim, ObsBounds};
 #[cfg(feature = "remote")]
 use rfsr_common::link::{build_id, Hub, HubEvent, Offer};
 use rfsr_common::policy::flat_parameters;
 use rfsr_common::rollout::RolloutLayout;
 use rfsr_common::transport::{
-    clean_stale_resources, ipc, local, weights_len, LearnerPort, Service, Sizing,
+    clean_stale_resources, ipc, local, weights_len, LearnerPort, Route, Service, Sizing,
 };
 use rfsr_common::worker::env_range;
 use std::path::{Path, PathBuf};
@@ -355,7 +355,13 @@ fn train_over<S: Service>(config: &RunConfig, opts: &TrainOptions) -> anyhow::Re
         run,
         port: &port,
         supervisor,
-        store: RolloutStore::new(layout, workers, p.max_policy_lag),
+        store: RolloutStore::new(Rules {
+            layout,
+            workers,
+            first_remote: opts.launch.workers(),
+            max_lag: p.max_policy_lag as u64,
+            bounds: Some(ObsBounds::of(&config)?),
+        }),
         batch: Batch::default(),
         metrics,
         bar: progress_bar(opts, state.env_steps),
@@ -599,12 +605,14 @@ impl<S: Service> Runner<'_, S> {
         let settled = (state.last_sequence.clone(), state.counters.accepted);
         let t0 = Instant::now();
         let mut receive_s = 0.0;
+        let mut rejected = Vec::new();
         while !self.store.ready() && !stopping() {
             let store = &mut self.store;
             let bar = &self.bar;
-            let wake = self.port.receive(WAKE, |h, data| {
+            let wake = self.port.receive(WAKE, |route, h, data| {
                 let t = Instant::now();
-                let rejected = store.accept(
+                let verdict = store.accept(
+                    route,
                     h,
                     data,
                     version,
@@ -613,7 +621,7 @@ impl<S: Service> Runner<'_, S> {
                 );
                 // The first ones in words (a misbehaving worker would
                 // flood the log); every one is counted in the metrics.
-                if let Some(why) = rejected {
+                if let Some(why) = verdict {
                     let n = state.counters.invalid;
                     if n <= REJECTIONS_SAID {
                         let more = if n == REJECTIONS_SAID {
@@ -629,9 +637,13 @@ impl<S: Service> Runner<'_, S> {
                             ),
                         );
                     }
+                    rejected.push((route, h.worker, why));
                 }
                 receive_s += t.elapsed().as_secs_f64();
             })?;
+            for (route, slot, why) in rejected.drain(..) {
+                self.replace_worker(route, slot, &why)?;
+            }
             #[cfg(feature = "remote")]
             if let Some(hub) = self.hub {
                 hub.note_acked(&state.last_sequence);
@@ -664,6 +676,34 @@ impl<S: Service> Runner<'_, S> {
             (state.last_sequence, state.counters.accepted) = settled;
         }
         Ok(self.store.ready())
+    }
+
+    /// Replaces the worker that sent a rollout that failed validation (a
+    /// worker that has sent its rollout of this version waits for the next
+    /// one, so a synchronous run would wait for it forever): a local worker
+    /// process is killed and restarted from its snapshot (restarts are
+    /// limited, so one that keeps failing ends the run with an error),
+    /// a remote worker is dropped and its slot waits for another. A rollout
+    /// on the remote service whose slot is no remote worker's cannot be
+    /// traced to its sender: every remote worker is dropped.
+    fn replace_worker(&mut self, route: Route, slot: u32, why: &str) -> anyhow::Result<()> {
+        let local = self.opts.launch.workers();
+        match route {
+            Route::Local if (slot as usize) < local => {
+                self.supervisor.replace(slot as usize, why)?;
+            }
+            // Only the run's own processes publish there.
+            Route::Local => {}
+            Route::Remote =>
+            {
+                #[cfg(feature = "remote")]
+                if let Some(hub) = self.hub {
+                    let own = (slot as usize) >= local && (slot as usize) < self.store.workers();
+                    hub.drop_worker(own.then_some(slot), why);
+                }
+            }
+        }
+        Ok(())
     }
 
     /// Without the `remote` feature there are none to wait for.
@@ -715,6 +755,12 @@ impl<S: Service> Runner<'_, S> {
                 }
                 HubEvent::Refused { host, reason } => {
                     format!("refused a worker from {host}: {reason}")
+                }
+                HubEvent::Dropped { slot, host, reason } => {
+                    lost += 1;
+                    format!(
+                        "warning: dropped remote worker {slot} ({host}): {reason}; waiting for a worker to join in its place"
+                    )
                 }
             };
             say(&self.bar, line);

@@ -12,8 +12,11 @@
 //! nothing downstream depends on how the environments were split.
 
 use crate::metrics::Episode;
+use rfsr_common::env::ObsBounds;
 use rfsr_common::rl::{gae, GaeInput, RunningNormalizer};
 use rfsr_common::rollout::{RolloutHeader, RolloutLayout, EPISODE_FIELDS};
+use rfsr_common::transport::Route;
+use std::borrow::Cow;
 
 /// What the pipeline did with the rollouts it saw.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -45,69 +48,136 @@ impl Counters {
 }
 
 /// Why a received rollout is not trained on.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq, Eq)]
 pub enum Rejection {
-    /// Wrong shape, non-finite values, bad flags, an unknown worker or a
-    /// version from the future: which, in words.
-    Invalid(&'static str),
+    /// Wrong shape, non-finite values, bad flags, an unknown worker, a
+    /// version from the future, an observation no env of the run makes:
+    /// which, in words.
+    Invalid(Cow<'static, str>),
     /// Older than the allowed policy lag.
     Stale,
     /// A sequence number already accepted.
     Duplicate,
 }
 
-/// Checks a received rollout against the run's layout, the current version and
-/// the worker's last accepted sequence number.
+/// What a rollout must be to be trained on: the run's layout, its worker
+/// slots (local ones on the local service, remote ones on the remote one),
+/// the allowed lag and what its environments can observe.
+#[derive(Clone, Debug)]
+pub struct Rules {
+    /// The rollouts' layout.
+    pub layout: RolloutLayout,
+    /// Workers of the run, local and remote.
+    pub workers: usize,
+    /// The first remote worker's slot (`workers` without remote workers).
+    pub first_remote: usize,
+    /// Largest policy lag trained on [versions].
+    pub max_lag: u64,
+    /// What the config's environments can put in an observation (none: only
+    /// finiteness is checked).
+    pub bounds: Option<ObsBounds>,
+}
+
+impl Rules {
+    /// Rules for `workers` local workers of `layout` (no remote ones, no
+    /// observation bounds), lag 0.
+    pub fn local(layout: RolloutLayout, workers: usize) -> Rules {
+        Rules {
+            layout,
+            workers,
+            first_remote: workers,
+            max_lag: 0,
+            bounds: None,
+        }
+    }
+}
+
+/// Checks a rollout received on `route` against the run's `rules`, the
+/// current version and the worker's last accepted sequence number. Every
+/// field is checked: shape, worker slot (and that it came on its slot's
+/// service), episode count, version, sequence, finite values, flags,
+/// episode records (success 0 or 1, a length of at least one physics step),
+/// and the observations (taken, final and bootstrap) against what the
+/// config's environments can produce.
 pub fn check_rollout(
     h: &RolloutHeader,
     data: &[f32],
-    layout: &RolloutLayout,
-    workers: usize,
+    route: Route,
+    rules: &Rules,
     version: u64,
-    max_lag: u64,
     last_sequence: &[u64],
 ) -> Result<(), Rejection> {
+    let invalid = |why: &'static str| Err(Rejection::Invalid(Cow::Borrowed(why)));
+    let layout = &rules.layout;
     let shape = h.envs as usize == layout.envs
         && h.steps as usize == layout.steps
         && h.obs_dim as usize == layout.obs_dim
         && h.act_dim as usize == layout.act_dim
         && data.len() == layout.len();
     if !shape {
-        return Err(Rejection::Invalid("a shape that is not the run's"));
+        return invalid("a shape that is not the run's");
     }
-    if h.worker as usize >= workers {
-        return Err(Rejection::Invalid("a worker slot the run does not have"));
+    let w = h.worker as usize;
+    if w >= rules.workers {
+        return invalid("a worker slot the run does not have");
+    }
+    if (route == Route::Remote) != (w >= rules.first_remote) {
+        return invalid("a worker slot of the other service (local and remote slots are apart)");
     }
     if h.episodes as usize > layout.envs * layout.steps {
-        return Err(Rejection::Invalid("more episodes than steps"));
+        return invalid("more episodes than steps");
     }
     if h.policy_version > version {
-        return Err(Rejection::Invalid("a policy version from the future"));
+        return invalid("a policy version from the future");
     }
-    if version - h.policy_version > max_lag {
+    if version - h.policy_version > rules.max_lag {
         return Err(Rejection::Stale);
     }
-    if h.sequence <= last_sequence[h.worker as usize] {
+    if h.sequence <= last_sequence[w] {
         return Err(Rejection::Duplicate);
     }
     let r = layout.split(data);
     let flag = |x: &f32| *x == 0.0 || *x == 1.0;
+    if !data.iter().all(|x| x.is_finite()) {
+        return invalid("a value that is not finite");
+    }
+    if !r.terminated.iter().all(flag) || !r.truncated.iter().all(flag) {
+        return invalid("an episode-end flag that is not 0 or 1");
+    }
     let ends = r
         .terminated
         .iter()
         .zip(r.truncated)
         .filter(|(a, b)| **a == 1.0 || **b == 1.0)
         .count();
-    if !data.iter().all(|x| x.is_finite()) {
-        return Err(Rejection::Invalid("a value that is not finite"));
-    }
-    if !r.terminated.iter().all(flag) || !r.truncated.iter().all(flag) {
-        return Err(Rejection::Invalid("an episode-end flag that is not 0 or 1"));
-    }
     if ends != h.episodes as usize {
-        return Err(Rejection::Invalid(
-            "episode records that do not match its episode ends",
-        ));
+        return invalid("episode records that do not match its episode ends");
+    }
+    let records = &r.episodes[..EPISODE_FIELDS * h.episodes as usize];
+    if !records
+        .chunks_exact(EPISODE_FIELDS)
+        .all(|e| e[1] >= 1.0 && e[1].fract() == 0.0 && flag(&e[2]))
+    {
+        return invalid("an episode record whose length or success is not one an episode has");
+    }
+    if let Some(bounds) = &rules.bounds {
+        let d = layout.obs_dim;
+        let finals = r
+            .truncated
+            .iter()
+            .enumerate()
+            .filter(|(_, t)| **t == 1.0)
+            .map(|(row, _)| &r.final_obs[row * d..(row + 1) * d]);
+        for (what, rows) in [("", r.obs), (" (bootstrap)", r.bootstrap_obs)]
+            .into_iter()
+            .chain(finals.map(|rows| (" (final)", rows)))
+        {
+            if let Err(entry) = bounds.check(rows) {
+                return Err(Rejection::Invalid(Cow::Owned(format!(
+                    "an observation{what} no environment of the run makes ({entry})"
+                ))));
+            }
+        }
     }
     Ok(())
 }
@@ -153,9 +223,7 @@ pub struct Assembled {
 /// trained, and the scratch of the batch assembly (reused every update).
 #[derive(Debug)]
 pub struct RolloutStore {
-    layout: RolloutLayout,
-    workers: usize,
-    max_lag: u64,
+    rules: Rules,
     slots: Vec<f32>,
     free: Vec<usize>,
     /// Accepted, not yet trained: (slot, header), in arrival order.
@@ -173,16 +241,15 @@ pub struct RolloutStore {
 }
 
 impl RolloutStore {
-    /// Room for every rollout `workers` workers may have in flight with
-    /// rollouts of `layout` (asynchronous mode carries rollouts beyond the N of
-    /// an update over to the next one).
-    pub fn new(layout: RolloutLayout, workers: usize, max_lag: usize) -> RolloutStore {
+    /// Room for every rollout the run's workers may have in flight under
+    /// `rules` (asynchronous mode carries rollouts beyond the N of an update
+    /// over to the next one).
+    pub fn new(rules: Rules) -> RolloutStore {
+        let (workers, max_lag) = (rules.workers, rules.max_lag as usize);
         let capacity = workers * (max_lag + 1) + workers;
         RolloutStore {
-            layout,
-            workers,
-            max_lag: max_lag as u64,
-            slots: vec![0.0; capacity * layout.len()],
+            slots: vec![0.0; capacity * rules.layout.len()],
+            rules,
             free: (0..capacity).rev().collect(),
             pending: Vec::with_capacity(capacity),
             taken: Vec::with_capacity(capacity),
@@ -197,16 +264,21 @@ impl RolloutStore {
         }
     }
 
+    /// Workers of the run, local and remote.
+    pub fn workers(&self) -> usize {
+        self.rules.workers
+    }
+
     /// Whether an update's rollouts are in: one per worker (synchronous) or
     /// any `workers` within the lag (asynchronous).
     pub fn ready(&self) -> bool {
-        self.pending.len() >= self.workers
+        self.pending.len() >= self.rules.workers
     }
 
     /// Drops pending rollouts that aged past the lag at `version` (counted
     /// stale).
     pub fn expire(&mut self, version: u64, counters: &mut Counters) {
-        let (max_lag, free) = (self.max_lag, &mut self.free);
+        let (max_lag, free) = (self.rules.max_lag, &mut self.free);
         self.pending.retain(|(slot, h)| {
             let fresh = version - h.policy_version <= max_lag;
             if !fresh {
@@ -217,29 +289,23 @@ impl RolloutStore {
         });
     }
 
-    /// Validates a received sample and, if it passes, copies it into a slot
-    /// (the one copy the learner makes) and records its sequence number.
-    /// An invalid one is counted and its reason returned (the caller logs
-    /// it with the worker's slot).
+    /// Validates a sample received on `route` and, if it passes, copies it
+    /// into a slot (the one copy the learner makes) and records its sequence
+    /// number. An invalid one is counted and its reason returned (the caller
+    /// logs it with the worker's slot and replaces the worker).
     pub fn accept(
         &mut self,
+        route: Route,
         h: &RolloutHeader,
         data: &[f32],
         version: u64,
         last_sequence: &mut [u64],
         counters: &mut Counters,
-    ) -> Option<&'static str> {
-        let verdict = check_rollout(
-            h,
-            data,
-            &self.layout,
-            self.workers,
-            version,
-            self.max_lag,
-            last_sequence,
-        );
+    ) -> Option<Cow<'static, str>> {
+        let verdict = check_rollout(h, data, route, &self.rules, version, last_sequence);
         // Synchronous PPO takes one rollout per worker and update.
-        let again = self.max_lag == 0 && self.pending.iter().any(|(_, x)| x.worker == h.worker);
+        let again =
+            self.rules.max_lag == 0 && self.pending.iter().any(|(_, x)| x.worker == h.worker);
         match verdict {
             Err(Rejection::Invalid(why)) => {
                 counters.invalid += 1;
@@ -250,7 +316,7 @@ impl RolloutStore {
             Ok(()) if again => counters.duplicate += 1,
             Ok(()) => match self.free.pop() {
                 Some(slot) => {
-                    let len = self.layout.len();
+                    let len = self.rules.layout.len();
                     self.slots[slot * len..(slot + 1) * len].copy_from_slice(data);
                     last_sequence[h.worker as usize] = h.sequence;
                     counters.accepted += 1;
@@ -260,7 +326,7 @@ impl RolloutStore {
                 // well-behaved workers; never trained on.
                 None => {
                     counters.invalid += 1;
-                    return Some("more rollouts in flight than the policy lag allows");
+                    return Some("more rollouts in flight than the policy lag allows".into());
                 }
             },
         }
@@ -281,7 +347,7 @@ impl RolloutStore {
         batch: &mut Batch,
     ) -> Assembled {
         self.take_pending();
-        let rows = self.taken.len() * self.layout.envs * self.layout.steps;
+        let rows = self.taken.len() * self.rules.layout.envs * self.rules.layout.steps;
         self.size_for(rows, batch);
         let mut out = Assembled {
             rollouts: self.taken.len(),
@@ -310,7 +376,7 @@ impl RolloutStore {
 
     /// Sizes the batch and the scratch for `rows` rows.
     fn size_for(&mut self, rows: usize, batch: &mut Batch) {
-        let l = self.layout;
+        let l = self.rules.layout;
         let (od, ad) = (l.obs_dim, l.act_dim);
         let envs = self.taken.len() * l.envs;
         batch.obs.resize(rows * od, 0.0);
@@ -332,7 +398,7 @@ impl RolloutStore {
     /// Copies the `b`-th taken rollout from its time-major slot into the
     /// batch's environment-major rows (and the scratch GAE reads).
     fn copy_rollout(&mut self, b: usize, batch: &mut Batch) {
-        let l = self.layout;
+        let l = self.rules.layout;
         let (k, steps, od, ad) = (l.envs, l.steps, l.obs_dim, l.act_dim);
         let slot = self.taken[b].0;
         let data = &self.slots[slot * l.len()..(slot + 1) * l.len()];
@@ -365,7 +431,7 @@ impl RolloutStore {
     /// environment). The j-th episode of a rollout ended at its j-th done
     /// flag, in (step, environment) order.
     fn rollout_episodes(&self, b: usize, keyed: &mut Vec<(EpisodeKey, Episode)>) {
-        let l = self.layout;
+        let l = self.rules.layout;
         let (slot, h) = self.taken[b];
         let round = self.taken[..b]
             .iter()
@@ -402,8 +468,8 @@ impl RolloutStore {
         lambda: f32,
         batch: &mut Batch,
     ) -> f64 {
-        let steps = self.layout.steps;
-        let envs = self.taken.len() * self.layout.envs;
+        let steps = self.rules.layout.steps;
+        let envs = self.taken.len() * self.rules.layout.envs;
         batch.obs.copy_from_slice(&self.raw_obs);
         norm.normalize(&mut batch.obs);
         norm.normalize(&mut self.bootstrap_obs);
@@ -489,12 +555,16 @@ mod tests {
         }
     }
 
-    fn verdict(h: &RolloutHeader, data: &[f32], max_lag: u64) -> &'static str {
-        match check_rollout(h, data, &layout(), 2, 5, max_lag, &[0, 7]) {
-            Ok(()) => "ok",
-            Err(Rejection::Invalid(why)) => why,
-            Err(Rejection::Stale) => "stale",
-            Err(Rejection::Duplicate) => "duplicate",
+    fn verdict(h: &RolloutHeader, data: &[f32], max_lag: u64) -> String {
+        let rules = Rules {
+            max_lag,
+            ..Rules::local(layout(), 2)
+        };
+        match check_rollout(h, data, Route::Local, &rules, 5, &[0, 7]) {
+            Ok(()) => "ok".into(),
+            Err(Rejection::Invalid(why)) => why.into_owned(),
+            Err(Rejection::Stale) => "stale".into(),
+            Err(Rejection::Duplicate) => "duplicate".into(),
         }
     }
 
@@ -523,7 +593,39 @@ mod tests {
             episodes: 1,
             ..header()
         };
+        assert_eq!(
+            verdict(&one, &flag, 0),
+            "an episode record whose length or success is not one an episode has",
+            "a record of length 0"
+        );
+        let record = r.len() - 3 * 6; // the first episode record
+        flag[record + 1] = 40.0;
         assert_eq!(verdict(&one, &flag, 0), "ok");
+        flag[record + 2] = 0.5;
+        assert_eq!(
+            verdict(&one, &flag, 0),
+            "an episode record whose length or success is not one an episode has",
+            "success 0.5"
+        );
+        flag[record + 2] = 1.0;
+        assert_eq!(verdict(&one, &flag, 0), "ok");
+        // Remote slots only on the remote service, local ones only on the local one.
+        let rules = Rules {
+            first_remote: 1,
+            ..Rules::local(layout(), 2)
+        };
+        let on = |route, worker| {
+            let h = RolloutHeader { worker, ..header() };
+            check_rollout(&h, &good, route, &rules, 5, &[0, 7])
+        };
+        assert_eq!(on(Route::Remote, 1), Ok(()));
+        assert_eq!(on(Route::Local, 0), Ok(()));
+        for (route, worker) in [(Route::Local, 1), (Route::Remote, 0)] {
+            assert!(
+                matches!(on(route, worker), Err(Rejection::Invalid(ref why)) if why.contains("other service")),
+                "{route:?} {worker}"
+            );
+        }
         assert_eq!(
             verdict(&header(), &good[1..], 0),
             "a shape that is not the run's",

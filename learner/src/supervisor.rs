@@ -166,6 +166,7 @@ impl Supervisor {
                             state_dir: run_dir.map(|d| d.join("workers")),
                             start,
                             acked: None,
+                            tamper: None,
                         };
                         let stop = stop.clone();
                         Some(std::thread::spawn(move || {
@@ -252,6 +253,27 @@ impl Supervisor {
                     }
                 }
                 Ok(restarted)
+            }
+        }
+    }
+
+    /// Replaces worker `k`, which sent a rollout that failed validation
+    /// (`why`): a process is killed, and [`Supervisor::check`] restarts it
+    /// from its snapshot (counted among its restarts); a thread, which
+    /// cannot be replaced, ends the run.
+    pub fn replace(&mut self, k: usize, why: &str) -> anyhow::Result<()> {
+        match &mut self.0 {
+            Pool::Threads { .. } => {
+                anyhow::bail!("worker thread {k} sent a rollout that failed validation: {why}")
+            }
+            Pool::Processes { children, .. } => {
+                eprintln!(
+                    "warning: sim worker {k} sent a rollout that failed validation; restarting it"
+                );
+                let child = &mut children[k];
+                let _ = child.kill();
+                let _ = child.wait();
+                Ok(())
             }
         }
     }

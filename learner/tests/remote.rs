@@ -18,6 +18,8 @@ use learner::checkpoint::Checkpoint;
 use learner::runner::{train, RemoteWorkers, TrainOptions};
 use learner::supervisor::{build_commit, Launch};
 use rfsr_common::link::{build_id, join, JoinOptions, LinkError};
+use rfsr_common::rollout::RolloutHeader;
+use rfsr_common::worker::Tamper;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -47,6 +49,7 @@ fn join_options(endpoint: &str, tag: &str) -> JoinOptions {
         zenoh_config: None,
         build: build_id(build_commit()),
         domain: Some(format!("rfsr_test_{}_{tag}_", std::process::id())),
+        tamper: None,
     }
 }
 
@@ -693,5 +696,127 @@ fn a_shared_secret_admits_only_workers_that_know_it() {
             ("no credentials", with("none", None, 6)),
         ],
     );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Where the fields of an outgoing rollout start (the layout's order).
+fn field_start(h: &RolloutHeader, field: usize) -> usize {
+    let n = (h.envs * h.steps) as usize;
+    let (d, a) = (h.obs_dim as usize, h.act_dim as usize);
+    [
+        0,
+        n * d,
+        n * d + n * a,
+        n * d + n * a + n,
+        n * d + n * a + 2 * n,
+    ][field]
+}
+
+/// A worker that corrupts one field of its second rollout, for each field
+/// in turn: the learner rejects the rollout naming the field, drops the
+/// worker (which is told and stops: `Refused`, not a re-join), and the next
+/// worker takes the slot. A clean worker then finishes the run: every
+/// rejection counted, every drop counted as a lost worker, the counters add
+/// up and the networks are finite.
+#[test]
+fn a_worker_that_sends_a_bad_rollout_is_dropped_and_replaced() {
+    let c = config();
+    // Each bad worker's slot costs one update; the clean one does the rest.
+    let cases: Vec<(&str, Tamper)> = vec![
+        ("a shape that is not the run's", |n, h, _| {
+            if n == 1 {
+                h.obs_dim += 1
+            }
+        }),
+        ("other service", |n, h, _| {
+            if n == 1 {
+                h.worker = 0
+            }
+        }),
+        ("episode records that do not match", |n, h, _| {
+            if n == 1 {
+                h.episodes += 1
+            }
+        }),
+        ("a policy version from the future", |n, h, _| {
+            if n == 1 {
+                h.policy_version += 1000
+            }
+        }),
+        ("a value that is not finite", |n, h, buf| {
+            if n == 1 {
+                buf[field_start(h, 3) + 2] = f32::NAN // a reward
+            }
+        }),
+        ("an episode-end flag that is not 0 or 1", |n, h, buf| {
+            if n == 1 {
+                buf[field_start(h, 4)] = 0.5
+            }
+        }),
+        ("no environment of the run makes (angle/", |n, _, buf| {
+            if n == 1 {
+                buf[4] = 40.0 // the first arm joint's angle [rad]
+            }
+        }),
+        ("no environment of the run makes (base_qx)", |n, _, buf| {
+            if n == 1 {
+                buf[..4].iter_mut().for_each(|x| *x *= 2.0)
+            }
+        }),
+    ];
+    let steps = (cases.len() + 4) as u64 * (c.ppo.n_steps * c.ppo.envs) as u64;
+    let dir = temp("tampered");
+    let endpoint = free_endpoint();
+    let stop = AtomicBool::new(false);
+    let mut refusals = Vec::new();
+    let (outcome, clean) = std::thread::scope(|s| {
+        let learner = s.spawn(|| {
+            train(
+                &c,
+                &TrainOptions {
+                    run_dir: Some(dir.clone()),
+                    launch: Launch::Threads(1),
+                    remote: Some(RemoteWorkers {
+                        listen: endpoint.clone(),
+                        workers: 1,
+                        zenoh_config: None,
+                        insecure: false,
+                    }),
+                    ..TrainOptions::single(steps)
+                },
+            )
+        });
+        for (k, (_, tamper)) in cases.iter().enumerate() {
+            let opts = JoinOptions {
+                tamper: Some(*tamper),
+                ..join_options(&endpoint, &format!("bad{k}"))
+            };
+            refusals.push(join(&opts, &stop, |_| {}));
+        }
+        let clean = join(&join_options(&endpoint, "clean"), &stop, |_| {});
+        (learner.join().expect("the learner's thread"), clean)
+    });
+    for ((expected, _), refusal) in cases.iter().zip(&refusals) {
+        match refusal {
+            Err(LinkError::Refused { reason, .. }) => assert!(
+                reason.starts_with("dropped from slot 1") && reason.contains(expected),
+                "expected a drop for {expected:?}, got: {reason}"
+            ),
+            Err(e) => panic!("{expected}: expected a drop, got: {e}"),
+            Ok(j) => panic!(
+                "{expected}: the worker was not dropped ({} rollouts)",
+                j.summary.rollouts
+            ),
+        }
+    }
+    let outcome = outcome.unwrap();
+    clean.expect("the clean worker finishes the run");
+    let n = cases.len() as u64;
+    assert_eq!(outcome.counters.invalid, n);
+    assert_eq!(outcome.counters.remote_lost, n);
+    assert_eq!(outcome.counters.accepted, outcome.counters.trained);
+    assert_eq!(outcome.counters.trained, 2 * outcome.updates as u64);
+    let ckpt = Checkpoint::load(&dir.join("checkpoint.json")).unwrap();
+    assert!(ckpt.actor.iter().all(|x| x.is_finite()));
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -208,7 +208,7 @@ impl Pinger<'_> {
             let mut n = 0;
             let deadline = Instant::now() + Duration::from_secs(10);
             let mut last_publish = Instant::now();
-            let mut take = |_: &RolloutHeader, data: &[f32]| {
+            let mut take = |_, _: &RolloutHeader, data: &[f32]| {
                 let t = now_ns();
                 let sent = u64::from(data[0].to_bits()) | (u64::from(data[1].to_bits()) << 32);
                 times.push(t.saturating_sub(sent));

@@ -33,6 +33,7 @@ pub fn run(
         zenoh_config,
         build: build_id(option_env!("RFSR_GIT_COMMIT").filter(|c| !c.is_empty())),
         domain: None,
+        tamper: None,
     };
     eprintln!(
         "joining the run at {connect} (up to {timeout:.0} s) as {}",

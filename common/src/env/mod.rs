@@ -5,6 +5,7 @@
 //! import each other.
 
 mod baseline;
+mod bounds;
 mod ik;
 mod reward;
 mod roles;
@@ -18,6 +19,7 @@ pub use crate::config::{
     ResetSection, RewardKind, RewardSection, RunConfig, TaskSection, DEFAULT_HOME,
 };
 pub use baseline::BaselineController;
+pub use bounds::ObsBounds;
 pub use ik::{reached, solve_ik, IkErrors, IkResult, IkSolver, UPRIGHT};
 pub use reward::{penalty, reward, scheduled, Errors};
 pub use roles::{RoleError, Roles};
