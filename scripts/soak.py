@@ -25,7 +25,7 @@ is left to finish and checked:
    remote worker do not grow from the first quarter of the soak to the last
    (medians of samples every 2 s);
 4. nothing of the run is left: no new entry in /dev/shm or /tmp/iceoryx2, no
-   rfsr process.
+   process of the run (learners, local and remote workers) alive.
 
 Writes samples.csv, faults.csv, soak.json and soak.md into --out, prints the
 table and exits 1 if a check failed. Needs the release build with the
@@ -167,6 +167,7 @@ class Soak:
         self.faults = []
         self.sigterm_exits = []
         self.done = threading.Event()
+        self.started = set()  # every pid of the run: learners, local and remote workers
 
     def now(self):
         return time.monotonic() - self.t0
@@ -174,9 +175,19 @@ class Soak:
     def log(self, msg):
         print(f"[{self.now():7.1f} s] {msg}", flush=True)
 
+    def write_config(self):
+        """The run's config: --config with ppo.envs made a multiple of the 3
+        workers (the paper's 8 become 12)."""
+        base = (ROOT / self.a.config).resolve()
+        envs = -(-self.a.envs // WORKERS) * WORKERS
+        path = self.out / "soak.toml"
+        path.write_text(f'extends = "{base}"\n\n[ppo]\nenvs = {envs}\n')
+        self.config = str(path)
+        return envs
+
     def start_learner(self, resume):
         cmd = [
-            str(LEARNER), "train", "--config", self.a.config, "--run-dir", str(self.run_dir),
+            str(LEARNER), "train", "--config", self.config, "--run-dir", str(self.run_dir),
             "--steps", str(self.a.steps), "--seed", str(self.a.train_seed), "--workers", "2",
             "--listen", f"tcp/127.0.0.1:{self.port}", "--remote-workers", "1",
         ] + (["--resume"] if resume else [])
@@ -184,12 +195,14 @@ class Soak:
         log.write(f"\n=== {' '.join(cmd)}\n")
         log.flush()
         self.learner = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+        self.started.add(self.learner.pid)
         self.log(f"learner started (pid {self.learner.pid}{', --resume' if resume else ''})")
 
     def start_remote(self):
         cmd = [str(WORKER), "join", "--connect", f"tcp/127.0.0.1:{self.relay.port}", "--timeout", "900"]
         log = open(self.out / "remote.log", "a")
         self.remote = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+        self.started.add(self.remote.pid)
         self.log(f"remote worker started (pid {self.remote.pid})")
 
     def supervise_remote(self):
@@ -214,6 +227,7 @@ class Soak:
                         procs += [("local", p) for p in children(self.learner.pid)]
                     if self.remote and self.remote.poll() is None:
                         procs.append(("remote", self.remote.pid))
+                self.started.update(pid for _, pid in procs)
                 for role, pid in procs:
                     s = proc_stat(pid)
                     if s:
@@ -265,6 +279,7 @@ class Soak:
         self.out.mkdir(parents=True, exist_ok=True)
         if self.run_dir.exists():
             sys.exit(f"{self.run_dir} exists: pick another --out")
+        self.write_config()
         before = leftovers()
         schedule = [k for k in KINDS for _ in range(self.a.each)]
         random.shuffle(schedule)
@@ -300,7 +315,7 @@ class Soak:
             t.join()
         time.sleep(1.0)
         after = leftovers()
-        stray = subprocess.run(["pgrep", "-f", str(WORKER)], capture_output=True, text=True).stdout.split()
+        stray = [pid for pid in sorted(self.started) if proc_stat(pid) is not None]
         return self.check(final, remote_exit, fault_phase, sorted(after - before), stray)
 
     def check(self, final, remote_exit, fault_phase, left, stray):
@@ -336,7 +351,7 @@ class Soak:
         counts = {k: sum(1 for f in self.faults if f[1] == k) for k in KINDS}
         summary = {
             "command": " ".join(sys.argv),
-            "config": a.config, "steps": a.steps, "train_seed": a.train_seed, "fault_seed": a.seed,
+            "config": a.config, "config_used": self.config, "steps": a.steps, "train_seed": a.train_seed, "fault_seed": a.seed,
             "wall_s": round(self.now(), 1), "fault_phase_s": round(fault_phase, 1),
             "faults": counts, "fault_log": self.faults, "sigterm_exits": self.sigterm_exits,
             "final_exit": final, "remote_exit": remote_exit,
@@ -384,7 +399,7 @@ def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--minutes", type=float, default=20.0, help="how long faults are injected")
     p.add_argument("--each", type=int, default=3, help="how many times each fault is injected")
-    p.add_argument("--steps", type=int, default=14_000_000, help="the run's env step budget")
+    p.add_argument("--steps", type=int, default=10_000_000, help="the run's env step budget")
     p.add_argument("--config", default="configs/paper.toml")
     p.add_argument("--seed", type=int, default=0, help="the fault schedule's seed")
     p.add_argument("--train-seed", type=int, default=0, help="the run's seed")
@@ -405,7 +420,8 @@ def main():
             n_steps = int(v.split("#")[0])
         if k.strip() == "envs":
             envs = int(v.split("#")[0])
-    a.steps_updates = -(-a.steps // (n_steps * envs))
+    a.envs = envs
+    a.steps_updates = -(-a.steps // (n_steps * (-(-envs // WORKERS) * WORKERS)))
     sys.exit(0 if Soak(a).run() else 1)
 
 

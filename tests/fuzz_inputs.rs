@@ -108,3 +108,38 @@ proptest! {
         let _ = Model::from_urdf_str(&text);
     }
 }
+
+/// A path naming a device that never ends (here `/dev/zero`, as a link to it
+/// would) is refused at the loader's limit with the limit named, for every
+/// loader of outside files (the checkpoint loader's own test:
+/// `common/src/checkpoint.rs`), instead of reading until memory runs out.
+#[test]
+fn a_file_that_never_ends_is_refused_at_its_limit() {
+    use rfsr_common::fsio::{read_bounded, Limit};
+    let zero = std::path::Path::new("/dev/zero");
+    for (limit, what) in [
+        (Limit::Config, "4 MiB a config"),
+        (Limit::Urdf, "64 MiB a robot description"),
+        (Limit::Checkpoint, "256 MiB a checkpoint"),
+        (Limit::RunFile, "256 MiB a run file"),
+    ] {
+        let e = read_bounded(zero, limit).unwrap_err().to_string();
+        assert!(e.contains(what), "{e}");
+    }
+    let e = rfsr_common::error_chain(&RunConfig::from_file(zero).unwrap_err());
+    assert!(e.contains("/dev/zero") && e.contains("4 MiB"), "{e}");
+    let e = rfsr_common::error_chain(&Model::from_urdf_file(zero).unwrap_err());
+    assert!(e.contains("/dev/zero") && e.contains("64 MiB"), "{e}");
+    // A file at its limit is read whole.
+    let dir = std::env::temp_dir().join(format!("rfsr-bounded-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let at = dir.join("at-limit.toml");
+    std::fs::write(&at, vec![b'#'; Limit::Config.bytes() as usize]).unwrap();
+    assert_eq!(
+        read_bounded(&at, Limit::Config).unwrap().len() as u64,
+        Limit::Config.bytes()
+    );
+    std::fs::write(&at, vec![b'#'; Limit::Config.bytes() as usize + 1]).unwrap();
+    assert!(read_bounded(&at, Limit::Config).is_err());
+    let _ = std::fs::remove_dir_all(&dir);
+}

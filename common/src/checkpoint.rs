@@ -74,7 +74,7 @@ impl<T: Serialize + serde::de::DeserializeOwned> Checkpoint<T> {
 
     /// Reads a checkpoint file.
     pub fn load(path: &Path) -> anyhow::Result<Self> {
-        let text = std::fs::read_to_string(path)
+        let text = crate::fsio::read_bounded(path, crate::fsio::Limit::Checkpoint)
             .with_context(|| format!("unable to read the checkpoint {}", path.display()))?;
         Self::from_json(&text, &path.display().to_string())
     }
@@ -171,6 +171,17 @@ mod tests {
             train: None,
         };
         serde_json::to_string(&c).unwrap()
+    }
+
+    /// A path that never ends (`/dev/zero`) is refused at the checkpoint
+    /// limit, named, instead of read until memory runs out.
+    #[test]
+    fn a_checkpoint_that_never_ends_is_refused() {
+        let e = format!(
+            "{:#}",
+            Checkpoint::<NotRead>::load(Path::new("/dev/zero")).unwrap_err()
+        );
+        assert!(e.contains("/dev/zero") && e.contains("256 MiB"), "{e}");
     }
 
     #[test]

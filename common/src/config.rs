@@ -1158,7 +1158,9 @@ impl RunConfig {
     /// file's) and made absolute, so that a copy of the config (a run folder's
     /// `config.toml`) names the same robot wherever it lies.
     pub fn from_file(path: impl AsRef<Path>) -> Result<RunConfig, ConfigError> {
-        RunConfig::from_file_with(path.as_ref(), &mut |file| std::fs::read_to_string(file))
+        RunConfig::from_file_with(path.as_ref(), &mut |file| {
+            crate::fsio::read_bounded(file, crate::fsio::Limit::Config)
+        })
     }
 
     /// As [`RunConfig::from_file`], with the files read by `read` (configs

@@ -5,8 +5,15 @@
 //! the rename itself survives a power loss or an OS crash. At every instant the
 //! target holds either its old or its new content, never a mix or nothing;
 //! a write that fails (a full disk) removes its temporary file.
+//!
+//! Reading is bounded: every loader of a file from outside (configs, URDFs,
+//! checkpoints and policies, worker snapshots, the metrics history) reads at
+//! most its kind's [`Limit`], so a path that names a device that never ends
+//! (`/dev/zero`, a link to it) or a file far larger than any of its kind is
+//! refused with the limit named, instead of reading until memory runs out.
+//! What a parser then allocates is bounded by the text it got.
 
-use std::io::Write;
+use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 
 /// Why a file could not be written.
@@ -17,6 +24,59 @@ pub struct WriteError {
     pub path: PathBuf,
     /// The reason.
     pub source: std::io::Error,
+}
+
+/// The most a loader reads of one file [bytes].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Limit {
+    /// A config file (`configs/paper.toml`: 13 kB): 4 MiB.
+    Config,
+    /// A robot description (`assets/panda.urdf`: 10 kB; meshes are not read):
+    /// 64 MiB.
+    Urdf,
+    /// A checkpoint or shipped policy (JSON; the shipped policies: 0.36-0.47
+    /// MB, a run's checkpoint about as much): 256 MiB.
+    Checkpoint,
+    /// A worker snapshot or a run's metrics history (0.43 MB after 611
+    /// updates): 256 MiB.
+    RunFile,
+}
+
+impl Limit {
+    /// The limit [bytes].
+    pub const fn bytes(self) -> u64 {
+        match self {
+            Limit::Config => 4 << 20,
+            Limit::Urdf => 64 << 20,
+            Limit::Checkpoint | Limit::RunFile => 256 << 20,
+        }
+    }
+}
+
+/// Reads `path` as UTF-8 text of at most `limit` bytes; a longer one (or a
+/// device that never ends) is an `InvalidData` error naming the limit.
+pub fn read_bounded(path: &Path, limit: Limit) -> std::io::Result<String> {
+    let max = limit.bytes();
+    let mut text = String::new();
+    std::fs::File::open(path)?
+        .take(max + 1)
+        .read_to_string(&mut text)?;
+    if text.len() as u64 > max {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            format!(
+                "longer than the {} MiB a {} may have",
+                max >> 20,
+                match limit {
+                    Limit::Config => "config",
+                    Limit::Urdf => "robot description",
+                    Limit::Checkpoint => "checkpoint",
+                    Limit::RunFile => "run file",
+                }
+            ),
+        ));
+    }
+    Ok(text)
 }
 
 /// Replaces `path` with `bytes` atomically and durably (see the module doc).

@@ -716,8 +716,18 @@ fn lose(state: &Mutex<HubState>, nonce: u64) {
     }
 }
 
+/// The longest join request the learner reads [bytes]: a request is a build
+/// id, a run id, a nonce and a host name (about 200 bytes).
+const MAX_JOIN_REQUEST: usize = 64 << 10;
+
 /// The learner's answer to the request `text` (a refusal is also an event).
 fn answer(state: &Mutex<HubState>, offer: &Offer, text: &str) -> Result<JoinReply, String> {
+    if text.len() > MAX_JOIN_REQUEST {
+        return Err(format!(
+            "a join request of {} bytes (at most {MAX_JOIN_REQUEST}): is the worker an rfsr build?",
+            text.len()
+        ));
+    }
     let request: JoinRequest = serde_json::from_str(text)
         .map_err(|e| format!("an unreadable join request ({e}): is the worker an rfsr build?"))?;
     let mut s = state.lock().expect("hub state");
@@ -747,7 +757,7 @@ fn take_slot(s: &mut HubState, offer: &Offer, request: &JoinRequest) -> Result<J
         ));
     }
     if s.gone.contains(&request.nonce) {
-        return Err("this worker's liveliness vanished before its join was answered".into());
+        return Err("this worker left (its liveliness vanished) or was dropped".into());
     }
     let mine = |x: &Slot| matches!(x, Slot::Taken { nonce, .. } if *nonce == request.nonce);
     if let Some(k) = s.slots.iter().position(mine) {
@@ -1032,6 +1042,100 @@ impl Drop for Workdir {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+
+    fn offer() -> Offer {
+        Offer {
+            run: "r1".into(),
+            build: build_id(Some("abc")),
+            config: "[ppo]\n".into(),
+            urdf: "<robot/>".into(),
+            first_slot: 2,
+            count: 2,
+            workers: 4,
+        }
+    }
+
+    fn hub_state() -> Mutex<HubState> {
+        Mutex::new(HubState {
+            first: 2,
+            slots: vec![Slot::Vacant; 2],
+            acked: vec![0; 2],
+            ..Default::default()
+        })
+    }
+
+    fn valid_request(nonce: u64) -> String {
+        serde_json::to_string(&JoinRequest {
+            build: build_id(Some("abc")),
+            run: None,
+            nonce,
+            host: "worker-host".into(),
+        })
+        .unwrap()
+    }
+
+    proptest! {
+        // The join handshake on bytes from anyone who reaches the endpoint:
+        // arbitrary text and mutated valid requests get a reply or a
+        // refusal, never a panic; a slot goes only to a request that parses
+        // as an rfsr request of this build, and each slot at most once.
+        #[test]
+        fn any_join_request_gets_an_answer_and_no_panic(
+            garbage in ".{0,400}",
+            cuts in prop::collection::vec((0.0f64..1.0, any::<char>(), 0u8..3), 0..6),
+        ) {
+            let (state, offer) = (hub_state(), offer());
+            let _ = answer(&state, &offer, &garbage);
+            let mut text: Vec<char> = valid_request(7).chars().collect();
+            for (at, c, op) in cuts {
+                let k = ((at * text.len() as f64) as usize).min(text.len().saturating_sub(1));
+                match op {
+                    0 if !text.is_empty() => { text.remove(k); }
+                    1 => text.insert(k, c),
+                    _ if !text.is_empty() => text[k] = c,
+                    _ => {}
+                }
+            }
+            let text: String = text.into_iter().collect();
+            if let Ok(reply) = answer(&state, &offer, &text) {
+                let request: JoinRequest = serde_json::from_str(&text).unwrap();
+                prop_assert_eq!(request.build, offer.build.clone());
+                prop_assert!(reply.slot == 2 || reply.slot == 3);
+            }
+            let s = state.lock().unwrap();
+            let taken = s.slots.iter().filter(|x| **x != Slot::Vacant).count();
+            prop_assert!(taken <= 2);
+        }
+    }
+
+    #[test]
+    fn join_requests_are_bounded_and_slots_given_once() {
+        let (state, offer) = (hub_state(), offer());
+        let huge = format!("{{\"build\":\"{}\"}}", "x".repeat(MAX_JOIN_REQUEST));
+        let e = answer(&state, &offer, &huge).unwrap_err();
+        assert!(e.contains("at most 65536"), "{e}");
+        let a = answer(&state, &offer, &valid_request(1)).unwrap();
+        let again = answer(&state, &offer, &valid_request(1)).unwrap();
+        assert_eq!(
+            a.slot, again.slot,
+            "the same worker asking twice keeps its slot"
+        );
+        let b = answer(&state, &offer, &valid_request(2)).unwrap();
+        assert_ne!(a.slot, b.slot);
+        let full = answer(&state, &offer, &valid_request(3)).unwrap_err();
+        assert!(
+            full.contains("already has all its 2 remote workers"),
+            "{full}"
+        );
+        lose(&state, 1);
+        let back = answer(&state, &offer, &valid_request(1)).unwrap_err();
+        assert!(back.contains("left"), "{back}");
+        assert_eq!(
+            answer(&state, &offer, &valid_request(4)).unwrap().slot,
+            a.slot
+        );
+    }
 
     fn config(endpoint: &str, mtls: Option<bool>) -> zenoh::Config {
         let mut c = session_config(None, endpoint, Side::Listen).unwrap();

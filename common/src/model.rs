@@ -592,7 +592,8 @@ impl Model {
             path: path.to_path_buf(),
             source: Box::new(e),
         };
-        let text = std::fs::read_to_string(path).map_err(|e| wrap(e.into()))?;
+        let text = crate::fsio::read_bounded(path, crate::fsio::Limit::Urdf)
+            .map_err(|e| wrap(e.into()))?;
         Model::from_urdf_str(&text).map_err(wrap)
     }
 

@@ -257,7 +257,8 @@ fn read_snapshot(path: &Path) -> Result<WorkerSnapshot, WorkerError> {
         path: path.into(),
         detail,
     };
-    let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
+    let text = crate::fsio::read_bounded(path, crate::fsio::Limit::RunFile)
+        .map_err(|e| err(e.to_string()))?;
     serde_json::from_str(&text).map_err(|e| err(e.to_string()))
 }
 

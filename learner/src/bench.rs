@@ -1,7 +1,8 @@
 //! `learner bench`: the learner's speed with the paper's networks
 //! (128-64-64, both actor and critic): PPO training samples per second (forward,
 //! backward and Adam over minibatches of a given size, 64 by default) and the latency of one batched actor
-//! inference for a worker's environments.
+//! inference for a worker's environments; with `--validation`, the cost of
+//! checking one arriving rollout ([`crate::storage::check_rollout`]).
 
 use crate::ppo::{Batch, Ppo};
 use burn::module::Module;
@@ -76,4 +77,76 @@ pub fn run(o: &BenchOptions) -> (f64, f64) {
     }
     let inference_us = start.elapsed().as_secs_f64() * 1e6 / calls as f64;
     (samples_per_s, inference_us)
+}
+
+/// The time to validate one rollout of the paper config's worker (512 steps
+/// x 4 environments, observations from a real environment stepped with
+/// random commands), over about `seconds`: (microseconds per rollout, the
+/// rollout's size in bytes).
+pub fn validation(seconds: f64) -> anyhow::Result<(f64, usize)> {
+    use crate::storage::{check_rollout, Rules};
+    use rand::Rng;
+    use rfsr_common::env::{Env, ObsBounds};
+    use rfsr_common::rollout::{RolloutHeader, RolloutLayout};
+    use rfsr_common::transport::Route;
+    let config = RunConfig::paper();
+    let layout = RolloutLayout {
+        envs: config.ppo.envs / 2,
+        steps: config.ppo.n_steps,
+        obs_dim: obs_dim(&config),
+        act_dim: config.action_dim(),
+    };
+    let mut data = vec![0.0f32; layout.len()];
+    let mut env = Env::new(&config, 0, 0)?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let mut action = vec![0.0f32; env.action_dim()];
+    let d = layout.obs_dim;
+    let rows = layout.envs * layout.steps;
+    {
+        let r = layout.split_mut(&mut data);
+        for row in 0..rows {
+            action
+                .iter_mut()
+                .for_each(|a| *a = rng.random_range(-1.0..1.0));
+            env.step(&action)?;
+            env.observe(&mut r.obs[row * d..(row + 1) * d]);
+        }
+        for k in 0..layout.envs {
+            env.observe(&mut r.bootstrap_obs[k * d..(k + 1) * d]);
+        }
+    }
+    let rules = Rules {
+        bounds: Some(ObsBounds::of(&config)?),
+        ..Rules::local(layout, 2)
+    };
+    let h = RolloutHeader {
+        worker: 0,
+        envs: layout.envs as u32,
+        steps: layout.steps as u32,
+        obs_dim: d as u32,
+        act_dim: layout.act_dim as u32,
+        episodes: 0,
+        policy_version: 0,
+        sequence: 1,
+    };
+    check_rollout(&h, &data, Route::Local, &rules, 0, &[0, 0])
+        .map_err(|e| anyhow::anyhow!("the bench's rollout failed validation: {e:?}"))?;
+    let start = Instant::now();
+    let mut n = 0usize;
+    while start.elapsed().as_secs_f64() < seconds {
+        std::hint::black_box(check_rollout(
+            &h,
+            std::hint::black_box(&data),
+            Route::Local,
+            &rules,
+            0,
+            &[0, 0],
+        ))
+        .expect("valid");
+        n += 1;
+    }
+    Ok((
+        start.elapsed().as_secs_f64() * 1e6 / n as f64,
+        data.len() * 4,
+    ))
 }

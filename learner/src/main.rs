@@ -75,6 +75,18 @@ fn bench(a: BenchArgs) -> anyhow::Result<()> {
     if let Some(steps) = a.end_to_end {
         return bench_end_to_end(&a, steps);
     }
+    if a.validation {
+        let (us, bytes) = learner::bench::validation(a.seconds)?;
+        eprintln!(
+            "bench: validating one rollout (paper config, 512 steps x 4 environments, {:.2} MB) takes {us:.1} µs",
+            bytes as f64 / 1e6
+        );
+        println!(
+            "{}",
+            serde_json::json!({ "validation_us_per_rollout": us, "rollout_bytes": bytes })
+        );
+        return Ok(());
+    }
     let (samples, inference) = learner::bench::run(&learner::bench::BenchOptions {
         seconds: a.seconds,
         minibatch: a.minibatch,
@@ -325,6 +337,11 @@ struct BenchArgs {
     /// Threads of the fused update (`ppo.learner_threads`: 1 or 2).
     #[arg(long, default_value_t = 2)]
     threads: usize,
+    /// Instead: the time the learner takes to validate one arriving rollout
+    /// of the paper config (every field, the observations against their
+    /// bounds).
+    #[arg(long, conflicts_with = "end_to_end")]
+    validation: bool,
     /// End to end instead: train --config for this many env steps with
     /// its workers (processes, as `learner train`), every epoch run (the
     /// KL stop off, so runs compare), a temporary run folder; prints env steps/s,

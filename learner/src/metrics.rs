@@ -378,7 +378,7 @@ fn csv_name(key: &str) -> String {
 /// The run's history up to update `updates` from its metrics.jsonl.
 pub fn read_history(dir: &Path, updates: usize) -> anyhow::Result<Vec<UpdateRecord>> {
     let path = dir.join("metrics.jsonl");
-    let text = std::fs::read_to_string(&path)
+    let text = rfsr_common::fsio::read_bounded(&path, rfsr_common::fsio::Limit::RunFile)
         .with_context(|| format!("unable to read {}", path.display()))?;
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate() {

@@ -442,12 +442,14 @@ fn remote_hub<S: Service>(
     local: usize,
     state: &RunState,
 ) -> anyhow::Result<Hub> {
-    let urdf = std::fs::read_to_string(&config.physics.urdf).with_context(|| {
-        format!(
-            "unable to read the robot description {} for the remote workers",
-            config.physics.urdf.display()
-        )
-    })?;
+    let urdf =
+        rfsr_common::fsio::read_bounded(&config.physics.urdf, rfsr_common::fsio::Limit::Urdf)
+            .with_context(|| {
+                format!(
+                    "unable to read the robot description {} for the remote workers",
+                    config.physics.urdf.display()
+                )
+            })?;
     let offer = Offer {
         run: run.into(),
         build: build_id(build_commit()),

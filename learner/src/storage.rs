@@ -568,6 +568,72 @@ mod tests {
         }
     }
 
+    proptest::proptest! {
+        // Rollouts from a worker that is not ours: any header, any length,
+        // any bits (NaNs, infinities, subnormals), either service, against
+        // the paper config's real bounds: a verdict, never a panic; one that
+        // passes has the run's shape and finite, bounded observations.
+        #[test]
+        fn any_rollout_gets_a_verdict_and_no_panic(
+            worker in 0u32..6,
+            envs in 1u32..4,
+            steps in 1u32..4,
+            obs_dim in 18u32..22,
+            act_dim in 8u32..10,
+            episodes in 0u32..20,
+            policy_version in 0u64..8,
+            sequence in 0u64..12,
+            remote in proptest::bool::ANY,
+            extra in 0usize..3,
+            bits in proptest::collection::vec(proptest::num::u32::ANY, 0..64),
+            noise in 0usize..4,
+        ) {
+            let config = rfsr_common::config::RunConfig::from_file(
+                concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/paper.toml"),
+            )
+            .unwrap();
+            let layout = RolloutLayout { envs: 2, steps: 3, obs_dim: 20, act_dim: 9 };
+            let rules = Rules {
+                first_remote: 2,
+                max_lag: 1,
+                bounds: Some(ObsBounds::of(&config).unwrap()),
+                ..Rules::local(layout, 3)
+            };
+            let h = RolloutHeader {
+                worker, envs, steps, obs_dim, act_dim, episodes, policy_version, sequence,
+            };
+            let len = (envs * steps) as usize * (2 * obs_dim as usize + act_dim as usize + 7)
+                + envs as usize * obs_dim as usize + extra;
+            // Mostly plausible values (zeros and a unit quaternion per row),
+            // then `bits` written over a few places.
+            let mut data = vec![0.0f32; len];
+            let rows = (envs * steps) as usize;
+            let d = obs_dim as usize;
+            let bootstrap = rows * (2 * d + act_dim as usize + 4);
+            for start in (0..rows).map(|r| r * d).chain((0..envs as usize).map(|k| bootstrap + k * d)) {
+                for w in [3, 16] {
+                    if let Some(x) = data.get_mut(start + w) {
+                        *x = 1.0;
+                    }
+                }
+            }
+            for (k, b) in bits.iter().enumerate() {
+                if k % 4 < noise || noise == 3 {
+                    let at = (*b as usize).wrapping_mul(2654435761) % len.max(1);
+                    if let Some(x) = data.get_mut(at) {
+                        *x = f32::from_bits(*b);
+                    }
+                }
+            }
+            let route = if remote { Route::Remote } else { Route::Local };
+            let verdict = check_rollout(&h, &data, route, &rules, 6, &[3, 0, 5]);
+            if verdict.is_ok() {
+                proptest::prop_assert_eq!(data.len(), layout.len());
+                proptest::prop_assert!(data.iter().all(|x| x.is_finite()));
+            }
+        }
+    }
+
     #[test]
     fn bad_rollouts_are_rejected_with_their_reason() {
         let good = vec![0.0f32; layout().len()];

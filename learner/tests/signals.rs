@@ -112,3 +112,95 @@ fn a_stop_signal_at_any_moment_is_a_clean_stop() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The same with a remote worker (`sim-worker join` over zenoh on
+/// 127.0.0.1): SIGTERM to the learner at moments over its run is a clean
+/// stop (exit 0, no error, the worker told to leave exits 0), and `--resume`
+/// with a worker joining again finishes the run with every accepted rollout
+/// trained once. (A resumed remote slot starts fresh environments, its
+/// states stayed with the worker, so the networks are not compared.)
+#[cfg(feature = "remote")]
+#[test]
+fn with_a_remote_worker_a_stop_signal_is_a_clean_stop() {
+    let (dir, config) = support::small_config_file("signals-remote", 1, 2);
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let learner = |run: &Path, resume: bool| {
+        let mut c = train(&config, run, resume);
+        c.args(["--listen", &endpoint, "--remote-workers", "1"]);
+        // One local worker process and the remote one.
+        let args: Vec<_> = c.get_args().map(|a| a.to_owned()).collect();
+        let k = args.iter().position(|a| a == "--workers").unwrap();
+        let mut d = Command::new(c.get_program());
+        d.args(&args[..k + 1]).arg("1").args(&args[k + 2..]);
+        d.current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        d
+    };
+    let worker = || {
+        Command::new(support::sim_worker())
+            .args(["join", "--connect", &endpoint, "--timeout", "30"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let mut left_when_told = 0;
+    for (k, ms) in [400u64, 1200, 2500].into_iter().enumerate() {
+        let run = dir.join(format!("remote{k}"));
+        let child = learner(&run, false).spawn().unwrap();
+        let mut w = worker();
+        std::thread::sleep(Duration::from_millis(ms));
+        let _ = Command::new("kill")
+            .args(["-TERM", &child.id().to_string()])
+            .status();
+        let out = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "SIGTERM after {ms} ms: {:?}\n{err}", out.status);
+        assert!(!err.contains("error"), "SIGTERM after {ms} ms:\n{err}");
+        // A joined worker is told to stop and exits 0; one still trying to
+        // join (a stop while the learner waited for it) is stopped here.
+        let deadline = std::time::Instant::now() + Duration::from_secs(10);
+        let status = loop {
+            if let Some(s) = w.try_wait().unwrap() {
+                break Some(s);
+            }
+            if std::time::Instant::now() > deadline {
+                break None;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        };
+        match status {
+            Some(s) => {
+                assert!(s.success(), "the remote worker after {ms} ms: {s:?}");
+                left_when_told += 1;
+            }
+            None => {
+                let _ = w.kill();
+                let _ = w.wait();
+            }
+        }
+        let resumed = learner(&run, true).spawn().unwrap();
+        let mut w = worker();
+        let out = resumed.wait_with_output().unwrap();
+        assert!(
+            out.status.success(),
+            "resume after {ms} ms: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(w.wait().unwrap().success());
+        let (_, accepted, trained) = finished(&run);
+        let c: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(run.join("checkpoint.json")).unwrap())
+                .unwrap();
+        assert_eq!(c["updates"].as_u64(), Some(6), "after {ms} ms");
+        assert_eq!((accepted, trained), (12, 12), "after {ms} ms");
+    }
+    assert!(left_when_told >= 2, "{left_when_told} of 3 workers left when told");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

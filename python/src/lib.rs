@@ -200,7 +200,7 @@ impl Setup {
         let path = &config.physics.urdf;
         let urdf: Arc<str> = match shipped(path) {
             Some(text) => text.into(),
-            None => std::fs::read_to_string(path)
+            None => rfsr_common::fsio::read_bounded(path, rfsr_common::fsio::Limit::Urdf)
                 .map_err(|e| {
                     value_error(format!("unable to read the robot {}: {e}", path.display()))
                 })?
