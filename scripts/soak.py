@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""A training run kept under repeated faults, then checked (docs/SOAK.md).
+"""A training run kept under repeated faults, then checked (docs/TRUST.md §4).
 
 One run of `learner train` with 2 local worker processes and 1 remote worker
 (`sim-worker join`, reaching the learner through a TCP relay of this script's
@@ -177,7 +177,7 @@ class Soak:
 
     def write_config(self):
         """The run's config: --config with ppo.envs made a multiple of the 3
-        workers (the paper's 8 become 12)."""
+        workers (the paper's 8 become 9)."""
         base = (ROOT / self.a.config).resolve()
         envs = -(-self.a.envs // WORKERS) * WORKERS
         path = self.out / "soak.toml"

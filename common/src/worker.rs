@@ -516,6 +516,22 @@ pub fn serve<S: Service>(
     Ok(summary)
 }
 
+/// Fault injection for the learner's tests of worker processes: with this
+/// variable naming a file that does not exist, the first worker process of
+/// the run to send its second rollout creates the file and sends that rollout
+/// with an arm joint angle of 40 rad (a value no environment makes); every
+/// other rollout is untouched.
+pub const FAULT_ONCE: &str = "RFSR_FAULT_ONCE";
+
+fn corrupt_once(sent: u64, _: &mut RolloutHeader, buf: &mut [f32]) {
+    let Some(marker) = std::env::var_os(FAULT_ONCE) else {
+        return;
+    };
+    if sent == 1 && std::fs::File::create_new(marker).is_ok() {
+        buf[4] = 40.0;
+    }
+}
+
 /// Worker mode of a process (`sim-worker --run ID --worker K ...`): reads the
 /// config, runs [`run_worker`] over `ipc::Service` and reports on stderr.
 pub fn run_process(args: &WorkerArgs) -> Result<WorkerSummary, WorkerError> {
@@ -527,7 +543,7 @@ pub fn run_process(args: &WorkerArgs) -> Result<WorkerSummary, WorkerError> {
         state_dir: args.state_dir.clone(),
         start: args.start,
         acked: args.acked,
-        tamper: None,
+        tamper: std::env::var_os(FAULT_ONCE).map(|_| corrupt_once as Tamper),
     };
     let summary = run_worker::<crate::transport::ipc::Service>(&opts, &AtomicBool::new(false))?;
     eprintln!(

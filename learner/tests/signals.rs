@@ -204,3 +204,36 @@ fn with_a_remote_worker_a_stop_signal_is_a_clean_stop() {
     assert!(left_when_told >= 2, "{left_when_told} of 3 workers left when told");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// A worker process that sends a rollout no environment makes (an arm joint
+/// at 40 rad, injected once through `RFSR_FAULT_ONCE`) is replaced: the
+/// learner names the field and the worker's slot, restarts the process from
+/// its snapshot, and the run finishes with the rollout counted invalid and
+/// every accepted rollout trained once.
+#[test]
+fn a_worker_process_that_sends_a_bad_rollout_is_restarted() {
+    let (dir, config) = support::small_config_file("tampered-process", 1, 2);
+    let run = dir.join("run");
+    let marker = dir.join("corrupted");
+    let out = train(&config, &run, false)
+        .env(rfsr_common::worker::FAULT_ONCE, &marker)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(marker.exists(), "no rollout was corrupted");
+    assert!(
+        err.contains("rejected a rollout from worker slot")
+            && err.contains("no environment of the run makes (angle/shoulder_pan_joint)")
+            && err.contains("sent a rollout that failed validation; restarting it"),
+        "{err}"
+    );
+    let c: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("checkpoint.json")).unwrap())
+            .unwrap();
+    let n = &c["train"]["counters"];
+    assert_eq!((n["invalid"].as_u64(), n["restarts"].as_u64()), (Some(1), Some(1)));
+    assert_eq!(n["accepted"], n["trained"]);
+    assert_eq!(c["updates"].as_u64(), Some(6));
+    std::fs::remove_dir_all(&dir).unwrap();
+}

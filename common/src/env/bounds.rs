@@ -8,8 +8,9 @@
 //! sign); joint angles within the URDF's limits (and 0.5 rad); rates within 4x the
 //! URDF's velocity limits (the motors are velocity servos; the other joints'
 //! reactions carry a joint past its limit); the base's
-//! angular velocity within the sum of every joint's limit (momentum is
-//! conserved, so no joint turns the base faster than itself); positions
+//! angular velocity within the sum of every joint's limit (the base turns
+//! only through the joints' reactions, each slower than its joint for a base
+//! heavier than the arm); positions
 //! within the target's distance from the origin plus twice the robot's reach
 //! (the sum of its joint offsets) plus the target's motion over an episode;
 //! errors as the positions allow, rotations within pi; the fine errors'
