@@ -59,6 +59,31 @@ fn temp(name: &str) -> PathBuf {
     d
 }
 
+/// `c` trained into `dir` by 1 local worker thread and 1 remote worker
+/// joining at `listen` (zenoh config `zenoh_config`), for `steps` env steps.
+fn train_with_remote(
+    c: &rfsr_common::config::RunConfig,
+    dir: PathBuf,
+    listen: impl Into<String>,
+    zenoh_config: Option<PathBuf>,
+    steps: u64,
+) -> anyhow::Result<learner::runner::Outcome> {
+    train(
+        c,
+        &TrainOptions {
+            run_dir: Some(dir),
+            launch: Launch::Threads(1),
+            remote: Some(RemoteWorkers {
+                listen: listen.into(),
+                workers: 1,
+                zenoh_config,
+                insecure: false,
+            }),
+            ..TrainOptions::single(steps)
+        },
+    )
+}
+
 #[test]
 fn one_local_and_one_remote_worker_train_like_two_local() {
     let c = config();
@@ -78,20 +103,7 @@ fn one_local_and_one_remote_worker_train_like_two_local() {
     let opts = join_options(&endpoint, "same");
     let (remote, joined) = std::thread::scope(|s| {
         let worker = s.spawn(|| join(&opts, &stop, |_| {}));
-        let remote = train(
-            &c,
-            &TrainOptions {
-                run_dir: Some(b.clone()),
-                launch: Launch::Threads(1),
-                remote: Some(RemoteWorkers {
-                    listen: endpoint.clone(),
-                    workers: 1,
-                    zenoh_config: None,
-                    insecure: false,
-                }),
-                ..TrainOptions::single(steps)
-            },
-        );
+        let remote = train_with_remote(&c, b.clone(), endpoint.clone(), None, steps);
         (remote, worker.join().expect("the worker thread"))
     });
     let remote = remote.unwrap();
@@ -353,19 +365,12 @@ fn a_cut_link_connection_is_counted_and_the_slot_rejoined() {
     let relayed = join_options(&format!("tcp/127.0.0.1:{}", relay.port), "relayed");
     let outcome = std::thread::scope(|s| {
         let run = s.spawn(|| {
-            train(
+            train_with_remote(
                 &c,
-                &TrainOptions {
-                    run_dir: Some(dir.clone()),
-                    launch: Launch::Threads(1),
-                    remote: Some(RemoteWorkers {
-                        listen: endpoint.clone(),
-                        workers: 1,
-                        zenoh_config: None,
-                        insecure: false,
-                    }),
-                    ..TrainOptions::single((updates * c.ppo.n_steps * c.ppo.envs) as u64)
-                },
+                dir.clone(),
+                endpoint.clone(),
+                None,
+                (updates * c.ppo.n_steps * c.ppo.envs) as u64,
             )
         });
         let first = s.spawn(|| join(&relayed, &stop, |_| {}));
@@ -488,22 +493,8 @@ fn admits_only(
     let stop = AtomicBool::new(false);
     let mut admitted = Vec::new();
     let (remote, joined) = std::thread::scope(|s| {
-        let learner = s.spawn(|| {
-            train(
-                &c,
-                &TrainOptions {
-                    run_dir: Some(b.clone()),
-                    launch: Launch::Threads(1),
-                    remote: Some(RemoteWorkers {
-                        listen: listen.into(),
-                        workers: 1,
-                        zenoh_config: Some(learner_config.into()),
-                        insecure: false,
-                    }),
-                    ..TrainOptions::single(steps)
-                },
-            )
-        });
+        let learner = s
+            .spawn(|| train_with_remote(&c, b.clone(), listen, Some(learner_config.into()), steps));
         let strangers: Vec<_> = bad
             .iter()
             .map(|(what, opts)| (*what, s.spawn(|| join(opts, &stop, |_| {}))))
@@ -770,22 +761,7 @@ fn a_worker_that_sends_a_bad_rollout_is_dropped_and_replaced() {
     let stop = AtomicBool::new(false);
     let mut refusals = Vec::new();
     let (outcome, clean) = std::thread::scope(|s| {
-        let learner = s.spawn(|| {
-            train(
-                &c,
-                &TrainOptions {
-                    run_dir: Some(dir.clone()),
-                    launch: Launch::Threads(1),
-                    remote: Some(RemoteWorkers {
-                        listen: endpoint.clone(),
-                        workers: 1,
-                        zenoh_config: None,
-                        insecure: false,
-                    }),
-                    ..TrainOptions::single(steps)
-                },
-            )
-        });
+        let learner = s.spawn(|| train_with_remote(&c, dir.clone(), endpoint.clone(), None, steps));
         for (k, (_, tamper)) in cases.iter().enumerate() {
             let opts = JoinOptions {
                 tamper: Some(*tamper),

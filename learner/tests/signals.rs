@@ -161,7 +161,11 @@ fn with_a_remote_worker_a_stop_signal_is_a_clean_stop() {
             .status();
         let out = child.wait_with_output().unwrap();
         let err = String::from_utf8_lossy(&out.stderr);
-        assert!(out.status.success(), "SIGTERM after {ms} ms: {:?}\n{err}", out.status);
+        assert!(
+            out.status.success(),
+            "SIGTERM after {ms} ms: {:?}\n{err}",
+            out.status
+        );
         assert!(!err.contains("error"), "SIGTERM after {ms} ms:\n{err}");
         // A joined worker is told to stop and exits 0; one still trying to
         // join (a stop while the learner waited for it) is stopped here.
@@ -201,7 +205,10 @@ fn with_a_remote_worker_a_stop_signal_is_a_clean_stop() {
         assert_eq!(c["updates"].as_u64(), Some(6), "after {ms} ms");
         assert_eq!((accepted, trained), (12, 12), "after {ms} ms");
     }
-    assert!(left_when_told >= 2, "{left_when_told} of 3 workers left when told");
+    assert!(
+        left_when_told >= 2,
+        "{left_when_told} of 3 workers left when told"
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -232,7 +239,10 @@ fn a_worker_process_that_sends_a_bad_rollout_is_restarted() {
         serde_json::from_str(&std::fs::read_to_string(run.join("checkpoint.json")).unwrap())
             .unwrap();
     let n = &c["train"]["counters"];
-    assert_eq!((n["invalid"].as_u64(), n["restarts"].as_u64()), (Some(1), Some(1)));
+    assert_eq!(
+        (n["invalid"].as_u64(), n["restarts"].as_u64()),
+        (Some(1), Some(1))
+    );
     assert_eq!(n["accepted"], n["trained"]);
     assert_eq!(c["updates"].as_u64(), Some(6));
     std::fs::remove_dir_all(&dir).unwrap();
