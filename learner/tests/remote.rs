@@ -84,20 +84,29 @@ fn train_with_remote(
     )
 }
 
+/// The reference: `c` trained into `dir` by 2 local worker threads.
+fn train_locally(
+    c: &rfsr_common::config::RunConfig,
+    dir: PathBuf,
+    steps: u64,
+) -> learner::runner::Outcome {
+    train(
+        c,
+        &TrainOptions {
+            run_dir: Some(dir),
+            launch: Launch::Threads(2),
+            ..TrainOptions::single(steps)
+        },
+    )
+    .unwrap()
+}
+
 #[test]
 fn one_local_and_one_remote_worker_train_like_two_local() {
     let c = config();
     let steps = 3 * (c.ppo.n_steps * c.ppo.envs) as u64;
     let (a, b) = (temp("two-local"), temp("local-remote"));
-    let local = train(
-        &c,
-        &TrainOptions {
-            run_dir: Some(a.clone()),
-            launch: Launch::Threads(2),
-            ..TrainOptions::single(steps)
-        },
-    )
-    .unwrap();
+    let local = train_locally(&c, a.clone(), steps);
     let endpoint = free_endpoint();
     let stop = AtomicBool::new(false);
     let opts = join_options(&endpoint, "same");
@@ -481,15 +490,7 @@ fn admits_only(
         temp(&format!("{name}-local")),
         temp(&format!("{name}-remote")),
     );
-    let local = train(
-        &c,
-        &TrainOptions {
-            run_dir: Some(a.clone()),
-            launch: Launch::Threads(2),
-            ..TrainOptions::single(steps)
-        },
-    )
-    .unwrap();
+    let local = train_locally(&c, a.clone(), steps);
     let stop = AtomicBool::new(false);
     let mut admitted = Vec::new();
     let (remote, joined) = std::thread::scope(|s| {
