@@ -27,7 +27,8 @@ is left to finish and checked:
 4. nothing of the run is left: no new entry in /dev/shm or /tmp/iceoryx2, no
    process of the run (learners, local and remote workers) alive.
 
-Writes samples.csv, faults.csv, soak.json and soak.md into --out, prints the
+Writes samples.csv, faults.csv, soak.json, soak.md and soak.svg (memory and
+open files over time, the faults marked) into --out, prints the
 table and exits 1 if a check failed. Needs the release build with the
 learner's `remote` feature (built first unless --no-build). Linux only
 (/proc). Not part of `cargo test`: it runs for --minutes.
@@ -384,8 +385,54 @@ class Soak:
         md += ["", "| check | result |", "|---|---|"]
         md += [f"| {k} | {'pass' if v else 'FAIL'} |" for k, v in checks.items()]
         (self.out / "soak.md").write_text("\n".join(md) + "\n")
+        plot(self.out)
         print("\n".join(md))
         return all(checks.values())
+
+
+def plot(out):
+    """soak.svg in `out`: resident memory and open files of each role over
+    the soak (samples.csv), the faults (faults.csv) as marked lines."""
+    samples = list(csv.DictReader(open(out / "samples.csv")))
+    faults = list(csv.DictReader(open(out / "faults.csv")))
+    if not samples:
+        return
+    w, h, left, right, gap = 900, 520, 70, 150, 40
+    panel = (h - 3 * gap) / 2
+    t_end = max(float(r["t_s"]) for r in samples) or 1.0
+    colors = {"learner": "#1f77b4", "local": "#2ca02c", "remote": "#d62728"}
+    marks = {"kill_local": "#2ca02c", "kill_remote": "#d62728", "cut_link": "#9467bd", "sigterm": "#7f7f7f"}
+    svg = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="12">',
+           f'<rect width="{w}" height="{h}" fill="white"/>']
+    x = lambda t: left + (w - left - right) * t / t_end
+    for k, (key, label) in enumerate((("rss_kb", "resident memory [MB]"), ("fds", "open files"))):
+        top = gap + k * (panel + gap)
+        scale = 1024.0 if key == "rss_kb" else 1.0
+        vmax = max(float(r[key]) / scale for r in samples) * 1.1
+        y = lambda v: top + panel * (1 - v / vmax)
+        svg.append(f'<rect x="{left}" y="{top}" width="{w - left - right}" height="{panel}" fill="none" stroke="black"/>')
+        svg.append(f'<text x="{left}" y="{top - 8}">{label}</text>')
+        for frac in (0, 0.5, 1):
+            v = vmax * frac
+            svg.append(f'<text x="{left - 6}" y="{y(v) + 4}" text-anchor="end">{v:.0f}</text>')
+        for f in faults:
+            t = float(f["t_s"])
+            svg.append(f'<line x1="{x(t):.1f}" x2="{x(t):.1f}" y1="{top}" y2="{top + panel}" stroke="{marks.get(f["fault"], "black")}" stroke-dasharray="4,3"/>')
+        # One line per process: the pids of a role in the order they ran.
+        lines = {}
+        for r in samples:
+            lines.setdefault((r["role"], r["pid"]), []).append((float(r["t_s"]), float(r[key]) / scale))
+        for (role, _), pts in lines.items():
+            d = " ".join(f"{x(t):.1f},{y(v):.1f}" for t, v in pts)
+            svg.append(f'<polyline points="{d}" fill="none" stroke="{colors[role]}" stroke-width="1.5"/>')
+    svg.append(f'<text x="{left + (w - left - right) / 2}" y="{h - 8}" text-anchor="middle">time [s] (0 to {t_end:.0f})</text>')
+    legend = list(colors.items()) + [(f"{k} (dashed)", c) for k, c in marks.items()]
+    for k, (name, c) in enumerate(legend):
+        yy = gap + 14 * k
+        svg.append(f'<line x1="{w - right + 10}" x2="{w - right + 30}" y1="{yy}" y2="{yy}" stroke="{c}" stroke-width="2"/>')
+        svg.append(f'<text x="{w - right + 35}" y="{yy + 4}">{name}</text>')
+    svg.append("</svg>")
+    (out / "soak.svg").write_text("\n".join(svg) + "\n")
 
 
 def checkpoint_update(run_dir):
@@ -405,7 +452,11 @@ def main():
     p.add_argument("--train-seed", type=int, default=0, help="the run's seed")
     p.add_argument("--out", default=f"runs/soak-{time.strftime('%Y%m%d-%H%M%S')}")
     p.add_argument("--no-build", action="store_true", help="use the release binaries as they are")
+    p.add_argument("--plot", metavar="DIR", help="only draw DIR/soak.svg from an earlier soak's files")
     a = p.parse_args()
+    if a.plot:
+        plot(Path(a.plot))
+        return
     random.seed(a.seed)
     if not a.no_build:
         subprocess.run(
