@@ -16,6 +16,11 @@ use std::time::Duration;
 const STEPS: &str = "1536"; // 6 updates of 4 envs x 64 steps
 
 fn train(config: &Path, run: &Path, resume: bool) -> Command {
+    train_with(config, run, resume, "2")
+}
+
+/// `learner train` with `workers` local worker processes.
+fn train_with(config: &Path, run: &Path, resume: bool, workers: &str) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_learner"));
     c.args([
         "train",
@@ -24,7 +29,7 @@ fn train(config: &Path, run: &Path, resume: bool) -> Command {
         "--steps",
         STEPS,
     ])
-    .args(["--workers", "2", "--run-dir", run.to_str().unwrap()])
+    .args(["--workers", workers, "--run-dir", run.to_str().unwrap()])
     .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
     .stdout(Stdio::piped())
     .stderr(Stdio::piped());
@@ -129,18 +134,11 @@ fn with_a_remote_worker_a_stop_signal_is_a_clean_stop() {
         .unwrap()
         .port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
+    // One local worker process and the remote one.
     let learner = |run: &Path, resume: bool| {
-        let mut c = train(&config, run, resume);
+        let mut c = train_with(&config, run, resume, "1");
         c.args(["--listen", &endpoint, "--remote-workers", "1"]);
-        // One local worker process and the remote one.
-        let args: Vec<_> = c.get_args().map(|a| a.to_owned()).collect();
-        let k = args.iter().position(|a| a == "--workers").unwrap();
-        let mut d = Command::new(c.get_program());
-        d.args(&args[..k + 1]).arg("1").args(&args[k + 2..]);
-        d.current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped());
-        d
+        c
     };
     let worker = || {
         Command::new(support::sim_worker())
