@@ -143,3 +143,56 @@ mod tests {
         let _ = std::fs::remove_dir_all(&dir);
     }
 }
+
+/// Where a file's bytes go while it is made anew and after: a buffer until
+/// [`Sink::persist`] writes it in one atomic replacement (a failure leaves
+/// the old file whole), then the file itself, appended to. The run folder's
+/// metrics files and TensorBoard event file are written this way.
+#[derive(Debug)]
+pub enum Sink {
+    /// The new file's content so far.
+    Buffer(Vec<u8>),
+    /// The file, opened to append.
+    File(std::fs::File),
+}
+
+impl Default for Sink {
+    fn default() -> Sink {
+        Sink::Buffer(Vec::new())
+    }
+}
+
+impl Sink {
+    /// Replaces `path` with the buffered bytes (atomically and durably, as
+    /// [`write_atomic`]), then appends to it; a no-op once persisted.
+    pub fn persist(&mut self, path: &Path) -> Result<(), WriteError> {
+        if let Sink::Buffer(bytes) = self {
+            write_atomic(path, bytes)?;
+            let file = std::fs::OpenOptions::new()
+                .append(true)
+                .open(path)
+                .map_err(|source| WriteError {
+                    path: path.to_path_buf(),
+                    source,
+                })?;
+            *self = Sink::File(file);
+        }
+        Ok(())
+    }
+}
+
+impl Write for Sink {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        match self {
+            Sink::Buffer(b) => b.write(buf),
+            Sink::File(f) => f.write(buf),
+        }
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        match self {
+            Sink::Buffer(_) => Ok(()),
+            Sink::File(f) => f.flush(),
+        }
+    }
+}

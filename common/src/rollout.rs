@@ -38,8 +38,54 @@ pub struct RolloutHeader {
 }
 
 /// Entries per finished episode in a rollout: return, length [physics steps],
-/// success (0/1).
+/// success (0/1) ([`Episode::record`]).
 pub const EPISODE_FIELDS: usize = 3;
+
+/// A finished episode as a rollout carries it and the learner's window keeps
+/// it. In a rollout it is the record `[return, length, success]` (float32); in
+/// a checkpoint the array `[return, length, success]`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(from = "(f64, f64, f64)", into = "(f64, f64, f64)")]
+pub struct Episode {
+    /// The undiscounted return.
+    pub ret: f64,
+    /// Length [physics steps].
+    pub length: f64,
+    /// 1 for a success, 0 otherwise.
+    pub success: f64,
+}
+
+impl Episode {
+    /// The episode a rollout's record holds ([`EPISODE_FIELDS`] entries).
+    pub fn from_record(record: &[f32]) -> Episode {
+        Episode {
+            ret: f64::from(record[0]),
+            length: f64::from(record[1]),
+            success: f64::from(record[2]),
+        }
+    }
+
+    /// The rollout record of an episode (float32).
+    pub fn record(&self) -> [f32; EPISODE_FIELDS] {
+        [self.ret as f32, self.length as f32, self.success as f32]
+    }
+}
+
+impl From<(f64, f64, f64)> for Episode {
+    fn from((ret, length, success): (f64, f64, f64)) -> Episode {
+        Episode {
+            ret,
+            length,
+            success,
+        }
+    }
+}
+
+impl From<Episode> for (f64, f64, f64) {
+    fn from(e: Episode) -> (f64, f64, f64) {
+        (e.ret, e.length, e.success)
+    }
+}
 
 /// Where each field lives in the flat buffer; rows are time-major (`t * K + k`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -371,12 +417,14 @@ impl RolloutProducer {
                 }
             }
             for ep in &self.envs.finished {
+                let record = Episode {
+                    ret: ep.ret,
+                    length: f64::from(ep.length),
+                    success: f64::from(u8::from(ep.success)),
+                }
+                .record();
                 out.episodes[EPISODE_FIELDS * episodes..EPISODE_FIELDS * (episodes + 1)]
-                    .copy_from_slice(&[
-                        ep.ret as f32,
-                        ep.length as f32,
-                        f32::from(u8::from(ep.success)),
-                    ]);
+                    .copy_from_slice(&record);
                 episodes += 1;
             }
         }

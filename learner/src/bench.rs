@@ -4,7 +4,8 @@
 //! inference for a worker's environments; with `--validation`, the cost of
 //! checking one arriving rollout ([`crate::storage::check_rollout`]).
 
-use crate::ppo::{Batch, Ppo};
+use crate::batch::Batch;
+use crate::ppo::Ppo;
 use burn::module::Module;
 use burn::prelude::*;
 use rand::SeedableRng;

@@ -11,7 +11,7 @@
 //! [`Checkpoint`] is the file ([`rfsr_common::checkpoint`]) with the
 //! [`TrainState`] `--resume` needs.
 
-use crate::metrics::{read_history, Clock, Episode, EpisodeWindow, UpdateRecord};
+use crate::metrics::{read_history, Clock, EpisodeWindow, UpdateRecord};
 use crate::ppo::{Ppo, UpdateStats};
 use crate::storage::{Assembled, Counters};
 use anyhow::Context;
@@ -20,6 +20,7 @@ use rand_chacha::ChaCha8Rng;
 use rfsr_common::config::RunConfig;
 use rfsr_common::policy::{flat_parameters, ActorCritic, NetworkSpec};
 use rfsr_common::rl::RunningNormalizer;
+use rfsr_common::rollout::Episode;
 use rfsr_common::worker::Start;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};

@@ -8,7 +8,7 @@
 
 use crate::metrics::{read_history, UpdateRecord};
 use anyhow::Context;
-use rfsr_common::env::RunConfig;
+use rfsr_common::config::RunConfig;
 use std::path::{Path, PathBuf};
 
 /// One run to compare: its folder and, optionally, a label (its group).

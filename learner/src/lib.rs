@@ -8,11 +8,14 @@
 //! [`bench`]; [`teacher`] (the behaviour-cloning warm start from the baseline);
 //! [`tensorboard`] (the run's TensorBoard event file). The `learner` binary parses flags and calls in here.
 
+pub mod batch;
 pub mod bench;
 pub mod checkpoint;
 pub mod compare;
 pub mod eval;
 pub mod fused;
+#[cfg(test)]
+mod fused_against_burn;
 pub mod metrics;
 pub mod plot;
 pub mod ppo;

@@ -458,6 +458,11 @@ struct TrainArgs {
     /// Seed (default: the config's ppo.seed).
     #[arg(long)]
     seed: Option<u64>,
+    /// Override one config key, e.g. --set ppo.lr=1e-4 (repeatable, applied
+    /// in order after the file; the run folder's config.toml records the
+    /// result).
+    #[arg(long, value_name = "KEY=VALUE")]
+    set: Vec<String>,
     /// Sim worker processes (default: the config's ppo.workers).
     #[arg(long, conflicts_with = "single_process")]
     workers: Option<usize>,
@@ -535,7 +540,7 @@ fn process_launch(workers: usize, worker_bin: Option<PathBuf>) -> anyhow::Result
 fn train(a: TrainArgs) -> anyhow::Result<()> {
     // First: a stop asked for at any moment from here on is a clean stop.
     learner::runner::stop_on_signal()?;
-    let mut cfg = RunConfig::from_file(&a.config)?;
+    let mut cfg = with_sets(RunConfig::from_file(&a.config)?, &a.set)?;
     if let Some(s) = a.seed {
         cfg.ppo.seed = s;
     }

@@ -6,6 +6,8 @@
 
 use crate::ppo::UpdateStats;
 use anyhow::Context;
+use rfsr_common::fsio::Sink;
+use rfsr_common::rollout::Episode;
 use std::collections::VecDeque;
 use std::io::Write;
 use std::path::Path;
@@ -159,35 +161,6 @@ fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> 
     Ok(<Option<f64> as serde::Deserialize>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
-/// A finished episode as the window keeps it. In a checkpoint it is the array
-/// `[return, length, success]`.
-#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(from = "(f64, f64, f64)", into = "(f64, f64, f64)")]
-pub struct Episode {
-    /// The undiscounted return.
-    pub ret: f64,
-    /// Length [physics steps].
-    pub length: f64,
-    /// 1 for a success, 0 otherwise.
-    pub success: f64,
-}
-
-impl From<(f64, f64, f64)> for Episode {
-    fn from((ret, length, success): (f64, f64, f64)) -> Episode {
-        Episode {
-            ret,
-            length,
-            success,
-        }
-    }
-}
-
-impl From<Episode> for (f64, f64, f64) {
-    fn from(e: Episode) -> (f64, f64, f64) {
-        (e.ret, e.length, e.success)
-    }
-}
-
 /// The last (up to) [`WINDOW`] finished episodes, oldest first.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct EpisodeWindow {
@@ -249,49 +222,6 @@ impl EpisodeWindow {
     }
 }
 
-/// Where a metrics file's bytes go: a buffer while a file is made anew with
-/// the run's history (then written in one atomic replacement, so a failure
-/// leaves the old file whole), the file itself after, appended to.
-#[derive(Debug)]
-pub(crate) enum Sink {
-    /// The new file's content so far.
-    Buffer(Vec<u8>),
-    /// The file, opened to append.
-    File(std::fs::File),
-}
-
-impl Sink {
-    /// Replaces `path` with the buffered bytes (atomically and durably), then
-    /// appends to it.
-    pub(crate) fn persist(&mut self, path: &Path) -> anyhow::Result<()> {
-        if let Sink::Buffer(bytes) = self {
-            rfsr_common::fsio::write_atomic(path, bytes)?;
-            let file = std::fs::OpenOptions::new()
-                .append(true)
-                .open(path)
-                .with_context(|| format!("unable to open {} to append", path.display()))?;
-            *self = Sink::File(file);
-        }
-        Ok(())
-    }
-}
-
-impl Write for Sink {
-    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-        match self {
-            Sink::Buffer(b) => b.write(buf),
-            Sink::File(f) => f.write(buf),
-        }
-    }
-
-    fn flush(&mut self) -> std::io::Result<()> {
-        match self {
-            Sink::Buffer(_) => Ok(()),
-            Sink::File(f) => f.flush(),
-        }
-    }
-}
-
 /// The metrics files of a run folder, appended one record per update, and
 /// its TensorBoard event file where the config keeps one (`ppo.tensorboard`).
 #[derive(Debug)]
@@ -316,8 +246,8 @@ impl MetricsWriter {
         tensorboard: bool,
     ) -> anyhow::Result<MetricsWriter> {
         let mut m = MetricsWriter {
-            jsonl: Sink::Buffer(Vec::new()),
-            csv: Sink::Buffer(Vec::new()),
+            jsonl: Sink::default(),
+            csv: Sink::default(),
             dir: dir.to_path_buf(),
             header: false,
             events: None,

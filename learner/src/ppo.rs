@@ -20,11 +20,11 @@
 //! build (thread hand-off per 1 ms minibatch, burn's autodiff graph behind one
 //! lock), so there they run one after the other.
 
+use crate::batch::Batch;
 use crate::fused::loss;
 use crate::fused::mlp::{forward, Tape};
 use crate::fused::update::{FusedStep, Params};
 use crate::schedule::LearningRate;
-pub use crate::storage::Batch;
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;

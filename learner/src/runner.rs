@@ -10,10 +10,11 @@
 //! `workers/` (worker snapshots), training-curve PNGs. `--resume` continues bit
 //! for bit where the checkpoint was.
 
+use crate::batch::Batch;
 use crate::checkpoint::RunState;
 use crate::eval::Controller;
 use crate::metrics::{progress_message, Clock, EvalRecord, MetricsWriter, UpdateRecord};
-use crate::ppo::{Batch, UpdateStats};
+use crate::ppo::UpdateStats;
 use crate::storage::{Assembled, Counters, RolloutStore, Rules};
 #[cfg(feature = "remote")]
 use crate::supervisor::build_commit;

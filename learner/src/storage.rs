@@ -11,10 +11,10 @@
 //! finished episodes enter the window ordered by (step, environment), so
 //! nothing downstream depends on how the environments were split.
 
-use crate::metrics::Episode;
+use crate::batch::Batch;
 use rfsr_common::env::ObsBounds;
 use rfsr_common::rl::{gae, GaeInput, RunningNormalizer};
-use rfsr_common::rollout::{RolloutHeader, RolloutLayout, EPISODE_FIELDS};
+use rfsr_common::rollout::{Episode, RolloutHeader, RolloutLayout, EPISODE_FIELDS};
 use rfsr_common::transport::Route;
 use std::borrow::Cow;
 
@@ -156,7 +156,10 @@ pub fn check_rollout(
     let records = &r.episodes[..EPISODE_FIELDS * h.episodes as usize];
     if !records
         .chunks_exact(EPISODE_FIELDS)
-        .all(|e| e[1] >= 1.0 && e[1].fract() == 0.0 && flag(&e[2]))
+        .map(Episode::from_record)
+        .all(|e| {
+            e.length >= 1.0 && e.length.fract() == 0.0 && (e.success == 0.0 || e.success == 1.0)
+        })
     {
         return invalid("an episode record whose length or success is not one an episode has");
     }
@@ -180,23 +183,6 @@ pub fn check_rollout(
         }
     }
     Ok(())
-}
-
-/// Training samples, row-major: the update's batch (`N` rows: every
-/// environment's steps of the rollouts trained on, in the canonical order),
-/// and each minibatch gathered from it.
-#[derive(Clone, Debug, Default)]
-pub struct Batch {
-    /// Normalized observations, `[N, obs_dim]`.
-    pub obs: Vec<f32>,
-    /// Actions as sampled (before clipping to [-1, 1]), `[N, act_dim]`.
-    pub actions: Vec<f32>,
-    /// Log-probabilities under the collecting policy, `[N]`.
-    pub log_probs: Vec<f32>,
-    /// GAE advantages, `[N]`.
-    pub advantages: Vec<f32>,
-    /// Value targets, `[N]`.
-    pub returns: Vec<f32>,
 }
 
 /// Where a finished episode goes in the window: (the worker's round in the
@@ -444,12 +430,8 @@ impl RolloutStore {
             for e in 0..l.envs {
                 let i = t * l.envs + e;
                 if r.terminated[i] > 0.5 || r.truncated[i] > 0.5 {
-                    let ep = &r.episodes[EPISODE_FIELDS * j..EPISODE_FIELDS * (j + 1)];
-                    let episode = Episode {
-                        ret: f64::from(ep[0]),
-                        length: f64::from(ep[1]),
-                        success: f64::from(ep[2]),
-                    };
+                    let record = &r.episodes[EPISODE_FIELDS * j..EPISODE_FIELDS * (j + 1)];
+                    let episode = Episode::from_record(record);
                     keyed.push(((round, t, (global + e) as u64), episode));
                     j += 1;
                 }

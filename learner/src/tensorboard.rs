@@ -10,6 +10,7 @@
 //! (float32, as PyTorch's `SummaryWriter` writes them) at step = env steps.
 
 use anyhow::Context;
+use rfsr_common::fsio::Sink;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -102,7 +103,7 @@ pub fn scalars(record: &serde_json::Map<String, serde_json::Value>) -> Vec<Summa
 /// A run folder's event file, appended one event per update.
 #[derive(Debug)]
 pub struct EventWriter {
-    out: crate::metrics::Sink,
+    out: Sink,
     path: PathBuf,
     /// Unix seconds of the run's wall-clock zero (this session's start less
     /// the earlier sessions' seconds), so that `wall_time` = zero + `wall_s`.
@@ -119,7 +120,7 @@ impl EventWriter {
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0.0, |d| d.as_secs_f64());
         let mut w = EventWriter {
-            out: crate::metrics::Sink::Buffer(Vec::new()),
+            out: Sink::default(),
             path,
             zero: now - before_s,
         };
@@ -134,7 +135,7 @@ impl EventWriter {
 
     /// Writes what is buffered as the file (atomically), then appends to it.
     pub fn persist(&mut self) -> anyhow::Result<()> {
-        self.out.persist(&self.path)
+        Ok(self.out.persist(&self.path)?)
     }
 
     /// Appends the scalars of one metrics record at `env_steps`, `wall_s`

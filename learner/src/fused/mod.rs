@@ -14,15 +14,13 @@
 //! - [`adam`]: burn's Adam as one pass per tensor, bit for bit.
 //!
 //! `ppo.fused_update = false` trains with burn's autodiff ops instead (and
-//! `ppo.fused_adam = false` with burn's Adam), so the two can be compared.
+//! `ppo.fused_adam = false` with burn's Adam), so the two can be compared
+//! (the tests that compare them: `fused_against_burn`, beside [`crate::ppo`]).
 
 pub mod adam;
 pub mod loss;
 pub mod mlp;
 pub mod simd;
 pub mod update;
-
-#[cfg(test)]
-mod tests;
 
 pub use adam::FusedAdam;

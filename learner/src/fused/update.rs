@@ -22,7 +22,7 @@
 
 use super::loss::{self, ActorSums, Rows};
 use super::mlp::Tape;
-use crate::storage::Batch;
+use crate::batch::Batch;
 use burn::backend::flex::FlexTensor;
 use burn::backend::Flex;
 use burn::module::{Module, ModuleVisitor, Param, ParamId};

@@ -9,9 +9,9 @@
 //! `max(|g|, 1e-3 max|g|)` per entry. Shapes: minibatches of 1 and sizes that
 //! are not multiples of the vector width (8), next to the paper's.
 
-use super::loss::{self, Rows};
-use super::mlp::{backward, forward, offsets, Tape};
-use super::update::Params;
+use crate::fused::loss::{self, Rows};
+use crate::fused::mlp::{backward, forward, offsets, Tape};
+use crate::fused::update::Params;
 use burn::optim::GradientsParams;
 use burn::prelude::*;
 use rand::{Rng, SeedableRng};
@@ -164,7 +164,7 @@ fn ppo_rows(
     s: &NetworkSpec,
     rows: usize,
     rng: &mut ChaCha8Rng,
-) -> crate::ppo::Batch {
+) -> crate::batch::Batch {
     let device = Device::flex();
     let obs = uniform(rng, rows * s.obs_dim, 2.0);
     let actor = m.actor.valid();
@@ -193,7 +193,7 @@ fn ppo_rows(
             }
         })
         .collect();
-    crate::ppo::Batch {
+    crate::batch::Batch {
         obs,
         actions,
         log_probs,
