@@ -9,7 +9,7 @@ use std::hint::black_box;
 fn main() {
     let model = Model::from_urdf_file(default_urdf_path()).expect("robot loads");
     let mut s = State::neutral(&model);
-    s.q[2] = 0.35;
+    s.q[2] = rfsr_common::env::BASE_HEIGHT;
     for (k, b) in model.bodies[1..].iter().enumerate() {
         s.q[b.idx_q] = 0.3 * (k as f64 + 1.0).sin();
         s.v[b.idx_v] = if k < 3 { 40.0 } else { 0.5 } * (k as f64 * 0.7).cos();
@@ -47,7 +47,7 @@ fn main() {
     }
     // Environment steps with random actions (drawn beforehand).
     let mut env =
-        rfsr_common::env::Env::new(&rfsr_common::env::RunConfig::paper(), 0, 0).expect("env");
+        rfsr_common::env::Env::new(&rfsr_common::config::RunConfig::paper(), 0, 0).expect("env");
     use rand::{Rng, SeedableRng};
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
     let actions: Vec<f32> = (0..4096 * 9).map(|_| rng.random_range(-1.0..1.0)).collect();

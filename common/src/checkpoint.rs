@@ -79,6 +79,14 @@ impl<T: Serialize + serde::de::DeserializeOwned> Checkpoint<T> {
         Self::from_json(&text, &path.display().to_string())
     }
 
+    /// A checkpoint from the bytes a file holds: bytes that are not UTF-8
+    /// text are an error naming `name`, the rest as [`Checkpoint::from_json`].
+    pub fn from_bytes(bytes: &[u8], name: &str) -> anyhow::Result<Self> {
+        let text = std::str::from_utf8(bytes)
+            .with_context(|| format!("{name} is not an rfsr checkpoint (not UTF-8 text)"))?;
+        Self::from_json(text, name)
+    }
+
     /// A checkpoint from its JSON text; `name` (its file, say) names it in errors.
     pub fn from_json(text: &str, name: &str) -> anyhow::Result<Self> {
         let c: Self = serde_json::from_str(text)
@@ -211,12 +219,15 @@ mod tests {
             ..ProptestConfig::default()
         })]
 
-        /// Bytes of a valid file replaced, deleted or inserted: a value or
-        /// an error, never a panic.
+        /// Bytes of a valid file replaced, deleted or inserted (JSON's
+        /// characters, or any byte: half the cases are not UTF-8): a value
+        /// or an error, never a panic; bytes that are not UTF-8 an error.
         #[test]
         fn mutated_checkpoints_never_panic(
-            edits in prop::collection::vec((0.0..1.0f64, 0u8..3, prop::sample::select(
-                b"0123456789-+.e,:[]{}\"x ".to_vec())), 1..6),
+            edits in prop::collection::vec((0.0..1.0f64, 0u8..3, prop_oneof![
+                prop::sample::select(b"0123456789-+.e,:[]{}\"x ".to_vec()),
+                any::<u8>(),
+            ]), 1..6),
         ) {
             let mut bytes = small().into_bytes();
             for (at, op, b) in edits {
@@ -227,8 +238,9 @@ mod tests {
                     _ => bytes.insert(i, b),
                 }
             }
-            if let Ok(text) = String::from_utf8(bytes) {
-                let _ = <Checkpoint>::from_json(&text, "mutated");
+            let loaded = <Checkpoint>::from_bytes(&bytes, "mutated");
+            if std::str::from_utf8(&bytes).is_err() {
+                prop_assert!(loaded.unwrap_err().to_string().contains("not UTF-8"));
             }
         }
     }

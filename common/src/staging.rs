@@ -7,8 +7,8 @@
 //! `<cylinder>` radii) and the run config (wheel and arm joint names, tool frame);
 //! poses from forward kinematics of recorded configurations. World frame, metres.
 
+use crate::config::RunConfig;
 use crate::dynamics::{forward_kinematics, frame_placement};
-use crate::env::RunConfig;
 use crate::model::JointKind;
 use crate::{Data, Model};
 use anyhow::Context;

@@ -25,7 +25,7 @@
 //!
 //! Gains and caps: the config's `[baseline]` section ([`BaselineSection`]).
 
-use super::ik::{reached, IkSolver};
+use super::ik::{reached, IkSolver, BASELINE_PLAN};
 use super::task::Env;
 use crate::config::BaselineSection;
 use crate::dynamics::{crba, frame_jacobian, ReferenceFrame};
@@ -102,7 +102,14 @@ impl BaselineController {
                 for (&k, &a) in arm.iter().zip(start) {
                     q0[env.model().bodies[k + 1].idx_q] = a;
                 }
-                let e = ik.solve(env.model(), &q0, env.tool_frame(), &target, 0.05, 100);
+                let e = ik.solve(
+                    env.model(),
+                    &q0,
+                    env.tool_frame(),
+                    &target,
+                    BASELINE_PLAN.lambda,
+                    BASELINE_PLAN.max_iterations,
+                );
                 (ik.q().clone(), reached(e.position, e.orientation))
             };
             let (plan, _) = match &self.plan {

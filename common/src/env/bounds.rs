@@ -17,8 +17,9 @@
 //! `tanh` within 1. Sensing noise widens each bound by 10 of its standard
 //! deviations (a Gaussian passes that with probability 1 - 1e-23).
 
+use super::observation::{Bound, ObsGroup, ObsLayout};
 use super::{EnvError, Roles};
-use crate::config::{ObservationKind, RunConfig};
+use crate::config::RunConfig;
 use crate::model::Model;
 
 /// How far an observation entry may be from what the env makes.
@@ -74,66 +75,22 @@ impl ObsBounds {
         Ok(ObsBounds::new(config, &model, &roles))
     }
 
-    /// The bounds of `config`'s observation on `model` (the URDF's robot).
+    /// The bounds of `config`'s observation on `model` (the URDF's robot):
+    /// each observed group of its [`ObsLayout`] by its [`Bound`], widened
+    /// by the group's own sensing noise.
     pub fn new(config: &RunConfig, model: &Model, roles: &Roles) -> ObsBounds {
-        let n = &config.sensing;
-        let (wheels, arm) = roles.joints.split_at(roles.wheels);
-        let limit = |j: usize| &model.bodies[j + 1].limits;
-        let range = |lo: f64, hi: f64, sigma: f64| {
-            let pad = SIGMAS * sigma + SLACK;
-            Entry::Range((lo - pad) as f32, (hi + pad) as f32)
-        };
-        let sym = |b: f64, sigma: f64| range(-b, b, sigma);
-        let rate = |j: usize| sym(RATE_FACTOR * limit(j).velocity + 2.0, n.rate_noise);
-        let reach: f64 = model.bodies.iter().map(|b| b.placement.trans.norm()).sum();
-        let t = &config.target;
-        let episode = config.task.max_steps as f64 * config.physics.dt;
-        let spin = t.spin_rate.to_radians();
-        let target_motion = t.drift_speed * episode + t.spin_radius;
-        let position = nalgebra::Vector3::from(config.task.target_position).norm()
-            + 2.0 * reach
-            + 1.0
-            + target_motion;
-        let base_rate: f64 = roles.joints.iter().map(|&j| limit(j).velocity).sum();
-
-        let mut entries = QUATERNION.to_vec();
-        for &j in arm {
-            let l = limit(j);
-            entries.push(range(
-                l.lower - ANGLE_SLACK,
-                l.upper + ANGLE_SLACK,
-                n.joint_noise,
-            ));
+        let layout = ObsLayout::new(config);
+        let limits = Limits::new(config, model, roles);
+        let mut entries = Vec::with_capacity(layout.dim());
+        for g in layout.observed() {
+            let before = entries.len();
+            limits.group(g, &mut entries);
+            debug_assert_eq!(entries.len() - before, g.len(), "bounds of {}", g.name);
         }
-        entries.extend([sym(position, n.position_noise); 3]);
-        entries.extend(QUATERNION);
-        entries.extend([sym(base_rate, n.rate_noise); 3]);
-        let o = &config.observation;
-        if o.kind == ObservationKind::Extended {
-            entries.extend([sym(position, n.position_noise); 3]);
-            entries.extend(QUATERNION);
-            if o.target_velocity {
-                let v = t.drift_speed + spin * t.spin_radius;
-                entries.extend([sym(v, n.velocity_noise); 3]);
-                entries.extend([sym(spin, n.rate_noise); 3]);
-            }
-            if o.joint_rates {
-                entries.extend(arm.iter().map(|&j| rate(j)));
-            }
-            if o.wheel_speeds {
-                entries.extend(wheels.iter().map(|&j| rate(j)));
-            }
-            if o.tool_errors {
-                entries.extend([sym(2.0 * position, n.position_noise * 2.0); 3]);
-                entries.extend([sym(std::f64::consts::PI, 0.0); 3]);
-            }
-            if !o.fine_errors.is_empty() {
-                entries.extend([sym(1.0, 0.0); 6]);
-            }
+        ObsBounds {
+            entries,
+            names: layout.names(),
         }
-        let names = super::obs_names(config);
-        debug_assert_eq!(entries.len(), names.len());
-        ObsBounds { entries, names }
     }
 
     /// Observation length.
@@ -197,4 +154,86 @@ impl ObsBounds {
         }
         Ok(())
     }
+}
+
+/// The physical limits the bounds are made of, from the config and the
+/// URDF's robot.
+struct Limits<'a> {
+    model: &'a Model,
+    roles: &'a Roles,
+    /// Any position the env reports [m]: the target's distance from the
+    /// origin, twice the robot's reach, 1 m, and the target's motion over
+    /// an episode.
+    position: f64,
+    /// The base's rate: every joint's velocity limit summed [rad/s].
+    base_rate: f64,
+    /// The target's speed: drift plus spin times its radius [m/s].
+    target_speed: f64,
+    /// The target's spin [rad/s].
+    target_spin: f64,
+    /// The position noise [m] (the tool errors subtract two noisy positions).
+    position_noise: f64,
+}
+
+impl<'a> Limits<'a> {
+    fn new(config: &RunConfig, model: &'a Model, roles: &'a Roles) -> Limits<'a> {
+        let reach: f64 = model.bodies.iter().map(|b| b.placement.trans.norm()).sum();
+        let t = &config.target;
+        let episode = config.task.max_steps as f64 * config.physics.dt;
+        let spin = t.spin_rate.to_radians();
+        let target_motion = t.drift_speed * episode + t.spin_radius;
+        Limits {
+            model,
+            roles,
+            position: nalgebra::Vector3::from(config.task.target_position).norm()
+                + 2.0 * reach
+                + 1.0
+                + target_motion,
+            base_rate: roles
+                .joints
+                .iter()
+                .map(|&j| model.bodies[j + 1].limits.velocity)
+                .sum(),
+            target_speed: t.drift_speed + spin * t.spin_radius,
+            target_spin: spin,
+            position_noise: config.sensing.position_noise,
+        }
+    }
+
+    /// Appends group `g`'s entries.
+    fn group(&self, g: &ObsGroup, out: &mut Vec<Entry>) {
+        let sigma = g.noise.sigma;
+        let limit = |j: usize| &self.model.bodies[j + 1].limits;
+        let rate = |j: usize| sym(RATE_FACTOR * limit(j).velocity + 2.0, sigma);
+        let (wheels, arm) = self.roles.joints.split_at(self.roles.wheels);
+        match g.bound {
+            Bound::Quaternion => out.extend(QUATERNION),
+            Bound::Position => out.extend([sym(self.position, sigma); 3]),
+            Bound::ArmAngles => out.extend(arm.iter().map(|&j| {
+                let l = limit(j);
+                range(l.lower - ANGLE_SLACK, l.upper + ANGLE_SLACK, sigma)
+            })),
+            Bound::BaseRate => out.extend([sym(self.base_rate, sigma); 3]),
+            Bound::TargetSpeed => out.extend([sym(self.target_speed, sigma); 3]),
+            Bound::TargetSpin => out.extend([sym(self.target_spin, sigma); 3]),
+            Bound::ArmRates => out.extend(arm.iter().map(|&j| rate(j))),
+            Bound::WheelSpeeds => out.extend(wheels.iter().map(|&j| rate(j))),
+            Bound::ToolErrors => {
+                out.extend([sym(2.0 * self.position, 2.0 * self.position_noise); 3]);
+                out.extend([sym(std::f64::consts::PI, 0.0); 3]);
+            }
+            Bound::Unit => out.extend(std::iter::repeat_n(sym(1.0, 0.0), g.len())),
+        }
+    }
+}
+
+/// `lo <= x <= hi`, widened by [`SIGMAS`] deviations and [`SLACK`].
+fn range(lo: f64, hi: f64, sigma: f64) -> Entry {
+    let pad = SIGMAS * sigma + SLACK;
+    Entry::Range((lo - pad) as f32, (hi + pad) as f32)
+}
+
+/// `|x| <= b`, widened as [`range`].
+fn sym(b: f64, sigma: f64) -> Entry {
+    range(-b, b, sigma)
 }

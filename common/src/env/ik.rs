@@ -54,6 +54,34 @@ pub const NULL_GAIN: f64 = 0.1;
 /// The base attitude (x, y, z, w) the task asks for: the identity.
 pub const UPRIGHT: [f64; 4] = [0.0, 0.0, 0.0, 1.0];
 
+/// How long a damped least-squares solve runs.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct IkSettings {
+    /// The damping [m] (`lambda` of [`IkSolver::solve`]).
+    pub lambda: f64,
+    /// Iterations per solve.
+    pub max_iterations: usize,
+    /// Rounds of a free-floating solve ([`IkSolver::solve_free_floating`]:
+    /// each moves the base by the arm's reaction, then solves again).
+    pub rounds: usize,
+}
+
+/// The reset's reach check of a drawn target (`reset.reachable_targets`):
+/// generous, since a target wrongly found unreachable is redrawn.
+pub const REACH_CHECK: IkSettings = IkSettings {
+    lambda: 0.05,
+    max_iterations: 200,
+    rounds: 10,
+};
+
+/// The baseline's plan: fewer iterations, since it solves again from its
+/// last plan while it moves.
+pub const BASELINE_PLAN: IkSettings = IkSettings {
+    lambda: 0.05,
+    max_iterations: 100,
+    rounds: 1,
+};
+
 /// Damped least squares for a fixed set of joints, with its buffers.
 #[derive(Clone, Debug)]
 pub struct IkSolver {

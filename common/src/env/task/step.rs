@@ -1,0 +1,155 @@
+//! The step: the command checked and delayed, then `action.repeat` times
+//! safety layer → scale → physics → kinematics → errors → reward → done
+//! flags.
+
+use super::{Env, EnvError, StepInfo};
+use crate::dynamics::{forward_kinematics_like, forward_kinematics_velocity, frame_placement};
+use crate::env::reward::{reward, Errors};
+use crate::env::shield::ShieldGains;
+use crate::spatial::quaternion_of;
+
+impl Env {
+    /// Kinematics of the current state -> tool pose and the three errors.
+    pub(super) fn update_errors(&mut self) {
+        let (model, data) = self.sim.model_and_data();
+        forward_kinematics_velocity(
+            model,
+            data,
+            self.state.q.as_slice(),
+            self.state.v.as_slice(),
+        );
+        self.tool_pose = frame_placement(model, data, self.roles.tool);
+        let tool_rot = quaternion_of(&self.tool_pose.rot);
+        let base_rot = quaternion_of(&data.o_m_i[0].rot);
+        self.errors = Errors {
+            position: (self.target_position - self.tool_pose.trans).norm(),
+            orientation: (self.target_rotation * tool_rot.inverse()).angle(),
+            base: base_rot.angle(),
+            base_rate: self.state.v.fixed_rows::<3>(3).norm(),
+        };
+    }
+
+    /// Applies `action` ([`Env::action_dim`] entries in [-1, 1]; clipped; NaN/inf rejected before
+    /// anything moves) for `action.repeat` physics steps, each with the safety
+    /// layer where `action.base_shield` is set; the episode ends at the first
+    /// physics step that succeeds, passes the base limit or reaches the cap.
+    pub fn step(&mut self, action: &[f32]) -> Result<StepInfo, EnvError> {
+        if action.len() != self.action.len() {
+            return Err(EnvError::ActionLength {
+                got: action.len(),
+                expected: self.action.len(),
+            });
+        }
+        if let Some((index, &value)) = action.iter().enumerate().find(|(_, a)| !a.is_finite()) {
+            return Err(EnvError::NonFiniteAction { index, value });
+        }
+        for (c, &a) in self.command.iter_mut().zip(action) {
+            *c = f64::from(a).clamp(-1.0, 1.0);
+        }
+        if self.delay > 0 {
+            // The motors get the oldest command in flight; this one joins the queue.
+            let n = self.command.len();
+            let queue = &mut self.in_flight[..self.delay as usize * n];
+            queue.rotate_left(n);
+            let newest = queue.len() - n;
+            queue[newest..].swap_with_slice(&mut self.command);
+        }
+        let mut info = StepInfo {
+            reward: 0.0,
+            terminated: false,
+            success: false,
+            truncated: false,
+            errors: self.errors,
+            shield: 0.0,
+            worst_base: 0.0,
+        };
+        for _ in 0..self.config.action.repeat {
+            self.physics_step(&mut info)?;
+            if info.terminated || info.truncated {
+                break;
+            }
+        }
+        self.draw_noise();
+        Ok(info)
+    }
+
+    /// One physics step of [`Env::step`] with the clipped command, its
+    /// outcome added to `info`.
+    fn physics_step(&mut self, info: &mut StepInfo) -> Result<(), EnvError> {
+        self.action.copy_from_slice(&self.command);
+        let change = self.apply_shield();
+        info.shield += change;
+        if change > 0.0 {
+            info.reward -= self.config.reward.shield_weight * change;
+        }
+        for (k, &j) in self.roles.joints.iter().enumerate() {
+            self.targets[j] = self.action[k] * self.action_scale[k];
+        }
+        let applied = self.sim.step(&mut self.state, &self.targets)?;
+        self.torques.copy_from_slice(applied);
+        self.steps += 1;
+        if let Some(m) = &self.motion {
+            (self.target_position, self.target_rotation) = m.pose_at(self.time());
+        }
+        self.update_errors();
+        let t = &self.config.task;
+        let e = &self.errors;
+        let [sp, so, sb] = self.success;
+        let within = e.position < sp && e.orientation < so && e.base < sb;
+        self.held = if within { self.held + 1 } else { 0 };
+        let success = self.held >= self.hold_steps;
+        let violated = !success && e.base > t.base_limit;
+        info.reward += reward(
+            &self.config.reward,
+            e,
+            &self.action,
+            &self.prev_action,
+            success,
+        );
+        if violated {
+            info.reward -= self.config.reward.base_limit_penalty;
+        }
+        self.prev_action.copy_from_slice(&self.action);
+        info.success = success;
+        info.terminated = success || violated;
+        info.truncated = !info.terminated && self.steps >= t.max_steps;
+        info.errors = self.errors;
+        info.worst_base = info.worst_base.max(e.base);
+        Ok(())
+    }
+
+    /// The safety layer (`action.base_shield`) on `self.action`; the size of
+    /// its change (0 when off or when the command passed).
+    fn apply_shield(&mut self) -> f64 {
+        let a = &self.config.action;
+        if !a.base_shield.is_finite() {
+            return 0.0;
+        }
+        let gains = ShieldGains {
+            bound: a.base_shield,
+            gain: a.shield_gain,
+            arm_weight: a.shield_arm_weight,
+        };
+        let dt = self.config.physics.dt;
+        let (model, data) = match self.nominal.as_mut() {
+            Some(n) => {
+                // The controller's model at the same state: the simulator's
+                // placements (kept current after every step) with its own inertias.
+                forward_kinematics_like(&n.model, &mut n.data, self.sim.data());
+                (&n.model, &mut n.data)
+            }
+            None => self.sim.model_and_data(),
+        };
+        self.shield.apply(
+            model,
+            data,
+            &self.state,
+            &self.roles.joints,
+            &self.action_scale,
+            self.roles.wheels,
+            dt,
+            &gains,
+            &mut self.action,
+        )
+    }
+}
