@@ -6,8 +6,9 @@
 use crate::load_model;
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt;
+use rfsr_common::config::RunConfig;
 use rfsr_common::dynamics::{aba, crba, rnea};
-use rfsr_common::env::{Env, RunConfig};
+use rfsr_common::env::Env;
 use rfsr_common::{Data, Integrator, Model, PhysicsConfig, Simulator, State};
 use std::hint::black_box;
 use std::path::Path;
@@ -43,7 +44,7 @@ fn time_ns(budget: Duration, mut f: impl FnMut()) -> f64 {
 /// A moving state: folded arm, base tumbling slowly, wheels spinning.
 fn bench_state(model: &Model) -> State {
     let mut s = State::neutral(model);
-    s.q[2] = 0.35;
+    s.q[2] = rfsr_common::env::BASE_HEIGHT;
     for (k, b) in model.bodies[1..].iter().enumerate() {
         s.q[b.idx_q] = 0.3 * (k as f64 + 1.0).sin();
         s.v[b.idx_v] = if k < 3 { 40.0 } else { 0.5 } * (k as f64 * 0.7).cos();

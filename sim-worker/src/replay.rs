@@ -3,7 +3,8 @@
 //! simulators and for debugging policies action by action.
 
 use anyhow::{bail, Context};
-use rfsr_common::env::{Env, RunConfig};
+use rfsr_common::config::RunConfig;
+use rfsr_common::env::Env;
 use serde::Deserialize;
 use std::io::{BufRead, Write};
 use std::path::Path;

@@ -178,7 +178,7 @@ fn replay_prints_one_json_line_per_step() {
     assert_eq!(last["truncated"], false);
     // The shoulder pan joint (q[10]) moved at 0.5 x the config's joint speed for
     // 25 steps of 1/240 s.
-    let speed = rfsr_common::env::RunConfig::from_file(paper_config())
+    let speed = rfsr_common::config::RunConfig::from_file(paper_config())
         .unwrap()
         .action
         .joint_speed;

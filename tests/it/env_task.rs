@@ -6,11 +6,9 @@
 
 use nalgebra::{UnitQuaternion, Vector3};
 use rand::Rng;
+use rfsr_common::config::{ConfigError, ObservationKind, RunConfig};
 use rfsr_common::dynamics::{center_of_mass, forward_kinematics};
-use rfsr_common::env::{
-    solve_ik, BaselineController, ConfigError, Env, EnvError, IkSolver, ObservationKind, RunConfig,
-    VecEnv, UPRIGHT,
-};
+use rfsr_common::env::{solve_ik, BaselineController, Env, EnvError, IkSolver, VecEnv, UPRIGHT};
 use rfsr_common::spatial::Se3;
 use rfsr_common::Data;
 use std::path::Path;
@@ -59,7 +57,7 @@ fn config_extends_another_file() {
     let c = RunConfig::from_file(sub.join("child.toml")).unwrap();
     assert_eq!(
         c.reward.kind,
-        rfsr_common::env::RewardKind::Log,
+        rfsr_common::config::RewardKind::Log,
         "from the base"
     );
     assert_eq!((c.reward.threshold, c.ppo.seed), (0.5, 3), "from the child");

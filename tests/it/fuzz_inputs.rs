@@ -9,10 +9,54 @@ use proptest::prelude::*;
 use rfsr_common::config::RunConfig;
 use rfsr_common::Model;
 
-const PAPER: &str = include_str!("../configs/paper.toml");
-const SHIELDED: &str = include_str!("../configs/shielded_hold.toml");
-const URDF: &str = include_str!("../assets/rfsr.urdf");
-const PANDA: &str = include_str!("../assets/panda.urdf");
+const PAPER: &str = include_str!("../../configs/paper.toml");
+const SHIELDED: &str = include_str!("../../configs/shielded_hold.toml");
+/// The files `shielded_hold.toml` extends, base last.
+const CHAIN: [(&str, &str); 4] = [
+    ("shielded_hold.toml", SHIELDED),
+    ("shielded.toml", include_str!("../../configs/shielded.toml")),
+    ("robust.toml", include_str!("../../configs/robust.toml")),
+    ("paper.toml", PAPER),
+];
+
+/// Loads `name` through the file loader (`extends` and all) from an
+/// in-memory folder holding the shipped chain, with `name` replaced by `text`.
+fn load(name: &str, text: &str) -> Result<RunConfig, rfsr_common::config::ConfigError> {
+    let folder = std::path::Path::new("/in-memory/configs");
+    let mut read = |p: &std::path::Path| -> std::io::Result<String> {
+        let file = p.file_name().and_then(|f| f.to_str()).unwrap_or("");
+        if p.parent() != Some(folder) {
+            return Err(std::io::ErrorKind::NotFound.into());
+        }
+        if file == name {
+            return Ok(text.to_string());
+        }
+        CHAIN
+            .iter()
+            .find(|(f, _)| *f == file)
+            .map(|(_, t)| t.to_string())
+            .ok_or_else(|| std::io::ErrorKind::NotFound.into())
+    };
+    RunConfig::from_file_with(&folder.join(name), &mut read)
+}
+
+/// The in-memory folder is the real one: the shipped chain loads through it
+/// as it does from `configs/`, so the mutated cases below reach `extends`
+/// and validation.
+#[test]
+fn the_in_memory_chain_loads_as_the_shipped_files_do() {
+    let configs = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+    for (name, text) in CHAIN {
+        let mut from_memory = load(name, text).expect(name);
+        let mut from_disk = RunConfig::from_file(configs.join(name)).expect(name);
+        // physics.urdf is resolved against each folder.
+        from_memory.physics.urdf = Default::default();
+        from_disk.physics.urdf = Default::default();
+        assert_eq!(from_memory, from_disk, "{name}");
+    }
+}
+const URDF: &str = include_str!("../../assets/rfsr.urdf");
+const PANDA: &str = include_str!("../../assets/panda.urdf");
 
 /// One edit: at a fraction of the text, delete, insert or replace a
 /// character, or drop or repeat the line there.
@@ -83,10 +127,14 @@ proptest! {
         edits in prop::collection::vec(edit(), 1..8),
         shielded in any::<bool>(),
     ) {
-        // shielded_hold.toml's `extends` is resolved against no folder here:
-        // a clear error too.
-        let text = apply(if shielded { SHIELDED } else { PAPER }, &edits);
-        let _ = RunConfig::from_toml_str(&text);
+        // Through the file loader, so shielded_hold.toml's `extends` chain
+        // is followed (from an in-memory folder) and the merged config
+        // validated: a config that loads is a valid one.
+        let (name, original) = if shielded { CHAIN[0] } else { CHAIN[3] };
+        let text = apply(original, &edits);
+        if let Ok(config) = load(name, &text) {
+            prop_assert!(config.validate().is_ok());
+        }
     }
 
     #[test]

@@ -18,7 +18,7 @@ use rfsr_tests::{max_abs, random_state, random_vector, rng, robot, MODERATE};
 /// A folded arm pose (the same kind of start the environment uses): rad.
 fn folded(model: &Model) -> State {
     let mut s = State::neutral(model);
-    s.q[2] = 0.35;
+    s.q[2] = rfsr_common::env::BASE_HEIGHT;
     for (name, angle) in [
         ("shoulder_lift_joint", -1.2),
         ("elbow_joint", 2.0),

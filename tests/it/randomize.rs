@@ -190,7 +190,7 @@ fn drift_on_drawn_robot(integrator: Integrator, dt: f64, conserve: bool) -> f64 
     sim.scale_model(&nominal, &scales);
     let mut data = Data::new(&written);
     let mut s = State::neutral(&nominal);
-    s.q[BASE_Z] = 0.35;
+    s.q[BASE_Z] = rfsr_common::env::BASE_HEIGHT;
     let n = nominal.n_joints();
     let mut targets = vec![0.0; n];
     let mut worst: f64 = 0.0;

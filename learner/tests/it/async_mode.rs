@@ -6,7 +6,7 @@
 
 use learner::runner::{train, TrainOptions};
 use learner::supervisor::Launch;
-use rfsr_common::env::RunConfig;
+use rfsr_common::config::RunConfig;
 
 #[test]
 fn async_mode_trains_within_the_lag() {

@@ -11,7 +11,7 @@ use learner::metrics::read_history;
 use learner::runner::{best_eval, evaluation, train, TrainOptions};
 use rfsr_common::config::RunConfig;
 
-mod support;
+use crate::support;
 
 /// Trains the small config from randomized starts (several different
 /// evaluation episodes) with `eval` applied, for `updates` updates, in a fresh

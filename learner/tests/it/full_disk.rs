@@ -5,7 +5,7 @@
 //! then continues to the same networks, bit for bit, as a run that never
 //! failed; a metrics line torn by such a failure does not stop a resume.
 
-mod support;
+use crate::support;
 
 use std::path::Path;
 use std::process::Command;
@@ -37,7 +37,7 @@ fn checkpoint(run: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(run.join("checkpoint.json")).unwrap()).unwrap()
 }
 
-fn setup(name: &str) -> (std::path::PathBuf, std::path::PathBuf, serde_json::Value) {
+fn setup(name: &str) -> (support::TempDir, std::path::PathBuf, serde_json::Value) {
     let (dir, config) = support::small_config_file(&format!("full-disk-{name}"), 2, 1);
     let (ok, err) = learner(&config, &dir.join("straight"), 4, false);
     assert!(ok, "{err}");

@@ -5,7 +5,7 @@
 use learner::checkpoint::Checkpoint;
 use learner::runner::{train, TrainOptions};
 
-mod support;
+use crate::support;
 
 #[test]
 fn fused_and_burns_adam_train_the_same() {

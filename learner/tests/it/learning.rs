@@ -3,7 +3,8 @@
 //! 64-step episodes — the success rate goes from below 10 % (the untrained
 //! policy) to at least 80 % within a fixed step budget.
 
-use rfsr_common::env::{Env, RewardKind, RunConfig};
+use rfsr_common::config::{RewardKind, RunConfig};
+use rfsr_common::env::Env;
 
 fn small_task() -> RunConfig {
     let mut c = RunConfig::paper();

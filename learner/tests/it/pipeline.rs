@@ -18,8 +18,8 @@ use std::time::{Duration, Instant};
 const UPDATES: u64 = 40;
 const STEPS_PER_UPDATE: u64 = 2 * 64 * 4;
 
-mod support;
-use support::sim_worker as worker_bin;
+use crate::support;
+use crate::support::sim_worker as worker_bin;
 
 /// Every draw of the environments' streams on (a moving target, a drawn
 /// robot, noise, delay: `configs/uncertain.toml`), so the restarted worker's

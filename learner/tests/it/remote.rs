@@ -26,8 +26,8 @@ use std::process::{Command, Stdio};
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
-mod support;
-use support::{fingerprint, sim_worker};
+use crate::support;
+use crate::support::{fingerprint, sim_worker};
 
 fn config() -> rfsr_common::config::RunConfig {
     let mut c = support::small_config(40, 32, 4, 23);

@@ -9,10 +9,10 @@ use learner::checkpoint::Checkpoint;
 use learner::runner::{train, TrainOptions};
 use learner::supervisor::Launch;
 use rfsr_common::config::LrSchedule;
-use rfsr_common::env::RunConfig;
+use rfsr_common::config::RunConfig;
 use std::path::Path;
 
-mod support;
+use crate::support;
 
 fn small() -> RunConfig {
     let mut c = support::small_config(100, 64, 4, 11);

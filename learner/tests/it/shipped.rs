@@ -7,7 +7,7 @@
 //! the physics, the environment or the network code that breaks them fails here.
 
 use learner::eval::{evaluate, starts, Controller, Summary};
-use rfsr_common::env::RunConfig;
+use rfsr_common::config::RunConfig;
 use std::path::Path;
 
 fn root() -> &'static Path {

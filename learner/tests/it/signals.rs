@@ -6,7 +6,7 @@
 //! continues to the same networks, bit for bit, as a run never stopped,
 //! with every rollout accepted and trained once.
 
-mod support;
+use crate::support;
 
 use std::os::unix::process::CommandExt;
 use std::path::Path;
@@ -57,6 +57,52 @@ fn finished(run: &Path) -> (Vec<u32>, u64, u64) {
     )
 }
 
+/// A moment in a run, read from its progress (not the clock, so that a
+/// faster or slower machine stops at the same stage).
+#[derive(Clone, Copy, Debug)]
+enum Moment {
+    /// At once: the learner is starting.
+    Spawned,
+    /// The run folder's `run.json` is written: the workers are starting.
+    Launched,
+    /// This many updates are in `metrics.jsonl`: the next is gathering,
+    /// learning, evaluating or checkpointing.
+    Updates(usize),
+}
+
+/// The moments the stop test signals at, over the 6 updates of its run.
+const MOMENTS: [Moment; 10] = [
+    Moment::Spawned,
+    Moment::Launched,
+    Moment::Updates(1),
+    Moment::Updates(1),
+    Moment::Updates(2),
+    Moment::Updates(3),
+    Moment::Updates(3),
+    Moment::Updates(4),
+    Moment::Updates(5),
+    Moment::Updates(5),
+];
+
+/// Waits until `child`'s run in `run` reaches `moment` (or the child ends;
+/// a watchdog fails the test after 5 minutes).
+fn reach(child: &mut std::process::Child, run: &Path, moment: Moment) {
+    let start = std::time::Instant::now();
+    let reached = || match moment {
+        Moment::Spawned => true,
+        Moment::Launched => run.join("run.json").exists(),
+        Moment::Updates(n) => std::fs::read_to_string(run.join("metrics.jsonl"))
+            .is_ok_and(|t| t.lines().count() >= n),
+    };
+    while !reached() && child.try_wait().unwrap().is_none() {
+        assert!(
+            start.elapsed() < Duration::from_secs(300),
+            "the run never reached {moment:?}"
+        );
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
 #[test]
 fn a_stop_signal_at_any_moment_is_a_clean_stop() {
     let (dir, config) = support::small_config_file("signals", 1, 2);
@@ -70,16 +116,14 @@ fn a_stop_signal_at_any_moment_is_a_clean_stop() {
     let want = finished(&straight);
     assert_eq!(want.1, want.2, "every accepted rollout trained once");
     let mut stopped_early = 0;
-    for (k, ms) in [150u64, 300, 450, 600, 800, 1000, 1300, 1600, 2000, 2500]
-        .into_iter()
-        .enumerate()
-    {
+    for (k, moment) in MOMENTS.into_iter().enumerate() {
         let run = dir.join(format!("run{k}"));
         let group = k % 2 == 1;
         let mut cmd = train(&config, &run, false);
         cmd.process_group(0);
-        let child = cmd.spawn().unwrap();
-        std::thread::sleep(Duration::from_millis(ms));
+        let mut child = cmd.spawn().unwrap();
+        reach(&mut child, &run, moment);
+        let at = format!("{moment:?}");
         let (signal, target) = if group {
             ("-INT", format!("-{}", child.id()))
         } else {
@@ -90,10 +134,10 @@ fn a_stop_signal_at_any_moment_is_a_clean_stop() {
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(
             out.status.success(),
-            "{signal} after {ms} ms: {:?}\n{err}",
+            "{signal} at {at}: {:?}\n{err}",
             out.status
         );
-        assert!(!err.contains("error"), "{signal} after {ms} ms:\n{err}");
+        assert!(!err.contains("error"), "{signal} at {at}:\n{err}");
         let summary: serde_json::Value =
             serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().last().unwrap())
                 .unwrap();
@@ -103,14 +147,15 @@ fn a_stop_signal_at_any_moment_is_a_clean_stop() {
         let out = train(&config, &run, true).output().unwrap();
         assert!(
             out.status.success(),
-            "resume after {signal} at {ms} ms: {}",
+            "resume after {signal} at {at}: {}",
             String::from_utf8_lossy(&out.stderr)
         );
         // The same networks, and the rollouts of the two sessions add up:
         // each accepted once and trained once.
-        assert_eq!(finished(&run), want, "{signal} after {ms} ms, resumed");
+        assert_eq!(finished(&run), want, "{signal} at {at}, resumed");
     }
-    // The moments reached into the run, not only past its end.
+    // The moments reached into the run, not only past its end (those up
+    // to the fourth update leave at least two to go).
     assert!(
         stopped_early >= 5,
         "{stopped_early} of 10 stopped before the end"
@@ -149,11 +194,15 @@ fn with_a_remote_worker_a_stop_signal_is_a_clean_stop() {
             .unwrap()
     };
     let mut left_when_told = 0;
-    for (k, ms) in [400u64, 1200, 2500].into_iter().enumerate() {
+    for (k, moment) in [Moment::Launched, Moment::Updates(2), Moment::Updates(4)]
+        .into_iter()
+        .enumerate()
+    {
         let run = dir.join(format!("remote{k}"));
-        let child = learner(&run, false).spawn().unwrap();
+        let mut child = learner(&run, false).spawn().unwrap();
         let mut w = worker();
-        std::thread::sleep(Duration::from_millis(ms));
+        reach(&mut child, &run, moment);
+        let at = format!("{moment:?}");
         let _ = Command::new("kill")
             .args(["-TERM", &child.id().to_string()])
             .status();
@@ -161,10 +210,10 @@ fn with_a_remote_worker_a_stop_signal_is_a_clean_stop() {
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(
             out.status.success(),
-            "SIGTERM after {ms} ms: {:?}\n{err}",
+            "SIGTERM at {at}: {:?}\n{err}",
             out.status
         );
-        assert!(!err.contains("error"), "SIGTERM after {ms} ms:\n{err}");
+        assert!(!err.contains("error"), "SIGTERM at {at}:\n{err}");
         // A joined worker is told to stop and exits 0; one still trying to
         // join (a stop while the learner waited for it) is stopped here.
         let deadline = std::time::Instant::now() + Duration::from_secs(10);
@@ -179,7 +228,7 @@ fn with_a_remote_worker_a_stop_signal_is_a_clean_stop() {
         };
         match status {
             Some(s) => {
-                assert!(s.success(), "the remote worker after {ms} ms: {s:?}");
+                assert!(s.success(), "the remote worker at {at}: {s:?}");
                 left_when_told += 1;
             }
             None => {
@@ -192,7 +241,7 @@ fn with_a_remote_worker_a_stop_signal_is_a_clean_stop() {
         let out = resumed.wait_with_output().unwrap();
         assert!(
             out.status.success(),
-            "resume after {ms} ms: {}",
+            "resume at {at}: {}",
             String::from_utf8_lossy(&out.stderr)
         );
         assert!(w.wait().unwrap().success());
@@ -200,8 +249,8 @@ fn with_a_remote_worker_a_stop_signal_is_a_clean_stop() {
         let c: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(run.join("checkpoint.json")).unwrap())
                 .unwrap();
-        assert_eq!(c["updates"].as_u64(), Some(6), "after {ms} ms");
-        assert_eq!((accepted, trained), (12, 12), "after {ms} ms");
+        assert_eq!(c["updates"].as_u64(), Some(6), "at {at}");
+        assert_eq!((accepted, trained), (12, 12), "at {at}");
     }
     assert!(
         left_when_told >= 2,

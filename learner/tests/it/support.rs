@@ -1,6 +1,6 @@
-//! What the learner's integration tests share: a small, fast run config and
-//! the `sim-worker` executable. (Each test binary uses a part of it.)
-#![allow(dead_code)]
+//! What the learner's integration tests share: a temporary folder that
+//! removes itself, small, fast run configs, the `sim-worker` executable and
+//! a run's fingerprint.
 
 use learner::checkpoint::Checkpoint;
 use learner::runner::Outcome;
@@ -102,7 +102,45 @@ pub fn fingerprint(out: &Outcome, c: &Checkpoint) -> String {
     )
 }
 
-/// A fresh temporary folder `rfsr-<name>-<pid>` holding `small.toml`: the
+/// A fresh temporary folder `rfsr-<name>-<pid>`, removed when dropped (a
+/// failing test leaves nothing behind; `RFSR_KEEP_TEST_DIRS=1` keeps it to
+/// look at).
+#[derive(Debug)]
+pub struct TempDir(PathBuf);
+
+impl TempDir {
+    /// Makes the folder anew (a leftover of an earlier run is removed).
+    pub fn new(name: &str) -> TempDir {
+        let dir = std::env::temp_dir().join(format!("rfsr-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        TempDir(dir)
+    }
+}
+
+impl std::ops::Deref for TempDir {
+    type Target = std::path::Path;
+
+    fn deref(&self) -> &std::path::Path {
+        &self.0
+    }
+}
+
+impl AsRef<std::path::Path> for TempDir {
+    fn as_ref(&self) -> &std::path::Path {
+        &self.0
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        if std::env::var_os("RFSR_KEEP_TEST_DIRS").is_none() {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+}
+
+/// A fresh [`TempDir`] `rfsr-<name>-<pid>` holding `small.toml`: the
 /// paper config with 4 envs x 64 steps an update (256 env steps), 2 epochs,
 /// and the given evaluation and checkpoint periods [updates]. For tests that
 /// run the `learner` binary.
@@ -110,10 +148,8 @@ pub fn small_config_file(
     name: &str,
     eval_every: usize,
     checkpoint_every: usize,
-) -> (PathBuf, PathBuf) {
-    let dir = std::env::temp_dir().join(format!("rfsr-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+) -> (TempDir, PathBuf) {
+    let dir = TempDir::new(name);
     let config = dir.join("small.toml");
     std::fs::write(
         &config,

@@ -8,8 +8,8 @@
 use learner::checkpoint::RunState;
 use learner::eval::{evaluate, Controller};
 use learner::teacher::warm_start;
+use rfsr_common::config::ObservationKind;
 use rfsr_common::config::RunConfig;
-use rfsr_common::env::ObservationKind;
 use rfsr_common::policy::flat_parameters;
 
 fn config() -> RunConfig {

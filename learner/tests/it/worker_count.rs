@@ -12,8 +12,8 @@ use learner::supervisor::Launch;
 use rfsr_common::config::RunConfig;
 use std::path::{Path, PathBuf};
 
-mod support;
-use support::{fingerprint, sim_worker};
+use crate::support;
+use crate::support::{fingerprint, sim_worker};
 
 fn config() -> RunConfig {
     let mut c = support::small_config(40, 32, 4, 21);

@@ -1,0 +1,328 @@
+#!/usr/bin/env python3
+"""The house rules that neither rustc nor clippy checks, run first by
+scripts/test (under a second, before anything compiles):
+
+1. Imports go one way. In every crate, within every module that has
+   submodules (the crate root, `env`, `fused`, ...), the graph of which child
+   names which sibling has no cycle. A child's whole subtree counts as the
+   child; a name its parent re-exports (`pub use task::Env` in `env/mod.rs`)
+   counts as the module that defines it; test-only modules count too.
+2. Every dependency a manifest declares is used: its crate name appears in
+   the sources of the targets that can use it ([dependencies]: `src/`,
+   `build.rs`; [dev-dependencies]: also `tests/`, `benches/`, `examples/`).
+   A dependency kept for its features alone is listed, with its reason, in
+   `[package.metadata.cargo-machete] ignored` (cargo-machete's own key).
+3. No source file over 700 lines, but for the few still waiting to be split
+   (`STILL_LONG`): each of those may not grow, and leaves the list once it
+   is split (the list only shrinks).
+
+Exit 0 with one line per check, or 1 with every breach named.
+"""
+
+import pathlib
+import re
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+MAX_LINES = 700
+
+# Files over MAX_LINES not yet split by role, with their length when they
+# were listed: none may grow, none may be added.
+STILL_LONG = {
+    "common/src/link.rs": 1196,
+    "common/src/model.rs": 951,
+    "common/src/transport.rs": 821,
+    "learner/src/ppo.rs": 759,
+    "learner/src/runner.rs": 1013,
+    "learner/tests/it/remote.rs": 799,
+    "learner/src/storage.rs": 720,
+    "python/src/lib.rs": 826,
+    "tests/it/env_task.rs": 740,
+}
+
+
+def strip_comments(text):
+    """Rust source without its comments and with every string literal
+    emptied (a small lexer: line and nested block comments, strings, raw
+    strings, byte strings, char literals told from lifetimes)."""
+    out, i, n = [], 0, len(text)
+    while i < n:
+        c = text[i]
+        if text.startswith("//", i):
+            i = text.find("\n", i)
+            i = n if i < 0 else i
+        elif text.startswith("/*", i):
+            depth, i = 1, i + 2
+            while i < n and depth:
+                if text.startswith("/*", i):
+                    depth, i = depth + 1, i + 2
+                elif text.startswith("*/", i):
+                    depth, i = depth - 1, i + 2
+                else:
+                    i += 1
+        elif c == "r" and re.match(r'r#*"', text[i:i + 8]) and not (i and (text[i - 1].isalnum() or text[i - 1] == "_")):
+            hashes = re.match(r'r(#*)"', text[i:]).group(1)
+            close = text.find('"' + hashes, i + len(hashes) + 2)
+            out.append('""')
+            i = n if close < 0 else close + 1 + len(hashes)
+        elif c == '"':
+            i += 1
+            while i < n and text[i] != '"':
+                i += 2 if text[i] == "\\" else 1
+            out.append('""')
+            i += 1
+        elif c == "'" and re.match(r"'(\\.[^']*|[^\\'])'", text[i:i + 12]):
+            m = re.match(r"'(\\.[^']*|[^\\'])'", text[i:])
+            out.append("' '")
+            i += m.end()
+        else:
+            out.append(c)
+            i += 1
+    return "".join(out)
+
+
+def use_paths(text):
+    """Every path the text names: `use` items with their braces expanded
+    (one path per leaf) and inline `crate::a::b` / `super::a` paths."""
+    paths = []
+    for m in re.finditer(r"\buse\s+([^;]+);", text):
+        paths.extend(expand(re.sub(r"\s+", "", m.group(1))))
+    paths.extend(re.findall(r"\b(?:crate|super|self)(?:::\w+)+", text))
+    return paths
+
+
+def expand(tree):
+    """`a::{b, c::{d}}` -> [a::b, a::c::d]."""
+    brace = tree.find("{")
+    if brace < 0:
+        return [tree.split(" as ")[0]]
+    prefix, inner = tree[:brace], tree[brace + 1 : tree.rfind("}")]
+    parts, depth, cur = [], 0, ""
+    for ch in inner:
+        if ch == "," and depth == 0:
+            parts.append(cur)
+            cur = ""
+            continue
+        depth += ch == "{"
+        depth -= ch == "}"
+        cur += ch
+    parts.append(cur)
+    out = []
+    for p in parts:
+        if p:
+            out.extend(prefix + q for q in expand(p))
+    return out
+
+
+class Crate:
+    """A crate's module tree: module path (tuple) -> its files' text."""
+
+    def __init__(self, src):
+        self.src = src
+        self.text = {}
+        for f in sorted(src.rglob("*.rs")):
+            rel = f.relative_to(src).with_suffix("").parts
+            if rel[-1] == "mod" or (len(rel) == 1 and rel[0] in ("lib", "main")):
+                rel = rel[:-1]
+            self.text[rel] = strip_comments(f.read_text())
+        self.reexports = {m: self.find_reexports(m) for m in self.text}
+
+    def find_reexports(self, module):
+        """Names `module` re-exports from its own children: name -> child."""
+        out = {}
+        for m in re.finditer(r"\bpub\s+use\s+([^;]+);", self.text[module]):
+            for path in expand(re.sub(r"\s+", "", m.group(1))):
+                segs = path.split("::")
+                if segs[0] == "self":
+                    segs = segs[1:]
+                if len(segs) >= 2 and module + (segs[0],) in self.text:
+                    out[segs[-1]] = segs[0]
+        return out
+
+    def resolve(self, module, path):
+        """The module (tuple) a path written in `module` names, or None for
+        a path outside the crate."""
+        segs = path.split("::")
+        if segs[0] == "crate":
+            base, segs = (), segs[1:]
+        elif segs[0] in ("super", "self"):
+            base = module
+            while segs and segs[0] in ("super", "self"):
+                if segs[0] == "super":
+                    base = base[:-1]
+                segs = segs[1:]
+        else:
+            return None
+        target = base
+        for s in segs:
+            if target + (s,) in self.text:
+                target = target + (s,)
+            elif s in self.reexports.get(target, {}):
+                target = target + (self.reexports[target][s],)
+            else:
+                break
+        return target
+
+    def edges(self):
+        """(from module, to module) for every path named."""
+        for module, text in self.text.items():
+            for path in use_paths(text):
+                t = self.resolve(module, path)
+                if t is not None and t != module:
+                    yield module, t
+
+    def cycles(self):
+        """Cycles among siblings, each as a list of module names."""
+        parents = {m[:-1] for m in self.text if m}
+        graph = {p: {} for p in parents}
+        for a, b in self.edges():
+            # The deepest common ancestor whose children differ.
+            k = 0
+            while k < min(len(a), len(b)) and a[k] == b[k]:
+                k += 1
+            if k == len(a) or k == len(b):
+                continue  # a module naming its own ancestor or descendant
+            parent = a[:k]
+            graph[parent].setdefault(a[k], set()).add(b[k])
+        found = []
+        for parent, g in graph.items():
+            for cycle in find_cycles(g):
+                found.append(["::".join(parent + (c,)) for c in cycle])
+        return found
+
+
+def find_cycles(g):
+    """One cycle per strongly connected component of more than one node."""
+    index, low, stack, on, out = {}, {}, [], set(), []
+    counter = [0]
+
+    def visit(v):
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in sorted(g.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in sorted(set(g) | {w for ws in g.values() for w in ws}):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def read_manifest(path):
+    """The parts of a Cargo.toml this check reads, as nested dicts: tables
+    and arrays of tables, keys with string, list-of-strings and inline-table
+    values (enough for this workspace's manifests; Python 3.9 has no TOML
+    reader)."""
+    root, table = {}, None
+    text = re.sub(r"#[^\n\"]*", "", path.read_text())
+    # Join multi-line arrays.
+    text = re.sub(r"\[\s*\n(.*?)\]", lambda m: "[" + m.group(1).replace("\n", " ") + "]", text, flags=re.S)
+    for line in text.splitlines():
+        line = line.strip()
+        if not line:
+            continue
+        m = re.fullmatch(r"\[\[([\w.-]+)\]\]", line)
+        if m:
+            table = {}
+            root.setdefault(m.group(1), []).append(table)
+            continue
+        m = re.fullmatch(r"\[([\w.\-\"*]+)\]", line)
+        if m:
+            table = root
+            for part in m.group(1).split("."):
+                table = table.setdefault(part.strip('"'), {})
+            continue
+        m = re.fullmatch(r"([\w\-.\"]+)\s*=\s*(.*)", line)
+        if m and table is not None:
+            key, value = m.group(1), m.group(2).strip()
+            if value.startswith("["):
+                value = re.findall(r'"([^"]*)"', value)
+            elif value.startswith('"'):
+                value = value.strip('"')
+            elif value.startswith("{"):
+                value = dict(re.findall(r'([\w-]+)\s*=\s*"([^"]*)"', value)) | {"table": True}
+            key = key.split(".")[0]  # `serde.workspace = true`: the dependency serde
+            table[key] = value
+    return root
+
+
+def members():
+    ws = read_manifest(ROOT / "Cargo.toml")
+    return [ROOT / m for m in ws["workspace"]["members"]]
+
+
+def unused_dependencies(crate_dir):
+    manifest = read_manifest(crate_dir / "Cargo.toml")
+    ignored = set(
+        manifest.get("package", {})
+        .get("metadata", {})
+        .get("cargo-machete", {})
+        .get("ignored", [])
+    )
+    # Every target of the crate may use any of its dependencies.
+    files = [f for f in sorted(crate_dir.rglob("*.rs")) if "target" not in f.parts]
+    text = "".join(strip_comments(f.read_text()) for f in files)
+    breaches = []
+    for table in ("dependencies", "dev-dependencies", "build-dependencies"):
+        for dep in manifest.get(table, {}):
+            ident = dep.replace("-", "_")
+            if dep in ignored:
+                continue
+            if not re.search(rf"\b{ident}(::|!|\s+as\b|\s*;)", text):
+                breaches.append(f"{crate_dir.name}/Cargo.toml: [{table}] {dep} is never used")
+    return breaches
+
+
+def main():
+    breaches = []
+    crates = 0
+    for m in members():
+        for src in [m / "src", m] if m.name == "tests" else [m / "src"]:
+            if src.is_dir() and any(src.glob("*.rs")):
+                crates += 1
+                for cycle in Crate(src).cycles():
+                    rel = src.relative_to(ROOT)
+                    breaches.append(f"{rel}: an import circle: {' <-> '.join(cycle)}")
+        breaches += unused_dependencies(m)
+    long_files = []
+    for f in sorted(ROOT.glob("*/**/*.rs")):
+        rel = f.relative_to(ROOT)
+        if rel.parts[0] == "target":
+            continue
+        n = f.read_text().count("\n")
+        listed = STILL_LONG.get(str(rel))
+        if listed is not None and n <= MAX_LINES:
+            long_files.append(f"{rel}: {n} lines now: remove it from STILL_LONG")
+        elif listed is not None and n > listed:
+            long_files.append(f"{rel}: {n} lines, grown past the {listed} it had (split it)")
+        elif listed is None and n > MAX_LINES:
+            long_files.append(f"{rel}: {n} lines (at most {MAX_LINES})")
+    for name in STILL_LONG:
+        if not (ROOT / name).exists():
+            long_files.append(f"{name}: listed in STILL_LONG but gone: remove it")
+    breaches += long_files
+    if breaches:
+        print("house rules broken:", *breaches, sep="\n  ")
+        return 1
+    print(f"house: imports one way in {crates} crates, every dependency used, files <= {MAX_LINES} lines")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
