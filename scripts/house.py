@@ -33,7 +33,6 @@ STILL_LONG = {
     "common/src/model.rs": 951,
     "common/src/transport.rs": 821,
     "learner/src/ppo.rs": 759,
-    "learner/src/runner.rs": 1013,
     "learner/tests/it/remote.rs": 799,
     "learner/src/storage.rs": 720,
     "python/src/lib.rs": 826,
@@ -320,7 +319,10 @@ def main():
     if breaches:
         print("house rules broken:", *breaches, sep="\n  ")
         return 1
-    print(f"house: imports one way in {crates} crates, every dependency used, files <= {MAX_LINES} lines")
+    print(
+        f"house: imports one way in {crates} crates, every dependency used, "
+        f"files <= {MAX_LINES} lines but {len(STILL_LONG)} listed (none grown)"
+    )
     return 0
 
 

@@ -61,6 +61,15 @@ pub struct RunRow {
     pub final_return: f64,
 }
 
+/// One comparison figure: its file, title, y-axis label and the value it
+/// plots per update.
+type Figure = (
+    &'static str,
+    &'static str,
+    &'static str,
+    fn(&UpdateRecord) -> f64,
+);
+
 /// The milestones of `history`.
 pub fn milestones(label: &str, dir: &Path, seed: u64, history: &[UpdateRecord]) -> RunRow {
     let at = |r: &UpdateRecord| (r.env_steps, r.wall_s);
@@ -110,7 +119,7 @@ pub fn compare(runs: &[RunSpec], out: &Path) -> anyhow::Result<Vec<RunRow>> {
         }
     }
     let colour = |label: &str| groups.iter().position(|g| *g == label).unwrap_or(0);
-    let figures: [(&str, &str, &str, fn(&UpdateRecord) -> f64); 3] = [
+    let figures: [Figure; 3] = [
         (
             "compare_mean_length.png",
             "Mean episode length (last 100)",

@@ -248,6 +248,8 @@ fn ipc_domain() -> &'static iceoryx2::config::Config {
 
 /// The child's ports: shared memory with the bench, or (over the link) its
 /// own domain with a link connecting to `connect`.
+// One value per bench process, never moved in a loop: its size is no cost.
+#[allow(clippy::large_enum_variant)]
 enum ChildPort {
     Ipc(WorkerPort<ipc::Service>),
     Link {

@@ -50,7 +50,9 @@ fn views(config: &RunConfig) -> Views {
     assert!(obs[env.obs_dim()..].iter().all(|x| x.is_nan()));
     obs.truncate(env.obs_dim());
     let bounds = ObsBounds::of(config).expect("bounds");
-    bounds.check(&obs).expect("the observation is within its bounds");
+    bounds
+        .check(&obs)
+        .expect("the observation is within its bounds");
     let layout = env.layout().clone();
     assert_eq!(env.obs_dim(), layout.dim());
     assert_eq!(obs_dim(config), layout.dim());

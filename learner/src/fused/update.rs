@@ -174,7 +174,7 @@ impl Job {
         s.actor_grads.resize(self.actor.len(), 0.0);
         s.critic_grads.resize(self.critic.len(), 0.0);
         s.actor = loss::actor(
-            &asizes,
+            asizes,
             &ap,
             rows,
             total,
@@ -183,7 +183,7 @@ impl Job {
             &mut s.actor_grads,
         );
         s.value_sq = loss::critic(
-            &csizes,
+            csizes,
             &cp,
             rows,
             total,

@@ -61,8 +61,9 @@ fn finished(run: &Path) -> (Vec<u32>, u64, u64) {
 /// faster or slower machine stops at the same stage).
 #[derive(Clone, Copy, Debug)]
 enum Moment {
-    /// At once: the learner is starting.
-    Spawned,
+    /// The run folder exists: the learner is starting (its stop handler,
+    /// set before anything else, is in place).
+    Started,
     /// The run folder's `run.json` is written: the workers are starting.
     Launched,
     /// This many updates are in `metrics.jsonl`: the next is gathering,
@@ -72,7 +73,7 @@ enum Moment {
 
 /// The moments the stop test signals at, over the 6 updates of its run.
 const MOMENTS: [Moment; 10] = [
-    Moment::Spawned,
+    Moment::Started,
     Moment::Launched,
     Moment::Updates(1),
     Moment::Updates(1),
@@ -89,10 +90,11 @@ const MOMENTS: [Moment; 10] = [
 fn reach(child: &mut std::process::Child, run: &Path, moment: Moment) {
     let start = std::time::Instant::now();
     let reached = || match moment {
-        Moment::Spawned => true,
+        Moment::Started => run.is_dir(),
         Moment::Launched => run.join("run.json").exists(),
-        Moment::Updates(n) => std::fs::read_to_string(run.join("metrics.jsonl"))
-            .is_ok_and(|t| t.lines().count() >= n),
+        Moment::Updates(n) => {
+            std::fs::read_to_string(run.join("metrics.jsonl")).is_ok_and(|t| t.lines().count() >= n)
+        }
     };
     while !reached() && child.try_wait().unwrap().is_none() {
         assert!(
