@@ -242,3 +242,57 @@ fn eval_at_a_curriculum_stage() {
         "{err}"
     );
 }
+
+/// `train --set KEY=VALUE` (repeatable) changes the run as the file would,
+/// and the run folder's `config.toml` records the result; a key the config
+/// does not have, or a value out of range, is one clear error naming it.
+#[test]
+fn train_takes_set_and_records_it() {
+    let dir = crate::support::TempDir::new("learner-cli-set");
+    let run = dir.join("run");
+    let (code, out, err) = learner(&[
+        "train",
+        "--config",
+        "configs/paper.toml",
+        "--single-process",
+        "--set",
+        "ppo.envs=4",
+        "--set",
+        "ppo.n_steps=64",
+        "--set",
+        "ppo.minibatch=64",
+        "--steps",
+        "256",
+        "--run-dir",
+        run.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    // 4 envs x 64 steps: one update of 256 env steps.
+    let s = last_json(&out);
+    assert_eq!(
+        (s["env_steps"].as_u64(), s["updates"].as_u64()),
+        (Some(256), Some(1))
+    );
+    let recorded = rfsr_common::config::RunConfig::from_file(run.join("config.toml")).unwrap();
+    assert_eq!((recorded.ppo.envs, recorded.ppo.n_steps), (4, 64));
+    for (set, named) in [
+        ("ppo.no_such_key=1", "no_such_key"),
+        ("ppo.envs=0", "ppo.envs"),
+        ("ppo.envs", "KEY=VALUE"),
+    ] {
+        let (code, _, err) = learner(&[
+            "train",
+            "--config",
+            "configs/paper.toml",
+            "--set",
+            set,
+            "--run-dir",
+            dir.join("bad").to_str().unwrap(),
+        ]);
+        assert_ne!(code, 0, "{set}");
+        assert!(
+            err.contains(named) && err.trim().lines().count() == 1,
+            "{set}: {err}"
+        );
+    }
+}
