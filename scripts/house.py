@@ -29,14 +29,13 @@ MAX_LINES = 700
 # Files over MAX_LINES not yet split by role, with their length when they
 # were listed: none may grow, none may be added.
 STILL_LONG = {
-    "common/src/link.rs": 1196,
     "common/src/model.rs": 951,
-    "common/src/transport.rs": 821,
+    "common/src/transport.rs": 818,
     "learner/src/ppo.rs": 759,
     "learner/tests/it/remote.rs": 799,
     "learner/src/storage.rs": 720,
     "python/src/lib.rs": 826,
-    "tests/it/env_task.rs": 740,
+    "tests/it/env_task.rs": 738,
 }
 
 

@@ -4,7 +4,8 @@
 //! ([`model`]), floating-base rigid-body dynamics in Pinocchio's conventions
 //! ([`dynamics`]), the physics step with coupled implicit velocity motors
 //! ([`physics`]), the RFSR environment ([`env`]), the run config ([`config`]),
-//! learning numerics ([`rl`]) and durable file writes ([`fsio`]).
+//! learning numerics ([`rl`]), durable file writes ([`fsio`]) and every
+//! iceoryx2 name of a run ([`names`]).
 //! Feature `nn` (burn): the policy network ([`policy`]) and its checkpoint file
 //! ([`checkpoint`]). Feature `onnx` (prost): the policy as an ONNX graph
 //! ([`onnx`]). Feature `render` (plotters): the staging drawing
@@ -22,6 +23,7 @@ pub mod fsio;
 #[cfg(feature = "remote")]
 pub mod link;
 pub mod model;
+pub mod names;
 #[cfg(feature = "onnx")]
 pub mod onnx;
 pub mod physics;

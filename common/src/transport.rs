@@ -19,6 +19,7 @@
 //! environment stepping itself. Weights are a `[f64]` slice (actor parameters,
 //! exact in f64, then the observation normalizer) behind a [`WeightsHeader`].
 
+use crate::names;
 use crate::rl::RunningNormalizer;
 use crate::rollout::RolloutHeader;
 use iceoryx2::node::NodeView;
@@ -136,18 +137,14 @@ pub fn check_run_id(run: &str) -> Result<(), TransportError> {
         .ok_or_else(|| TransportError::RunId(run.into()))
 }
 
+/// The name of the rollout service `route` takes in `run` (what the link
+/// leaves out for the local route: the local workers' rollouts stay local).
+pub fn rollout_service_path(run: &str, route: Route) -> String {
+    names::service_path(run, route.service())
+}
+
 fn service_name(run: &str, what: &str) -> Result<ServiceName, TransportError> {
-    ServiceName::new(&format!("rfsr/{run}/{what}")).map_err(iox(format!("name service {what}")))
-}
-
-/// Node name of the learner of `run`.
-pub fn learner_node_name(run: &str) -> String {
-    format!("rfsr-{run}-learner")
-}
-
-/// Node name of worker `worker` of `run`.
-pub fn worker_node_name(run: &str, worker: u32) -> String {
-    format!("rfsr-{run}-worker-{worker}")
+    ServiceName::new(&names::service_path(run, what)).map_err(iox(format!("name service {what}")))
 }
 
 /// iceoryx2 logs at warning level by default (e.g. "no config file was
@@ -303,7 +300,7 @@ impl<S: Service> LearnerPort<S> {
     /// Creates the run's services and the learner's ports in `domain`.
     pub fn create_in(domain: &Config, run: &str, sizing: Sizing) -> Result<Self, TransportError> {
         check_run_id(run)?;
-        let node = node::<S>(&learner_node_name(run), domain)?;
+        let node = node::<S>(&names::learner_node(run), domain)?;
         let ports = sizing.workers + 2; // room for restarted workers and the link
         let buffer = sizing.workers * sizing.rollouts_per_version + 2;
         let rollouts = rollout_service(&node, run, Route::Local, ports, buffer)?
@@ -528,7 +525,7 @@ impl<S: Service> WorkerPort<S> {
         rollout_len: usize,
     ) -> Result<Self, TransportError> {
         check_run_id(run)?;
-        let node = node::<S>(&worker_node_name(run, worker), domain)?;
+        let node = node::<S>(&names::worker_node(run, worker), domain)?;
         // An event service of the worker's own domain: its port and the link's.
         let own_events = |what: &str| -> Result<_, TransportError> {
             event_service(&node, run, what)?
@@ -589,7 +586,7 @@ impl<S: Service> WorkerPort<S> {
                 .create()
                 .map_err(iox("create the weights listener"))?,
             node,
-            learner: learner_node_name(run),
+            learner: names::learner_node(run),
             rollout_len,
             remote: route == Route::Remote,
         })
@@ -711,7 +708,7 @@ pub fn clean_stale_resources<S: Service>() -> usize {
 pub fn resources_of_run<S: Service>(run: &str) -> Vec<String> {
     quiet();
     let mut found = Vec::new();
-    let tag = format!("rfsr-{run}-");
+    let tag = names::node_prefix(run);
     let _ = Node::<S>::list(Config::global_config(), |state| {
         let details = match &state {
             NodeState::Alive(v) => v.details().clone(),
@@ -723,7 +720,7 @@ pub fn resources_of_run<S: Service>(run: &str) -> Vec<String> {
         }
         CallbackProgression::Continue
     });
-    let prefix = format!("rfsr/{run}/");
+    let prefix = names::service_prefix(run);
     let _ = S::list(Config::global_config(), |s| {
         let name = s.static_details.name().as_str();
         if name.starts_with(&prefix) {

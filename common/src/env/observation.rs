@@ -129,8 +129,7 @@ pub struct ObsLayout {
     noise_len: usize,
 }
 
-/// How a group is declared: its quantity, name, entry names, bound, whether
-/// observed, and its noise (normals, deviation).
+/// How a group is declared (see [`group`]).
 struct Declared {
     quantity: Quantity,
     name: &'static str,
@@ -152,6 +151,159 @@ fn joined(a: Vec<String>, b: Vec<String>) -> Vec<String> {
     a.into_iter().chain(b).collect()
 }
 
+/// One name per joint, `<prefix>/<joint>`.
+fn per_joint(prefix: &str, joints: &[String]) -> Vec<String> {
+    joints.iter().map(|j| format!("{prefix}/{j}")).collect()
+}
+
+/// A group as declared: its quantity, name, entry names, bound, whether
+/// observed, and its noise (normals, deviation).
+fn group(
+    quantity: Quantity,
+    name: &'static str,
+    names: Vec<String>,
+    bound: Bound,
+    observed: bool,
+    noise: (usize, f64),
+) -> Declared {
+    Declared {
+        quantity,
+        name,
+        names,
+        bound,
+        observed,
+        noise,
+    }
+}
+
+/// The paper's five groups, always observed.
+fn paper_groups(config: &RunConfig) -> [Declared; 5] {
+    use Quantity as Q;
+    let n = &config.sensing;
+    let arm = &config.task.arm_joints;
+    [
+        group(
+            Q::BaseAttitude,
+            "base_attitude",
+            quat("base_"),
+            Bound::Quaternion,
+            true,
+            (3, n.attitude_noise),
+        ),
+        group(
+            Q::ArmAngles,
+            "arm_angles",
+            per_joint("angle", arm),
+            Bound::ArmAngles,
+            true,
+            (arm.len(), n.joint_noise),
+        ),
+        group(
+            Q::ToolPosition,
+            "tool_position",
+            xyz("tool_"),
+            Bound::Position,
+            true,
+            (3, n.position_noise),
+        ),
+        group(
+            Q::ToolAttitude,
+            "tool_attitude",
+            quat("tool_"),
+            Bound::Quaternion,
+            true,
+            (3, n.attitude_noise),
+        ),
+        group(
+            Q::BaseRate,
+            "base_rate",
+            xyz("base_w"),
+            Bound::BaseRate,
+            true,
+            (3, n.rate_noise),
+        ),
+    ]
+}
+
+/// The extended observation's groups, observed as `[observation]` asks
+/// (their noise drawn either way).
+fn extended_groups(config: &RunConfig) -> [Declared; 8] {
+    use Quantity as Q;
+    let o = &config.observation;
+    let n = &config.sensing;
+    let (arm, wheels) = (&config.task.arm_joints, &config.task.wheel_joints);
+    let extended = o.kind == ObservationKind::Extended;
+    let velocity = extended && o.target_velocity;
+    let errors = joined(xyz("error_"), xyz("error_r"));
+    let fine = joined(xyz("fine_error_"), xyz("fine_error_r"));
+    [
+        group(
+            Q::TargetPosition,
+            "target_position",
+            xyz("target_"),
+            Bound::Position,
+            extended,
+            (3, n.position_noise),
+        ),
+        group(
+            Q::TargetAttitude,
+            "target_attitude",
+            quat("target_"),
+            Bound::Quaternion,
+            extended,
+            (3, n.attitude_noise),
+        ),
+        group(
+            Q::TargetVelocity,
+            "target_velocity",
+            xyz("target_v"),
+            Bound::TargetSpeed,
+            velocity,
+            (3, n.velocity_noise),
+        ),
+        group(
+            Q::TargetRate,
+            "target_rate",
+            xyz("target_w"),
+            Bound::TargetSpin,
+            velocity,
+            (3, n.rate_noise),
+        ),
+        group(
+            Q::ArmRates,
+            "arm_rates",
+            per_joint("rate", arm),
+            Bound::ArmRates,
+            extended && o.joint_rates,
+            (arm.len(), n.rate_noise),
+        ),
+        group(
+            Q::WheelSpeeds,
+            "wheel_speeds",
+            per_joint("rate", wheels),
+            Bound::WheelSpeeds,
+            extended && o.wheel_speeds,
+            (wheels.len(), n.rate_noise),
+        ),
+        group(
+            Q::ToolErrors,
+            "tool_errors",
+            errors,
+            Bound::ToolErrors,
+            extended && o.tool_errors,
+            (0, 0.0),
+        ),
+        group(
+            Q::FineErrors,
+            "fine_errors",
+            fine,
+            Bound::Unit,
+            extended && !o.fine_errors.is_empty(),
+            (0, 0.0),
+        ),
+    ]
+}
+
 impl ObsLayout {
     /// The layout of `config`'s observation: the paper's groups (base
     /// attitude, arm angles, tool position and attitude, base rate), then
@@ -159,137 +311,11 @@ impl ObsLayout {
     /// options' groups (target velocity, joint rates, wheel speeds, tool
     /// errors, fine errors).
     pub fn new(config: &RunConfig) -> ObsLayout {
-        use Quantity as Q;
-        let o = &config.observation;
-        let n = &config.sensing;
-        let task = &config.task;
-        let extended = o.kind == ObservationKind::Extended;
-        let arm = task.arm_joints.len();
-        let wheels = task.wheel_joints.len();
-        let group = |quantity, name, names, bound, observed, noise| Declared {
-            quantity,
-            name,
-            names,
-            bound,
-            observed,
-            noise,
-        };
-        let declared = [
-            group(
-                Q::BaseAttitude,
-                "base_attitude",
-                quat("base_"),
-                Bound::Quaternion,
-                true,
-                (3, n.attitude_noise),
-            ),
-            group(
-                Q::ArmAngles,
-                "arm_angles",
-                task.arm_joints
-                    .iter()
-                    .map(|j| format!("angle/{j}"))
-                    .collect(),
-                Bound::ArmAngles,
-                true,
-                (arm, n.joint_noise),
-            ),
-            group(
-                Q::ToolPosition,
-                "tool_position",
-                xyz("tool_"),
-                Bound::Position,
-                true,
-                (3, n.position_noise),
-            ),
-            group(
-                Q::ToolAttitude,
-                "tool_attitude",
-                quat("tool_"),
-                Bound::Quaternion,
-                true,
-                (3, n.attitude_noise),
-            ),
-            group(
-                Q::BaseRate,
-                "base_rate",
-                xyz("base_w"),
-                Bound::BaseRate,
-                true,
-                (3, n.rate_noise),
-            ),
-            group(
-                Q::TargetPosition,
-                "target_position",
-                xyz("target_"),
-                Bound::Position,
-                extended,
-                (3, n.position_noise),
-            ),
-            group(
-                Q::TargetAttitude,
-                "target_attitude",
-                quat("target_"),
-                Bound::Quaternion,
-                extended,
-                (3, n.attitude_noise),
-            ),
-            group(
-                Q::TargetVelocity,
-                "target_velocity",
-                xyz("target_v"),
-                Bound::TargetSpeed,
-                extended && o.target_velocity,
-                (3, n.velocity_noise),
-            ),
-            group(
-                Q::TargetRate,
-                "target_rate",
-                xyz("target_w"),
-                Bound::TargetSpin,
-                extended && o.target_velocity,
-                (3, n.rate_noise),
-            ),
-            group(
-                Q::ArmRates,
-                "arm_rates",
-                task.arm_joints
-                    .iter()
-                    .map(|j| format!("rate/{j}"))
-                    .collect(),
-                Bound::ArmRates,
-                extended && o.joint_rates,
-                (arm, n.rate_noise),
-            ),
-            group(
-                Q::WheelSpeeds,
-                "wheel_speeds",
-                task.wheel_joints
-                    .iter()
-                    .map(|j| format!("rate/{j}"))
-                    .collect(),
-                Bound::WheelSpeeds,
-                extended && o.wheel_speeds,
-                (wheels, n.rate_noise),
-            ),
-            group(
-                Q::ToolErrors,
-                "tool_errors",
-                joined(xyz("error_"), xyz("error_r")),
-                Bound::ToolErrors,
-                extended && o.tool_errors,
-                (0, 0.0),
-            ),
-            group(
-                Q::FineErrors,
-                "fine_errors",
-                joined(xyz("fine_error_"), xyz("fine_error_r")),
-                Bound::Unit,
-                extended && !o.fine_errors.is_empty(),
-                (0, 0.0),
-            ),
-        ];
-        ObsLayout::from_groups(declared)
+        ObsLayout::from_groups(
+            paper_groups(config)
+                .into_iter()
+                .chain(extended_groups(config)),
+        )
     }
 
     fn from_groups(declared: impl IntoIterator<Item = Declared>) -> ObsLayout {

@@ -115,28 +115,10 @@ impl Env {
     /// (the nominal target, at rest, stands in).
     pub(super) fn reset_drawing(&mut self) -> bool {
         self.draw_robot();
+        self.draw_start();
         let c = &self.config;
         let model = self.nominal.as_ref().map_or(self.sim.model(), |n| &n.model);
-        // In place: a reset inside the batch step allocates nothing.
-        let s = &mut self.state;
-        s.q.copy_from(&self.neutral_q);
-        s.v.fill(0.0);
-        s.q[2] = BASE_HEIGHT;
-        let base = random_rotation(&mut self.rng, c.reset.base_attitude_noise);
-        s.q.rows_mut(3, 4).copy_from_slice(&canonical(&base));
-        for (k, &angle) in c.reset.home_joints.iter().enumerate() {
-            let noise = if c.reset.joint_noise > 0.0 {
-                self.rng
-                    .random_range(-c.reset.joint_noise..=c.reset.joint_noise)
-            } else {
-                0.0
-            };
-            s.q[model.bodies[self.roles.arm()[k] + 1].idx_q] = angle + noise;
-        }
-        if c.reset.base_rate_noise > 0.0 {
-            let rate = random_rotation(&mut self.rng, c.reset.base_rate_noise).scaled_axis();
-            s.v.fixed_rows_mut::<3>(3).copy_from(&rate);
-        }
+        let s = &self.state;
         let tool = self.roles.tool;
         let draws = if self.ik.is_some() { REACH_DRAWS } else { 1 };
         let nominal = (
@@ -213,6 +195,34 @@ impl Env {
         self.update_errors();
         self.draw_noise();
         found
+    }
+
+    /// The episode's start state (`[reset]`): the paper's start (base CoM at
+    /// [`BASE_HEIGHT`], the home joint angles), plus the drawn base attitude,
+    /// joint angles and base rate. In place: a reset inside the batch step
+    /// allocates nothing.
+    fn draw_start(&mut self) {
+        let c = &self.config;
+        let model = self.nominal.as_ref().map_or(self.sim.model(), |n| &n.model);
+        let s = &mut self.state;
+        s.q.copy_from(&self.neutral_q);
+        s.v.fill(0.0);
+        s.q[2] = BASE_HEIGHT;
+        let base = random_rotation(&mut self.rng, c.reset.base_attitude_noise);
+        s.q.rows_mut(3, 4).copy_from_slice(&canonical(&base));
+        for (k, &angle) in c.reset.home_joints.iter().enumerate() {
+            let noise = if c.reset.joint_noise > 0.0 {
+                self.rng
+                    .random_range(-c.reset.joint_noise..=c.reset.joint_noise)
+            } else {
+                0.0
+            };
+            s.q[model.bodies[self.roles.arm()[k] + 1].idx_q] = angle + noise;
+        }
+        if c.reset.base_rate_noise > 0.0 {
+            let rate = random_rotation(&mut self.rng, c.reset.base_rate_noise).scaled_axis();
+            s.v.fixed_rows_mut::<3>(3).copy_from(&rate);
+        }
     }
 
     /// Draws the next observation's noise (standard normals; nothing when
