@@ -32,7 +32,6 @@ STILL_LONG = {
     "common/src/model.rs": 951,
     "common/src/transport.rs": 818,
     "learner/src/ppo.rs": 759,
-    "learner/tests/it/remote.rs": 799,
     "learner/src/storage.rs": 720,
     "python/src/lib.rs": 826,
     "tests/it/env_task.rs": 738,

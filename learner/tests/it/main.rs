@@ -12,6 +12,7 @@ mod fused;
 mod learning;
 mod pipeline;
 mod remote;
+mod remote_auth;
 mod resume;
 mod shipped;
 mod signals;

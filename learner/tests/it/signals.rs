@@ -174,6 +174,7 @@ fn a_stop_signal_at_any_moment_is_a_clean_stop() {
 #[cfg(feature = "remote")]
 #[test]
 fn with_a_remote_worker_a_stop_signal_is_a_clean_stop() {
+    let _network = support::network();
     let (dir, config) = support::small_config_file("signals-remote", 1, 2);
     let port = std::net::TcpListener::bind("127.0.0.1:0")
         .unwrap()

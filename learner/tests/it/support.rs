@@ -163,3 +163,14 @@ pub fn small_config_file(
     .unwrap();
     (dir, config)
 }
+
+/// The tests that open zenoh sessions on loopback ports hold this while
+/// they run: one at a time, as when they were a test binary of their own
+/// (in one binary with the rest, several at once on a loaded 2-core machine
+/// made a TLS join miss its learner and the run wait for its worker).
+pub fn network() -> std::sync::MutexGuard<'static, ()> {
+    static NETWORK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    NETWORK
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
