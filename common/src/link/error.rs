@@ -37,8 +37,10 @@ pub enum LinkError {
         /// The endpoint asked for.
         endpoint: String,
     },
-    /// No learner answered within the join timeout.
-    #[error("no rfsr learner answered at {endpoint} within {seconds:.0} s (is `learner train --listen` running there, and the address reachable?)")]
+    /// No learner answered within the join timeout. zenoh (1.10) reports a
+    /// refused TLS handshake or password exactly as an absent learner
+    /// ("Unable to connect ... Timeout!"), so the message names both.
+    #[error("no rfsr learner answered at {endpoint} within {seconds:.0} s (is `learner train --listen` running there, the address reachable, and this worker's --zenoh-config the credentials the learner asks for?)")]
     NoLearner {
         /// The endpoint tried.
         endpoint: String,

@@ -80,7 +80,9 @@ fn admits_only(
         // the good worker's place (which is then refused), and the run ends.
         for (what, stranger) in strangers {
             match stranger.join().expect("a stranger's thread") {
-                Err(LinkError::NoLearner { .. }) => {}
+                // zenoh reports a refused handshake or password as no
+                // answer; the message names the credentials as a cause.
+                Err(e @ LinkError::NoLearner { .. }) if e.to_string().contains("credentials") => {}
                 Err(e) => admitted.push(format!("{what}: expected no answer, got: {e}")),
                 Ok(j) => admitted.push(format!("{what} joined slot {}", j.reply.slot)),
             }
