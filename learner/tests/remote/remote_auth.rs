@@ -1,7 +1,6 @@
 //! Remote workers authenticated: mutual TLS and a shared secret admit only
 //! the workers that hold the run's credentials; the admitted one trains bit
 //! for bit like a local worker, the rest get no answer.
-#![cfg(feature = "remote")]
 
 use super::remote::{config, free_endpoint, join_options, temp, train_locally, train_with_remote};
 use crate::support;

@@ -12,7 +12,6 @@
 //! - `sim-worker join` killed with -9 mid-run: the learner counts it lost, a
 //!   worker joining in its place continues the slot, the run finishes, the
 //!   worker exits 0 at the end and no iceoryx2 resource of the run is left.
-#![cfg(feature = "remote")]
 
 use learner::checkpoint::Checkpoint;
 use learner::runner::{train, RemoteWorkers, TrainOptions};
