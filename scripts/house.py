@@ -29,11 +29,9 @@ MAX_LINES = 700
 # Files over MAX_LINES not yet split by role, with their length when they
 # were listed: none may grow, none may be added.
 STILL_LONG = {
-    "common/src/model.rs": 951,
-    "common/src/transport.rs": 818,
     "learner/src/ppo.rs": 759,
     "learner/src/storage.rs": 720,
-    "python/src/lib.rs": 826,
+    "python/src/lib.rs": 715,
     "tests/it/env_task.rs": 738,
 }
 
