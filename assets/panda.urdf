@@ -24,6 +24,12 @@
   - the tool frame panda_tcp: 0.1034 m beyond the hand's flange (Franka's
     TCP offset), with its x axis along the approach direction (the hand's z) as
     rfsr.urdf's ee_link.
+  - collision geometry (assumption, no collision meshes are used): the bus as its
+    box, each wheel as its disc; each Panda link a cylinder from its joint to the
+    next joint's origin and a sphere on its joint, radii after Franka Emika's
+    published dimension drawing of the arm (housings about 0.12-0.13 m across,
+    thinner toward the wrist); the hand a 0.07 x 0.2 x 0.06 m box and its
+    closed fingers a 0.02 x 0.06 x 0.045 m box reaching the TCP.
   Units: m, kg, kg m^2, rad, N m, rad/s.
 -->
 <robot name="rfsr_panda">
@@ -36,6 +42,10 @@
     <visual>
       <geometry><box size="0.6 0.6 0.5"/></geometry>
     </visual>
+    <collision>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><box size="0.6 0.6 0.5"/></geometry>
+    </collision>
   </link>
 
   <link name="rw_1_link">
@@ -47,6 +57,10 @@
       <origin xyz="0 0 0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.1" length="0.04"/></geometry>
     </visual>
+    <collision>
+      <origin xyz="0 0 0" rpy="0 1.5707963267948966 0"/>
+      <geometry><cylinder radius="0.1" length="0.04"/></geometry>
+    </collision>
   </link>
   <joint name="rw_1_joint" type="continuous">
     <parent link="satellite"/>
@@ -64,6 +78,10 @@
       <origin xyz="0 0 0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.1" length="0.04"/></geometry>
     </visual>
+    <collision>
+      <origin xyz="0 0 0" rpy="0 1.5707963267948966 0"/>
+      <geometry><cylinder radius="0.1" length="0.04"/></geometry>
+    </collision>
   </link>
   <joint name="rw_2_joint" type="continuous">
     <parent link="satellite"/>
@@ -81,6 +99,10 @@
       <origin xyz="0 0 0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.1" length="0.04"/></geometry>
     </visual>
+    <collision>
+      <origin xyz="0 0 0" rpy="0 1.5707963267948966 0"/>
+      <geometry><cylinder radius="0.1" length="0.04"/></geometry>
+    </collision>
   </link>
   <joint name="rw_3_joint" type="continuous">
     <parent link="satellite"/>
@@ -98,6 +120,10 @@
       <origin xyz="0 0 0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.1" length="0.04"/></geometry>
     </visual>
+    <collision>
+      <origin xyz="0 0 0" rpy="0 1.5707963267948966 0"/>
+      <geometry><cylinder radius="0.1" length="0.04"/></geometry>
+    </collision>
   </link>
   <joint name="rw_4_joint" type="continuous">
     <parent link="satellite"/>
@@ -114,6 +140,10 @@
       <mass value="0.629769"/>
       <inertia ixx="0.00315" ixy="8.2904e-07" ixz="0.00015" iyy="0.00388" iyz="8.2299e-06" izz="0.004285"/>
     </inertial>
+    <collision>
+      <origin xyz="0 0 0.1665" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.06" length="0.333"/></geometry>
+    </collision>
   </link>
   <joint name="arm_mount" type="fixed">
     <parent link="satellite"/>
@@ -126,6 +156,10 @@
       <mass value="4.970684"/>
       <inertia ixx="0.70337" ixy="-0.000139" ixz="0.006772" iyy="0.70661" iyz="0.019169" izz="0.009117"/>
     </inertial>
+    <collision>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><sphere radius="0.065"/></geometry>
+    </collision>
   </link>
   <joint name="panda_joint1" type="revolute">
     <parent link="panda_link0"/>
@@ -140,6 +174,14 @@
       <mass value="0.646926"/>
       <inertia ixx="0.007962" ixy="-0.003925" ixz="0.010254" iyy="0.02811" iyz="0.000704" izz="0.025995"/>
     </inertial>
+    <collision>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><sphere radius="0.065"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.158 0" rpy="0 1.570796326794897 -1.570796326794897"/>
+      <geometry><cylinder radius="0.06" length="0.316"/></geometry>
+    </collision>
   </link>
   <joint name="panda_joint2" type="revolute">
     <parent link="panda_link1"/>
@@ -154,6 +196,14 @@
       <mass value="3.228604"/>
       <inertia ixx="0.037242" ixy="-0.004761" ixz="-0.011396" iyy="0.036155" iyz="-0.012805" izz="0.01083"/>
     </inertial>
+    <collision>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><sphere radius="0.060"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0.04125 0 0" rpy="0 1.570796326794897 0"/>
+      <geometry><cylinder radius="0.055" length="0.0825"/></geometry>
+    </collision>
   </link>
   <joint name="panda_joint3" type="revolute">
     <parent link="panda_link2"/>
@@ -168,6 +218,14 @@
       <mass value="3.587895"/>
       <inertia ixx="0.025853" ixy="0.007796" ixz="-0.001332" iyy="0.019552" iyz="0.008641" izz="0.028323"/>
     </inertial>
+    <collision>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><sphere radius="0.060"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="-0.04125 0.192 0" rpy="0 1.570796326794897 1.782423135560526"/>
+      <geometry><cylinder radius="0.055" length="0.392762"/></geometry>
+    </collision>
   </link>
   <joint name="panda_joint4" type="revolute">
     <parent link="panda_link3"/>
@@ -182,6 +240,10 @@
       <mass value="1.225946"/>
       <inertia ixx="0.035549" ixy="-0.002117" ixz="-0.004037" iyy="0.029474" iyz="0.000229" izz="0.008627"/>
     </inertial>
+    <collision>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><sphere radius="0.055"/></geometry>
+    </collision>
   </link>
   <joint name="panda_joint5" type="revolute">
     <parent link="panda_link4"/>
@@ -196,6 +258,14 @@
       <mass value="1.666555"/>
       <inertia ixx="0.001964" ixy="0.000109" ixz="-0.001158" iyy="0.004354" iyz="0.000341" izz="0.005433"/>
     </inertial>
+    <collision>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><sphere radius="0.050"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0.044 0 0" rpy="0 1.570796326794897 0"/>
+      <geometry><cylinder radius="0.045" length="0.088"/></geometry>
+    </collision>
   </link>
   <joint name="panda_joint6" type="revolute">
     <parent link="panda_link5"/>
@@ -210,6 +280,14 @@
       <mass value="0.735522"/>
       <inertia ixx="0.012516" ixy="-0.000428" ixz="-0.001196" iyy="0.010027" iyz="-0.000741" izz="0.004815"/>
     </inertial>
+    <collision>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><sphere radius="0.050"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0 0.0535" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.045" length="0.107"/></geometry>
+    </collision>
   </link>
   <joint name="panda_joint7" type="revolute">
     <parent link="panda_link6"/>
@@ -224,6 +302,14 @@
       <mass value="0.73"/>
       <inertia ixx="0.001" ixy="0" ixz="0" iyy="0.0025" iyz="0" izz="0.0017"/>
     </inertial>
+    <collision>
+      <origin xyz="0 0 0.03" rpy="0 0 0"/>
+      <geometry><box size="0.07 0.2 0.06"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0 0.0809" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.06 0.045"/></geometry>
+    </collision>
   </link>
   <joint name="panda_hand_joint" type="fixed">
     <parent link="panda_link7"/>

@@ -3,7 +3,8 @@
 //! Always: spatial algebra ([`spatial`]), the robot model loaded from URDF
 //! ([`model`]), floating-base rigid-body dynamics in Pinocchio's conventions
 //! ([`dynamics`]), the physics step with coupled implicit velocity motors
-//! ([`physics`]), the RFSR environment ([`env`]), the run config ([`config`]),
+//! ([`physics`]), distances between surfaces ([`collision`]), the RFSR
+//! environment ([`env`]), the run config ([`config`]),
 //! learning numerics ([`rl`]), durable file writes ([`fsio`]) and every
 //! iceoryx2 name of a run ([`names`]).
 //! Feature `nn` (burn): the policy network ([`policy`]) and its checkpoint file
@@ -16,6 +17,7 @@
 
 #[cfg(feature = "nn")]
 pub mod checkpoint;
+pub mod collision;
 pub mod config;
 pub mod dynamics;
 pub mod env;

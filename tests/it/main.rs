@@ -2,6 +2,7 @@
 //! module per law or area, the shared helpers in the `rfsr_tests` library
 //! (`tests/lib.rs`).
 
+mod collision;
 mod dynamics_laws;
 mod env_task;
 mod fuzz_inputs;

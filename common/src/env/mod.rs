@@ -6,6 +6,7 @@
 
 mod baseline;
 mod bounds;
+mod contact;
 mod ik;
 mod observation;
 mod reward;
@@ -17,6 +18,7 @@ mod vec;
 
 pub use baseline::BaselineController;
 pub use bounds::ObsBounds;
+pub use contact::collision_set;
 pub use ik::{
     reached, solve_ik, IkErrors, IkResult, IkSettings, IkSolver, BASELINE_PLAN, REACH_CHECK,
     UPRIGHT,
