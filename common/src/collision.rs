@@ -181,6 +181,14 @@ pub struct DistanceScratch {
     epa: EPA,
 }
 
+impl std::fmt::Debug for DistanceScratch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("DistanceScratch")
+            .field("pairs", &self.pairs)
+            .finish_non_exhaustive()
+    }
+}
+
 fn to_parry_vector(v: &Vector3<f64>) -> Vector {
     Vector::new(v.x, v.y, v.z)
 }

@@ -8,7 +8,8 @@ use anyhow::Context;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rfsr_common::config::RunConfig;
-use rfsr_common::env::{BaselineController, Env, StepInfo};
+use rfsr_common::collision::{CollisionSet, PairGroup};
+use rfsr_common::env::{BaselineController, Contact, Env, StepInfo};
 use rfsr_common::policy::Actor;
 use rfsr_common::rl::RunningNormalizer;
 use rfsr_common::rollout::normal;
@@ -108,6 +109,24 @@ pub struct Summary {
     /// Fraction of all steps whose command the safety layer
     /// (`action.base_shield`) changed (0 without it).
     pub shielded_step_fraction: f64,
+    /// With `contact.check`: what touched (absent without it).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub contact: Option<ContactSummary>,
+}
+
+/// What `learner eval` counts of contact (`contact.check`).
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct ContactSummary {
+    /// Episodes with a penetration at any physics step.
+    pub episodes: usize,
+    /// Of those, per pair group (`arm_base`, `arm_self`, `client`).
+    pub by_group: std::collections::BTreeMap<String, usize>,
+    /// The deepest penetration of any episode [m].
+    pub deepest: f64,
+    /// Episodes by the pair of their deepest penetration (`a - b`).
+    pub by_pair: std::collections::BTreeMap<String, usize>,
+    /// Starts drawn again because they touched, over all episodes.
+    pub start_redraws: u64,
 }
 
 /// Columns of the per-episode CSV: the errors [m, rad], tool and target
@@ -134,6 +153,12 @@ fn header(actions: usize, joints: usize) -> String {
     }
     h
 }
+
+/// The per-episode CSV's last columns with `contact.check`: the step's
+/// smallest distance of each pair group [m] (at least `contact.cutoff`
+/// where none is closer, `inf` for a group without pairs) and its deepest
+/// penetration [m] (0: none).
+const CONTACT_COLUMNS: &str = ",d_arm_base,d_arm_self,d_client,contact_depth";
 
 /// The first commanded-rate column of a [`Figures`] row.
 const RATES: usize = 21;
@@ -378,12 +403,17 @@ fn run_episode(
     let mut noise = ChaCha8Rng::seed_from_u64(seed);
     noise.set_stream(1);
     let mut worst = env.errors().base;
+    let mut contact = Contact::NONE;
     let mut csv = match csv {
         Some(path) => Some(std::io::BufWriter::new(std::fs::File::create(path)?)),
         None => None,
     };
     if let Some(w) = csv.as_mut() {
-        writeln!(w, "{}", header(env.action_dim(), env.torques().len()))?;
+        let mut h = header(env.action_dim(), env.torques().len());
+        if env.collision_set().is_some() {
+            h.push_str(CONTACT_COLUMNS);
+        }
+        writeln!(w, "{h}")?;
     }
     loop {
         let action: Vec<f32> = match controller {
@@ -406,15 +436,21 @@ fn run_episode(
             r.record(&env, &action, done);
         }
         worst = worst.max(info.worst_base);
+        contact.merge(&info.contact);
         tally.step(&info);
         if let Some(w) = csv.as_mut() {
-            let line: Vec<String> = csv_row(&env, &info, &action)
-                .iter()
-                .map(|x| format!("{x}"))
-                .collect();
+            let mut row = csv_row(&env, &info, &action);
+            if env.collision_set().is_some() {
+                row.extend(info.contact.smallest);
+                row.push(info.contact.depth);
+            }
+            let line: Vec<String> = row.iter().map(|x| format!("{x}")).collect();
             writeln!(w, "{}", line.join(","))?;
         }
         if done {
+            if let Some(set) = env.collision_set() {
+                tally.contact(&contact, set, env.start_redraws());
+            }
             return Ok((info, worst, env.steps()));
         }
     }
@@ -467,6 +503,8 @@ struct Tally {
     steps: u64,
     /// Steps whose command the safety layer changed.
     shielded: u64,
+    /// With `contact.check`, what touched.
+    contact: Option<ContactSummary>,
 }
 
 impl Tally {
@@ -477,6 +515,26 @@ impl Tally {
 
     /// An episode ended with `last`, its largest base error `worst`, after
     /// `steps` steps.
+    /// An episode's contact, merged over its steps; `set` names the pairs.
+    fn contact(&mut self, c: &Contact, set: &CollisionSet, redraws: u32) {
+        let t = self.contact.get_or_insert_with(ContactSummary::default);
+        t.start_redraws += u64::from(redraws);
+        if !c.touching() {
+            return;
+        }
+        t.episodes += 1;
+        t.deepest = t.deepest.max(c.depth);
+        for (g, d) in PairGroup::ALL.iter().zip(c.smallest) {
+            if d < 0.0 {
+                *t.by_group.entry(g.name().to_string()).or_default() += 1;
+            }
+        }
+        if let Some((a, b, _)) = c.pair {
+            let name = format!("{} - {}", set.name(a.into()), set.name(b.into()));
+            *t.by_pair.entry(name).or_default() += 1;
+        }
+    }
+
     fn end_episode(&mut self, last: &StepInfo, worst: f64, steps: u32, base_bound: f64) {
         if last.success {
             self.successes += 1;
@@ -505,6 +563,7 @@ impl Tally {
             episodes_base_over_threshold: self.over,
             mean_final_position_error: self.final_position_sum / n,
             shielded_step_fraction: self.shielded as f64 / self.steps.max(1) as f64,
+            contact: self.contact.clone(),
         }
     }
 }

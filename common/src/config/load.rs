@@ -25,6 +25,7 @@ struct FilePatch {
     observation: Option<ObservationPatch>,
     robot: Option<RobotPatch>,
     sensing: Option<SensingPatch>,
+    contact: Option<ContactPatch>,
     ppo: Option<PpoPatch>,
     baseline: Option<BaselinePatch>,
 }
@@ -154,6 +155,7 @@ impl RunConfig {
             observation,
             robot,
             sensing,
+            contact,
             ppo,
             baseline
         );

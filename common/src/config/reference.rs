@@ -17,6 +17,7 @@ impl RunConfig {
             ObservationSection::params(),
             RobotSection::params(),
             SensingSection::params(),
+            ContactSection::params(),
             PpoSection::params(),
             BaselineSection::params(),
         ]

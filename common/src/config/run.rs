@@ -29,6 +29,8 @@ pub struct RunConfig {
     pub robot: RobotSection,
     /// Observation noise and command delay.
     pub sensing: SensingSection,
+    /// The robot's surfaces: distances and contact.
+    pub contact: ContactSection,
     /// Learner.
     pub ppo: PpoSection,
     /// The model-based baseline controller.
@@ -70,6 +72,7 @@ impl RunConfig {
         self.observation.check_ranges()?;
         self.robot.check_ranges()?;
         self.sensing.check_ranges()?;
+        self.contact.check_ranges()?;
         self.ppo.check_ranges()?;
         self.baseline.check_ranges()?;
         let arm = self.task.arm_joints.len();

@@ -1,11 +1,14 @@
-//! The robot's collision pairs as the environment's roles define them: the
-//! base side is the root body and the wheels, the arm everything else, the
-//! home pose the config's `reset.home_joints`.
+//! The robot's surfaces in the environment (`[contact]`): the collision
+//! pairs as the roles define them (the base side is the root body and the
+//! wheels, the arm everything else, the home pose `reset.home_joints`), and
+//! what a physics step's distances say.
 
 use super::Roles;
-use crate::collision::CollisionSet;
+use crate::collision::{CollisionSet, DistanceScratch, PairGroup};
+use crate::config::{ContactRule, ContactSection};
 use crate::dynamics::{forward_kinematics, Data};
 use crate::model::{Collider, Model};
+use crate::spatial::Se3;
 
 /// The collision set of `model` with these roles, the pairs that touch at
 /// the home joint angles (`home`, [rad], arm order) left out, and the
@@ -28,4 +31,106 @@ pub fn collision_set(
     let mut data = Data::new(model);
     forward_kinematics(model, &mut data, q.as_slice());
     CollisionSet::new(model, &base_side, client, &data.o_m_i)
+}
+
+/// What the distances of one or more physics steps say.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Contact {
+    /// The smallest signed distance [m] of each pair group
+    /// ([`PairGroup::ALL`] order): at least `contact.cutoff` where no pair is
+    /// closer than that; infinite for a group without pairs, and everywhere
+    /// when contact is not checked.
+    pub smallest: [f64; 3],
+    /// The deepest penetration [m]; 0: none.
+    pub depth: f64,
+    /// The pair of the deepest penetration (collider indices of the
+    /// environment's [`CollisionSet`]) and its group.
+    pub pair: Option<(u16, u16, PairGroup)>,
+}
+
+impl Contact {
+    /// Nothing checked, nothing touching.
+    pub const NONE: Contact = Contact {
+        smallest: [f64::INFINITY; 3],
+        depth: 0.0,
+        pair: None,
+    };
+
+    /// Whether anything penetrates.
+    pub fn touching(&self) -> bool {
+        self.depth > 0.0
+    }
+
+    /// This and `other` as one: the smaller distances, the deeper penetration.
+    pub fn merge(&mut self, other: &Contact) {
+        for (a, b) in self.smallest.iter_mut().zip(other.smallest) {
+            *a = a.min(b);
+        }
+        if other.depth > self.depth {
+            self.depth = other.depth;
+            self.pair = other.pair;
+        }
+    }
+}
+
+/// One environment's contact check: the pairs and their buffers.
+#[derive(Debug)]
+pub struct ContactCheck {
+    set: CollisionSet,
+    scratch: DistanceScratch,
+    cutoff: f64,
+    /// Whether a penetration ends the episode.
+    pub ends: bool,
+    /// Reward paid per physics step in contact.
+    pub penalty: f64,
+}
+
+impl ContactCheck {
+    /// The check `config` asks for, or `None` (off, or a robot without
+    /// collision geometry: said once per process on stderr).
+    pub fn new(config: &ContactSection, model: &Model, roles: &Roles, home: &[f64]) -> Option<Self> {
+        if !config.check {
+            return None;
+        }
+        if model.colliders.is_empty() {
+            static SAID: std::sync::Once = std::sync::Once::new();
+            SAID.call_once(|| {
+                eprintln!(
+                    "warning: robot '{}' has no <collision> geometry: contact is not checked",
+                    model.name
+                )
+            });
+            return None;
+        }
+        let set = collision_set(model, roles, home, &[]);
+        Some(ContactCheck {
+            scratch: set.scratch(),
+            set,
+            cutoff: config.cutoff,
+            ends: config.on_contact == ContactRule::End,
+            penalty: config.penalty,
+        })
+    }
+
+    /// The pairs checked.
+    pub fn set(&self) -> &CollisionSet {
+        &self.set
+    }
+
+    /// The distances at the placements of `data` (after forward kinematics).
+    pub fn check(&mut self, data: &Data) -> Contact {
+        self.set
+            .distances(&data.o_m_i, &Se3::identity(), self.cutoff, &mut self.scratch);
+        let mut c = Contact {
+            smallest: self.set.smallest(&self.scratch),
+            ..Contact::NONE
+        };
+        for (pair, d) in self.set.pairs().iter().zip(&self.scratch.pairs) {
+            if -d.distance > c.depth {
+                c.depth = -d.distance;
+                c.pair = Some((pair.a as u16, pair.b as u16, pair.group));
+            }
+        }
+        c
+    }
 }

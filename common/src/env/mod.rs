@@ -18,7 +18,7 @@ mod vec;
 
 pub use baseline::BaselineController;
 pub use bounds::ObsBounds;
-pub use contact::collision_set;
+pub use contact::{collision_set, Contact, ContactCheck};
 pub use ik::{
     reached, solve_ik, IkErrors, IkResult, IkSettings, IkSolver, BASELINE_PLAN, REACH_CHECK,
     UPRIGHT,

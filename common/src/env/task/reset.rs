@@ -5,6 +5,7 @@
 use super::observe::canonical;
 use super::{Env, EnvError};
 use crate::config::RobotDraw;
+use crate::dynamics::forward_kinematics;
 use crate::env::ik::{reached, REACH_CHECK, UPRIGHT};
 use crate::env::target::{random_direction, TargetMotion};
 use crate::model::BodyScale;
@@ -39,6 +40,10 @@ pub const BASE_HEIGHT: f64 = 0.35;
 /// Targets a reset draws before the nominal one stands in
 /// (`reset.reachable_targets`).
 const REACH_DRAWS: usize = 100;
+
+/// Starts a reset draws, with `contact.check`, before it keeps one that
+/// touches.
+const START_DRAWS: usize = 100;
 
 /// Times along the episode at which a moving fixture's reach is checked
 /// (evenly from 0 to the cap, both included).
@@ -115,7 +120,7 @@ impl Env {
     /// (the nominal target, at rest, stands in).
     pub(super) fn reset_drawing(&mut self) -> bool {
         self.draw_robot();
-        self.draw_start();
+        self.draw_clear_start();
         let c = &self.config;
         let model = self.nominal.as_ref().map_or(self.sim.model(), |n| &n.model);
         let s = &self.state;
@@ -195,6 +200,25 @@ impl Env {
         self.update_errors();
         self.draw_noise();
         found
+    }
+
+    /// [`Env::draw_start`] until the start touches nothing (with
+    /// `contact.check`; at most [`START_DRAWS`] draws, the last one kept).
+    fn draw_clear_start(&mut self) {
+        self.draw_start();
+        if self.contact.is_none() {
+            return;
+        }
+        for _ in 1..START_DRAWS {
+            let (model, data) = self.sim.model_and_data();
+            forward_kinematics(model, data, self.state.q.as_slice());
+            let check = self.contact.as_mut().expect("checked above");
+            if !check.check(self.sim.data()).touching() {
+                return;
+            }
+            self.start_redraws += 1;
+            self.draw_start();
+        }
     }
 
     /// The episode's start state (`[reset]`): the paper's start (base CoM at

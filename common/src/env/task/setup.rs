@@ -1,6 +1,7 @@
 //! The environment's state and how it is built: [`Env`] with its buffers,
 //! the errors it reports, and what the rest of the crate reads of it.
 
+use super::super::contact::{Contact, ContactCheck};
 use super::super::ik::IkSolver;
 use super::super::observation::ObsLayout;
 use super::super::reward::Errors;
@@ -92,6 +93,9 @@ pub struct StepInfo {
     /// The largest base attitude error [rad] after any of the step's physics
     /// steps (`errors.base` is the last one's; equal when `action.repeat` = 1).
     pub worst_base: f64,
+    /// The step's distances and deepest penetration over its physics steps
+    /// (`[contact]`; [`Contact::NONE`] when not checked).
+    pub contact: Contact,
 }
 
 /// The controller's own robot where the simulated one is drawn around it
@@ -159,6 +163,11 @@ pub struct Env {
     /// Commands in flight, oldest first: `delay` of them, each one entry
     /// per action (room for the largest delay).
     pub(super) in_flight: Vec<f64>,
+    /// The robot's surfaces (`[contact]`; `None`: not checked).
+    pub(super) contact: Option<Box<ContactCheck>>,
+    /// Starts drawn again because they touched (`contact.check`), since
+    /// the environment was built.
+    pub(super) start_redraws: u32,
 }
 
 impl Env {
@@ -195,6 +204,8 @@ impl Env {
             .then(|| Box::new(IkSolver::new(&model, roles.arm())));
         let joints = model.n_joints();
         let nq = model.nq;
+        let contact = ContactCheck::new(&config.contact, &model, &roles, &config.reset.home_joints)
+            .map(Box::new);
         let nominal = config.robot.randomized().then(|| {
             Box::new(Nominal {
                 data: Data::new(&model),
@@ -240,6 +251,8 @@ impl Env {
             noise: vec![0.0; noise_len],
             delay: 0,
             in_flight: vec![0.0; config.sensing.action_delay as usize * n],
+            contact,
+            start_redraws: 0,
         };
         env.reseed(seed, stream);
         env.first_reset()?;
@@ -358,6 +371,17 @@ impl Env {
     /// Rate target [rad/s] at action 1 for each action entry.
     pub fn action_scales(&self) -> &[f64] {
         &self.action_scale
+    }
+
+    /// The pairs the contact check measures (`[contact]`; `None`: not checked).
+    pub fn collision_set(&self) -> Option<&crate::collision::CollisionSet> {
+        self.contact.as_ref().map(|c| c.set())
+    }
+
+    /// Starts drawn again because they touched (`contact.check`), since
+    /// the environment was built.
+    pub fn start_redraws(&self) -> u32 {
+        self.start_redraws
     }
 
     /// The config.

@@ -3,6 +3,7 @@
 //! flags.
 
 use super::{Env, EnvError, StepInfo};
+use crate::env::contact::Contact;
 use crate::dynamics::{forward_kinematics_like, forward_kinematics_velocity, frame_placement};
 use crate::env::reward::{reward, Errors};
 use crate::env::shield::ShieldGains;
@@ -62,6 +63,7 @@ impl Env {
             errors: self.errors,
             shield: 0.0,
             worst_base: 0.0,
+            contact: Contact::NONE,
         };
         for _ in 0..self.config.action.repeat {
             self.physics_step(&mut info)?;
@@ -92,12 +94,22 @@ impl Env {
             (self.target_position, self.target_rotation) = m.pose_at(self.time());
         }
         self.update_errors();
+        // A penetration that ends the episode is no success.
+        let mut ends_in_contact = false;
+        if let Some(c) = self.contact.as_mut() {
+            let now = c.check(self.sim.data());
+            if now.touching() {
+                info.reward -= c.penalty;
+                ends_in_contact = c.ends;
+            }
+            info.contact.merge(&now);
+        }
         let t = &self.config.task;
         let e = &self.errors;
         let [sp, so, sb] = self.success;
         let within = e.position < sp && e.orientation < so && e.base < sb;
         self.held = if within { self.held + 1 } else { 0 };
-        let success = self.held >= self.hold_steps;
+        let success = self.held >= self.hold_steps && !ends_in_contact;
         let violated = !success && e.base > t.base_limit;
         info.reward += reward(
             &self.config.reward,
@@ -111,7 +123,7 @@ impl Env {
         }
         self.prev_action.copy_from_slice(&self.action);
         info.success = success;
-        info.terminated = success || violated;
+        info.terminated = success || violated || ends_in_contact;
         info.truncated = !info.terminated && self.steps >= t.max_steps;
         info.errors = self.errors;
         info.worst_base = info.worst_base.max(e.base);
