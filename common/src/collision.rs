@@ -136,6 +136,10 @@ pub enum Exclusion {
 /// (a link's housing on the next one's) and are not checked.
 pub const HOME_CONTACT: f64 = 1e-3;
 
+/// Deep overlaps per pair of core kinds that [`CollisionSet::scratch`] runs
+/// EPA on, to grow its buffers before the queries.
+const WARM_UP: usize = 48;
+
 /// The signed distance of one pair, world frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PairDistance {
@@ -475,14 +479,52 @@ impl CollisionSet {
         self.parts[i].attach
     }
 
-    /// Buffers for [`CollisionSet::distances`].
+    /// Buffers for [`CollisionSet::distances`], EPA's grown beforehand so
+    /// that the queries allocate nothing.
     pub fn scratch(&self) -> DistanceScratch {
-        DistanceScratch {
+        let mut scratch = DistanceScratch {
             pairs: vec![PairDistance::FAR; self.pairs.len()],
             world: vec![Se3::identity(); self.parts.len()],
             simplex: VoronoiSimplex::new(),
             epa: EPA::new(),
+        };
+        // EPA's buffers grow to the largest polytope a query has needed:
+        // deep overlaps of every kind of core in the set against every
+        // other, from many directions, grow them past what the queries
+        // meet (the allocation test's batch steps), once per set.
+        let ball = |r: f64| Part {
+            core: Core::Point(Ball::new(r)),
+            radius: 0.0,
+            ..self.parts[0].clone()
+        };
+        let mut kinds: Vec<Part> = Vec::new();
+        if !self.parts.is_empty() {
+            // Balls as cores: EPA never meets their boundary exactly and runs
+            // all its iterations.
+            kinds.push(ball(0.3));
+            kinds.push(ball(0.05));
         }
+        for p in &self.parts {
+            let same =
+                |q: &Part| std::mem::discriminant(&q.core) == std::mem::discriminant(&p.core);
+            if !kinds.iter().any(same) {
+                kinds.push(p.clone());
+            }
+        }
+        for (i, a) in kinds.iter().enumerate() {
+            for b in &kinds[i..] {
+                for k in 0..WARM_UP {
+                    let t = k as f64 * 0.61;
+                    let offset = Vector3::new(t.sin(), (1.7 * t).cos(), (2.3 * t).sin())
+                        * 0.2
+                        * a.bound.min(b.bound);
+                    let turn = Se3::new(crate::spatial::rpy(t, 0.5 * t, 1.3 * t), offset);
+                    let (wa, wb) = (Se3::identity(), turn);
+                    narrow(a, &wa, b, &wb, 1.0, &mut scratch.simplex, &mut scratch.epa);
+                }
+            }
+        }
+        scratch
     }
 
     /// Every checked pair's signed distance into `out.pairs`, the robot's
@@ -518,6 +560,37 @@ impl CollisionSet {
                 )
             };
         }
+    }
+
+    /// Whether any checked pair penetrates (or touches within 1e-9 m), the
+    /// robot's bodies at `bodies`, the client's frame at `client`: GJK alone,
+    /// no EPA and no allocation.
+    pub fn touching(&self, bodies: &[Se3], client: &Se3, out: &mut DistanceScratch) -> bool {
+        for (w, p) in out.world.iter_mut().zip(&self.parts) {
+            let frame = match p.attach {
+                Attach::Robot(i) => &bodies[i],
+                Attach::Client => client,
+            };
+            *w = frame.compose(&p.placement);
+        }
+        self.pairs.iter().any(|pair| {
+            let (a, b) = (&self.parts[pair.a], &self.parts[pair.b]);
+            let (wa, wb) = (&out.world[pair.a], &out.world[pair.b]);
+            if (wb.trans - wa.trans).norm() > a.bound + b.bound {
+                return false;
+            }
+            let pos12 = to_parry_pose(&wa.inv_compose(wb));
+            let (g1, g2) = (a.core.support(), b.core.support());
+            let dir = pos12.translation.try_normalize().unwrap_or(Vector::X);
+            out.simplex
+                .reset(CsoPoint::from_shapes(&pos12, g1, g2, dir));
+            let reach = a.radius + b.radius;
+            match gjk::closest_points(&pos12, g1, g2, reach, true, &mut out.simplex) {
+                GJKResult::ClosestPoints(p1, p2, n) => (p2 - p1).dot(n) - reach < TOUCH,
+                GJKResult::Intersection => true,
+                GJKResult::NoIntersection(_) | GJKResult::Proximity(_) => false,
+            }
+        })
     }
 
     /// The smallest distance of each group (`PairGroup::ALL` order) from a

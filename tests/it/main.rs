@@ -3,6 +3,7 @@
 //! (`tests/lib.rs`).
 
 mod collision;
+mod contact;
 mod dynamics_laws;
 mod env_task;
 mod fuzz_inputs;

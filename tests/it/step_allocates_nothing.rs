@@ -5,7 +5,7 @@
 //! randomized starts (the fixed-base and the free-floating check) and the
 //! base-attitude safety layer acting, on both shipped robots, and with every
 //! draw of `configs/uncertain.toml` on: moving target, drawn robot, noise,
-//! delay).
+//! delay), and with the contact check on, through penetrations.
 
 use rfsr_common::dynamics::{aba, crba, rnea};
 use rfsr_common::env::VecEnv;
@@ -101,13 +101,15 @@ fn step_and_algorithms_allocate_nothing() {
         )
         .expect("configs/uncertain.toml loads")
     };
-    for (free_floating, panda, everything) in [
-        (false, false, false),
-        (true, false, false),
-        (false, true, false),
-        (true, true, false),
-        (true, false, true),
-        (true, true, true),
+    for (free_floating, panda, everything, contact) in [
+        (false, false, false, false),
+        (true, false, false, false),
+        (false, true, false, false),
+        (true, true, false, false),
+        (true, false, true, false),
+        (true, true, true, false),
+        (false, false, false, true),
+        (false, true, false, true),
     ] {
         let repeat = if free_floating { 5 } else { 1 };
         let mut c = match (panda, everything) {
@@ -123,27 +125,43 @@ fn step_and_algorithms_allocate_nothing() {
                 p
             }
         };
-        c.task.max_steps = 25;
+        // With contact: longer episodes at full speed, to reach penetrations.
+        c.task.max_steps = if contact { 480 } else { 25 };
         // The safety layer on, tight enough to act.
         c.action.base_shield = 0.05;
         c.reset.free_floating_reach = free_floating;
         c.action.repeat = repeat;
+        // Every pair's distance after every physics step, penetrations
+        // (EPA) among them, the episodes going on through them.
+        c.contact.check = contact;
+        c.contact.on_contact = rfsr_common::config::ContactRule::Continue;
         c.validate().unwrap();
         let mut v = VecEnv::new(&c, 0..4, 5).unwrap();
-        let actions = vec![0.4f32; 4 * c.action_dim()];
+        let actions = vec![if contact { 1.0f32 } else { 0.4 }; 4 * c.action_dim()];
         v.step(&actions).unwrap();
-        let before = ALLOCATIONS.load(Ordering::SeqCst);
         let mut episodes = 0;
+        // With contact, batch steps with a penetration among them (EPA gives
+        // its depth, its buffers grown when the check was built).
+        let mut in_contact = 0;
+        let before = ALLOCATIONS.load(Ordering::SeqCst);
         for _ in 0..500 {
             v.step(&actions).unwrap();
             episodes += v.finished.len();
+            in_contact += usize::from(v.contact.iter().any(|c| c.touching()));
         }
         let after = ALLOCATIONS.load(Ordering::SeqCst);
-        assert_eq!(episodes, 80 * repeat as usize, "resets happened");
+        if contact {
+            assert!(
+                in_contact > 50,
+                "{in_contact} of 500 steps with a penetration"
+            );
+        }
+        let expected = 4 * 500 / c.task.max_steps as usize * repeat as usize;
+        assert_eq!(episodes, expected, "resets happened");
         assert_eq!(
             after - before,
             0,
-            "{} allocations in 500 batch steps (free-floating check: {free_floating}, Panda: {panda}, every draw: {everything})",
+            "{} allocations in 500 batch steps (free-floating check: {free_floating}, Panda: {panda}, every draw: {everything}, contact: {contact})",
             after - before
         );
     }

@@ -88,7 +88,12 @@ pub struct ContactCheck {
 impl ContactCheck {
     /// The check `config` asks for, or `None` (off, or a robot without
     /// collision geometry: said once per process on stderr).
-    pub fn new(config: &ContactSection, model: &Model, roles: &Roles, home: &[f64]) -> Option<Self> {
+    pub fn new(
+        config: &ContactSection,
+        model: &Model,
+        roles: &Roles,
+        home: &[f64],
+    ) -> Option<Self> {
         if !config.check {
             return None;
         }
@@ -117,10 +122,21 @@ impl ContactCheck {
         &self.set
     }
 
+    /// Whether anything penetrates at the placements of `data` (GJK alone:
+    /// no EPA, no allocation).
+    pub fn touching(&mut self, data: &Data) -> bool {
+        self.set
+            .touching(&data.o_m_i, &Se3::identity(), &mut self.scratch)
+    }
+
     /// The distances at the placements of `data` (after forward kinematics).
     pub fn check(&mut self, data: &Data) -> Contact {
-        self.set
-            .distances(&data.o_m_i, &Se3::identity(), self.cutoff, &mut self.scratch);
+        self.set.distances(
+            &data.o_m_i,
+            &Se3::identity(),
+            self.cutoff,
+            &mut self.scratch,
+        );
         let mut c = Contact {
             smallest: self.set.smallest(&self.scratch),
             ..Contact::NONE

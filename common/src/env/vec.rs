@@ -7,6 +7,7 @@
 //! same seed and index, same trajectory, bit for bit, whoever steps it.
 //! Stepping allocates nothing.
 
+use super::contact::Contact;
 use super::reward::Errors;
 use super::task::{Env, EnvError, EnvSnapshot};
 use crate::config::RunConfig;
@@ -64,6 +65,9 @@ pub struct VecEnv {
     /// How much the safety layer changed each last command (see
     /// [`StepInfo::shield`](super::StepInfo::shield)), `[K]`.
     pub shield: Vec<f64>,
+    /// The last step's distances and penetration (`[contact]`;
+    /// [`Contact::NONE`] when not checked), `[K]`.
+    pub contact: Vec<Contact>,
     /// Episodes that ended on the last step.
     pub finished: Vec<EpisodeStats>,
     returns: Vec<f64>,
@@ -104,6 +108,7 @@ impl VecEnv {
             errors: vec![Errors::default(); k],
             torques: vec![0.0; k * joints],
             shield: vec![0.0; k],
+            contact: vec![Contact::NONE; k],
             finished: Vec::with_capacity(k),
             returns: vec![0.0; k],
         };
@@ -209,6 +214,7 @@ impl VecEnv {
             self.success[i] = info.success;
             self.errors[i] = info.errors;
             self.shield[i] = info.shield;
+            self.contact[i] = info.contact;
             self.torques[i * j..(i + 1) * j].copy_from_slice(env.torques());
             self.returns[i] += info.reward;
             let row = i * d..(i + 1) * d;

@@ -213,7 +213,7 @@ impl Env {
             let (model, data) = self.sim.model_and_data();
             forward_kinematics(model, data, self.state.q.as_slice());
             let check = self.contact.as_mut().expect("checked above");
-            if !check.check(self.sim.data()).touching() {
+            if !check.touching(self.sim.data()) {
                 return;
             }
             self.start_redraws += 1;

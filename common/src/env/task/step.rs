@@ -3,8 +3,8 @@
 //! flags.
 
 use super::{Env, EnvError, StepInfo};
-use crate::env::contact::Contact;
 use crate::dynamics::{forward_kinematics_like, forward_kinematics_velocity, frame_placement};
+use crate::env::contact::Contact;
 use crate::env::reward::{reward, Errors};
 use crate::env::shield::ShieldGains;
 use crate::spatial::quaternion_of;
