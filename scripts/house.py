@@ -31,7 +31,6 @@ MAX_LINES = 700
 STILL_LONG = {
     "learner/src/ppo.rs": 759,
     "learner/src/storage.rs": 720,
-    "python/src/lib.rs": 715,
     "tests/it/env_task.rs": 738,
 }
 

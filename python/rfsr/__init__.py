@@ -94,6 +94,18 @@ def _info(e_p: Any, e_ee: Any, e_b: Any, success: Any, shield: Any) -> dict[str,
     return {"e_p": e_p, "e_ee": e_ee, "e_b": e_b, "is_success": success, "shield": shield}
 
 
+_GROUPS = ("d_arm_base", "d_arm_self", "d_client")
+
+
+def _contact_info(info: dict[str, Any], depth: Any, smallest: Any) -> None:
+    """Adds the step's contact (``contact.check``): the deepest penetration
+    ``contact_depth`` [m] (0: none) and the smallest distance of each pair
+    group [m] (``d_arm_base``, ``d_arm_self``, ``d_client``)."""
+    info["contact_depth"] = depth
+    for k, name in enumerate(_GROUPS):
+        info[name] = smallest[..., k] if isinstance(smallest, np.ndarray) else smallest[k]
+
+
 class Env(gymnasium.Env):
     """One rfsr environment (see the module's doc for the arguments).
 
@@ -103,7 +115,11 @@ class Env(gymnasium.Env):
     ``e_p``, ``e_ee``, ``e_b``, ``is_success`` (also as ``success``) and
     ``shield``: how much the base-attitude safety layer (``action.base_shield``,
     on in ``"shielded"``) changed the command (L1, action units; 0 when it
-    passed or is off).
+    passed or is off). With ``contact.check``: ``contact_depth``, the step's
+    deepest penetration [m] (0: none), ``contact_pair``, the names of its two
+    colliders (``None`` when nothing touched), and ``d_arm_base``,
+    ``d_arm_self``, ``d_client``, the smallest distance of each pair group [m]
+    (at least ``contact.cutoff`` where none is closer).
 
     Seeding: ``Env(config, seed=s)`` and ``reset(seed=s)`` start the episodes
     of ``sim-worker replay --seed s`` (the same observations and rewards, bit
@@ -139,6 +155,11 @@ class Env(gymnasium.Env):
         obs, reward, terminated, truncated, e_p, e_ee, e_b, success, shield = self._env.step(a)
         info = _info(e_p, e_ee, e_b, success, shield)
         info["success"] = success
+        contact = self._env.contact()
+        if contact is not None:
+            depth, smallest, pair = contact
+            _contact_info(info, depth, smallest)
+            info["contact_pair"] = pair
         return obs, reward, terminated, truncated, info
 
     def render(self) -> Optional[np.ndarray]:
@@ -170,7 +191,9 @@ class VecEnv(_GymVectorEnv):
     (an ended episode resets within the step; its last observation is in
     ``info["final_obs"]``, its errors in ``info["final_info"]``, each with the
     ``_``-prefixed mask). ``info`` carries ``e_p``, ``e_ee``, ``e_b``,
-    ``is_success`` and ``shield`` arrays (the step's values, before any reset). Rewards are
+    ``is_success`` and ``shield`` arrays (the step's values, before any reset),
+    and with ``contact.check`` the ``contact_depth`` and ``d_*`` arrays (see
+    ``Env``). Rewards are
     float64. ``threads`` > 1 splits the batch over that many threads (results
     do not depend on it).
     """
@@ -212,9 +235,14 @@ class VecEnv(_GymVectorEnv):
             a
         )
         infos = _info(e_p, e_ee, e_b, success, shield)
+        contact = self._vec.contact()
+        if contact is not None:
+            _contact_info(infos, *contact)
         if final_obs is not None:
             for i in np.flatnonzero(terminated | truncated):
                 final = _info(e_p[i], e_ee[i], e_b[i], success[i], shield[i])
+                if contact is not None:
+                    _contact_info(final, contact[0][i], contact[1][i])
                 infos = self._add_info(infos, {"final_obs": final_obs[i], "final_info": final}, int(i))
         return obs, rewards, terminated, truncated, infos
 

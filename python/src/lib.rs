@@ -13,6 +13,7 @@
 //! shapes, NaN actions), `RuntimeError` for a physics failure.
 
 mod policy;
+mod shipped;
 use numpy::{
     PyArray1, PyArray2, PyArray3, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods,
 };
@@ -27,102 +28,9 @@ use rfsr_common::policy::Actor;
 use rfsr_common::rl::RunningNormalizer;
 use rfsr_common::staging::{Frame, Staging};
 use rfsr_common::Model;
-use std::path::{Component, Path, PathBuf};
+use shipped::{config_names, shipped, SHIPPED};
+use std::path::Path;
 use std::sync::Arc;
-
-/// The folder the shipped files live under: it exists nowhere, so a config
-/// naming a file there can only be a shipped one.
-const SHIPPED: &str = "/rfsr-shipped";
-
-/// The repository's configs and robot, as they were when the module was built
-/// (path under [`SHIPPED`], text).
-const FILES: &[(&str, &str)] = &[
-    (
-        "configs/paper.toml",
-        include_str!("../../configs/paper.toml"),
-    ),
-    (
-        "configs/robust.toml",
-        include_str!("../../configs/robust.toml"),
-    ),
-    (
-        "configs/precision.toml",
-        include_str!("../../configs/precision.toml"),
-    ),
-    (
-        "configs/shielded.toml",
-        include_str!("../../configs/shielded.toml"),
-    ),
-    (
-        "configs/precision_wide.toml",
-        include_str!("../../configs/precision_wide.toml"),
-    ),
-    (
-        "configs/shielded_hold.toml",
-        include_str!("../../configs/shielded_hold.toml"),
-    ),
-    (
-        "configs/reward_log.toml",
-        include_str!("../../configs/reward_log.toml"),
-    ),
-    (
-        "configs/reward_norm.toml",
-        include_str!("../../configs/reward_norm.toml"),
-    ),
-    (
-        "configs/panda.toml",
-        include_str!("../../configs/panda.toml"),
-    ),
-    (
-        "configs/tumbling.toml",
-        include_str!("../../configs/tumbling.toml"),
-    ),
-    (
-        "configs/capture.toml",
-        include_str!("../../configs/capture.toml"),
-    ),
-    (
-        "configs/uncertain.toml",
-        include_str!("../../configs/uncertain.toml"),
-    ),
-    ("assets/rfsr.urdf", include_str!("../../assets/rfsr.urdf")),
-    ("assets/panda.urdf", include_str!("../../assets/panda.urdf")),
-];
-
-/// The shipped policies (`assets/policies/`), by name.
-const POLICIES: &[(&str, &str)] = &[
-    ("paper", include_str!("../../assets/policies/paper.json")),
-    ("robust", include_str!("../../assets/policies/robust.json")),
-    (
-        "precision",
-        include_str!("../../assets/policies/precision.json"),
-    ),
-    (
-        "shielded",
-        include_str!("../../assets/policies/shielded.json"),
-    ),
-    (
-        "precision_wide",
-        include_str!("../../assets/policies/precision_wide.json"),
-    ),
-    (
-        "shielded_hold",
-        include_str!("../../assets/policies/shielded_hold.json"),
-    ),
-    ("panda", include_str!("../../assets/policies/panda.json")),
-    (
-        "tumbling",
-        include_str!("../../assets/policies/tumbling.json"),
-    ),
-    (
-        "capture",
-        include_str!("../../assets/policies/capture.json"),
-    ),
-    (
-        "uncertain",
-        include_str!("../../assets/policies/uncertain.json"),
-    ),
-];
 
 fn value_error(e: impl std::fmt::Display) -> PyErr {
     PyValueError::new_err(e.to_string())
@@ -137,39 +45,6 @@ fn env_error(e: EnvError) -> PyErr {
         }
         _ => PyRuntimeError::new_err(message),
     }
-}
-
-/// `a/b/../c` -> `a/c`, without touching the file system.
-fn lexical(path: &Path) -> PathBuf {
-    let mut out = PathBuf::new();
-    for c in path.components() {
-        match c {
-            Component::ParentDir => {
-                out.pop();
-            }
-            Component::CurDir => {}
-            other => out.push(other),
-        }
-    }
-    out
-}
-
-/// The text of a shipped file, if `path` names one.
-fn shipped(path: &Path) -> Option<&'static str> {
-    let rel = lexical(path);
-    let rel = rel.strip_prefix(SHIPPED).ok()?;
-    FILES
-        .iter()
-        .find(|(p, _)| Path::new(p) == rel)
-        .map(|(_, text)| *text)
-}
-
-/// The names of the shipped configs (`configs/<name>.toml`).
-fn config_names() -> Vec<&'static str> {
-    FILES
-        .iter()
-        .filter_map(|(p, _)| p.strip_prefix("configs/")?.strip_suffix(".toml"))
-        .collect()
 }
 
 /// A config and its robot (URDF text, shared by the environments of a batch).
@@ -261,7 +136,14 @@ struct Env {
     /// episode (the one `Env::new(config, seed, 0)` starts in).
     first_reset: bool,
     staging: Option<Staging>,
+    /// The last step's contact (`[contact]`).
+    contact: rfsr_common::env::Contact,
 }
+
+/// A step's contact as Python sees it: the deepest penetration [m], the
+/// smallest distance of each pair group (`arm_base`, `arm_self`, `client`)
+/// [m], and the deepest pair's collider names (`None`: nothing touched).
+type ContactRow = (f64, [f64; 3], Option<(String, String)>);
 
 impl Env {
     fn observation<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f32>> {
@@ -286,6 +168,7 @@ impl Env {
             seed,
             first_reset: true,
             staging: None,
+            contact: rfsr_common::env::Contact::NONE,
         })
     }
 
@@ -324,6 +207,7 @@ impl Env {
         let a = action_rows(&action, 1, self.env.action_dim())?;
         let info = self.env.step(a).map_err(env_error)?;
         self.first_reset = false;
+        self.contact = info.contact;
         let e = info.errors;
         Ok((
             self.observation(py),
@@ -366,6 +250,20 @@ impl Env {
             .render_rgb(&frame, width, height)
             .map_err(|e| PyRuntimeError::new_err(format!("{e:#}")))?;
         PyArray1::from_vec(py, pixels).reshape([height as usize, width as usize, 3])
+    }
+
+    /// The last step's contact (`contact.check`; `None` without it):
+    /// `(depth, (d_arm_base, d_arm_self, d_client), pair)`, the deepest
+    /// penetration [m] (0: none), the smallest distance of each pair group
+    /// [m] (at least `contact.cutoff` where none is closer, `inf` for a group
+    /// without pairs) and the deepest pair's collider names.
+    fn contact(&self) -> Option<ContactRow> {
+        let set = self.env.collision_set()?;
+        let c = &self.contact;
+        let pair = c
+            .pair
+            .map(|(a, b, _)| (set.name(a.into()).to_owned(), set.name(b.into()).to_owned()));
+        Some((c.depth, c.smallest, pair))
     }
 
     /// Length of the observation.
@@ -662,6 +560,27 @@ impl VecEnv {
         ))
     }
 
+    /// The last step's contact of every environment (`contact.check`;
+    /// `None` without it): the deepest penetration [m] `(num_envs,)` and the
+    /// smallest distance of each pair group [m] `(num_envs, 3)` (see
+    /// `Env.contact`).
+    #[allow(clippy::type_complexity)]
+    fn contact<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> Option<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>)> {
+        self.shards.first()?.envs().first()?.collision_set()?;
+        let s = &self.shards;
+        let n = self.num_envs;
+        let depth = gather(py, s, n, |v, i| v.contact[i].depth);
+        let rows: Vec<Vec<f64>> = s
+            .iter()
+            .flat_map(|v| v.contact.iter().map(|c| c.smallest.to_vec()))
+            .collect();
+        let smallest = PyArray2::from_vec2(py, &rows).expect("rows of 3");
+        Some((depth, smallest))
+    }
+
     /// Number of environments.
     #[getter]
     fn num_envs(&self) -> usize {
@@ -701,7 +620,7 @@ fn configs() -> Vec<&'static str> {
 /// The names of the shipped policies.
 #[pyfunction]
 fn policies() -> Vec<&'static str> {
-    POLICIES.iter().map(|(n, _)| *n).collect()
+    shipped::POLICIES.iter().map(|(n, _)| *n).collect()
 }
 
 #[pymodule]

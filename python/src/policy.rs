@@ -21,7 +21,9 @@ impl Policy {
     /// `"shielded"`).
     #[staticmethod]
     fn load(path: &str) -> PyResult<Policy> {
-        let shipped = POLICIES.iter().find(|(name, _)| *name == path);
+        let shipped = super::shipped::POLICIES
+            .iter()
+            .find(|(name, _)| *name == path);
         let checkpoint = match shipped {
             Some((name, text)) => {
                 <Checkpoint>::from_json(text, &format!("the shipped policy {name}"))

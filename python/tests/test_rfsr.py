@@ -239,3 +239,45 @@ def test_bad_input_raises_the_rust_message(tmp_path):
         rfsr.Policy.load("paper")(np.zeros(7))
     with pytest.raises(ValueError, match="no reset options"):
         env.reset(options={"start": 1})
+
+
+def test_contact_reaches_info_in_env_and_vecenv(tmp_path):
+    """With ``contact.check``, a full-rate arm swing from the robust starts
+    drives the arm into something: ``info`` says how deep and which pair,
+    VecEnv's arrays equal the single environments', and without the check
+    ``info`` has no contact keys."""
+    path = tmp_path / "contact.toml"
+    path.write_text(
+        f'extends = "{REPO / "configs" / "robust.toml"}"\n'
+        '[contact]\ncheck = true\non_contact = "continue"\n'
+        "[task]\nbase_limit = inf\nmax_steps = 5000\n"
+    )
+    swing = np.zeros((400, 9), np.float32)
+    swing[:, 3:] = 1.0
+    single = []
+    for i in range(2):
+        env = rfsr.Env(path, seed=10 + i)
+        env.reset()
+        rows = []
+        for a in swing:
+            _, _, terminated, truncated, info = env.step(a)
+            rows.append((info["contact_depth"], info["d_arm_base"], info["d_arm_self"], info["d_client"]))
+            if info["contact_depth"] > 0:
+                assert len(info["contact_pair"]) == 2, info
+            else:
+                assert info["contact_pair"] is None
+            assert not (terminated or truncated)
+        single.append(np.array(rows))
+    assert max(s[:, 0].max() for s in single) > 0.0, "the swing must reach a contact"
+    assert np.isinf(single[0][:, 3]).all(), "no client, no client pairs"
+    vec = rfsr.VecEnv(path, 2, seed=10)
+    vec.reset()
+    batched = []
+    for a in swing:
+        _, _, _, _, infos = vec.step(np.stack([a, a]))
+        batched.append(np.stack([infos["contact_depth"], infos["d_arm_base"], infos["d_arm_self"], infos["d_client"]], axis=1))
+    batched = np.array(batched)
+    for i in range(2):
+        np.testing.assert_array_equal(batched[:, i, :], single[i])
+    _, _, _, _, info = rfsr.Env("robust", seed=1).step(swing[0])
+    assert "contact_depth" not in info

@@ -1,5 +1,6 @@
 //! `sim-worker bench`: single-thread timings of the dynamics algorithms, the
-//! physics step and the environment step on the rfsr robot. Progress goes to stderr, the figures as one
+//! physics step and the environment step on the rfsr robot (also with the
+//! safety layer, every draw, and the contact check). Progress goes to stderr, the figures as one
 //! JSON object on the last line of stdout. Each figure is the median over
 //! repeated batches of calls on a realistic moving state.
 
@@ -262,6 +263,15 @@ pub fn run(urdf: Option<&Path>, seconds: f64) -> anyhow::Result<()> {
     eprintln!("bench: step {step:.0} ns (without momentum correction {step_plain:.0} ns, rk4 {step_rk4:.0} ns)");
     let (env_ns, _) = env_step_ns(&RunConfig::paper(), budget)?;
     eprintln!("bench: env step {env_ns:.0} ns (random actions, with observation and reward)");
+    let mut touching = RunConfig::paper();
+    touching.contact.check = true;
+    touching.contact.on_contact = rfsr_common::config::ContactRule::Continue;
+    let (contact_ns, _) = env_step_ns(&touching, budget)?;
+    touching.contact.cutoff = f64::INFINITY;
+    let (contact_all_ns, _) = env_step_ns(&touching, budget)?;
+    eprintln!(
+        "bench: env step with contact checked {contact_ns:.0} ns (broad phase at 0.1 m), {contact_all_ns:.0} ns (every pair's exact distance)"
+    );
     let mut shielded = RunConfig::paper();
     shielded.action.base_shield = 0.12;
     let (shield_ns, share) = env_step_ns(&shielded, budget)?;
@@ -292,6 +302,8 @@ pub fn run(urdf: Option<&Path>, seconds: f64) -> anyhow::Result<()> {
         "env_steps_per_s": 1e9 / env_ns,
         "env_steps_per_s_shielded": 1e9 / shield_ns,
         "env_steps_per_s_everything_on": 1e9 / all_ns,
+        "env_steps_per_s_contact": 1e9 / contact_ns,
+        "env_steps_per_s_contact_every_pair": 1e9 / contact_all_ns,
         "step_no_momentum_correction_ns": step_plain,
         "step_rk4_ns": step_rk4,
         "llt15_faer_ns": llt15_faer,
