@@ -474,6 +474,11 @@ impl CollisionSet {
         &self.parts[i].shape
     }
 
+    /// Which side collider `i` is on.
+    pub fn side(&self, i: usize) -> Side {
+        self.parts[i].side
+    }
+
     /// Where collider `i` is fixed.
     pub fn attach(&self, i: usize) -> Attach {
         self.parts[i].attach
@@ -562,10 +567,16 @@ impl CollisionSet {
         }
     }
 
-    /// Whether any checked pair penetrates (or touches within 1e-9 m), the
-    /// robot's bodies at `bodies`, the client's frame at `client`: GJK alone,
-    /// no EPA and no allocation.
-    pub fn touching(&self, bodies: &[Se3], client: &Se3, out: &mut DistanceScratch) -> bool {
+    /// Whether any checked pair that `only` takes penetrates (or touches
+    /// within 1e-9 m), the robot's bodies at `bodies`, the client's frame at
+    /// `client`: GJK alone, no EPA and no allocation.
+    pub fn touching(
+        &self,
+        bodies: &[Se3],
+        client: &Se3,
+        out: &mut DistanceScratch,
+        only: impl Fn(&Pair) -> bool,
+    ) -> bool {
         for (w, p) in out.world.iter_mut().zip(&self.parts) {
             let frame = match p.attach {
                 Attach::Robot(i) => &bodies[i],
@@ -573,7 +584,7 @@ impl CollisionSet {
             };
             *w = frame.compose(&p.placement);
         }
-        self.pairs.iter().any(|pair| {
+        self.pairs.iter().filter(|p| only(p)).any(|pair| {
             let (a, b) = (&self.parts[pair.a], &self.parts[pair.b]);
             let (wa, wb) = (&out.world[pair.a], &out.world[pair.b]);
             if (wb.trans - wa.trans).norm() > a.bound + b.bound {

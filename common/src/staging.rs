@@ -9,7 +9,9 @@
 
 use crate::config::RunConfig;
 use crate::dynamics::{forward_kinematics, frame_placement};
-use crate::model::JointKind;
+use crate::env::ClientBody;
+use crate::model::{JointKind, Shape};
+use crate::spatial::Se3;
 use crate::{Data, Model};
 use anyhow::Context;
 use nalgebra::Vector3;
@@ -49,6 +51,9 @@ pub struct Staging {
     mount: Option<usize>,
     /// The tool frame.
     tool: usize,
+    /// The client's boxes (`[client]`): each one's placement in the client's
+    /// frame and half edge lengths [m]; empty without a body.
+    client_boxes: Vec<(Se3, Vector3<f64>)>,
 }
 
 /// One drawn instant: the configuration and the target position [m, world].
@@ -64,9 +69,29 @@ pub struct Frame {
     /// (`[target]`): drawn as the handle from it to the fixture; `None` for
     /// a target at rest.
     pub client: Option<[f64; 3]>,
+    /// The client body's frame (world), where it has a body (`[client]`):
+    /// its bus and panels are drawn.
+    pub client_frame: Option<Se3>,
 }
 
 type Poly = Vec<(f64, f64, f64)>;
+
+/// The 12 edges of a box with half edge lengths `h` [m] placed at `pose`.
+fn box_edges(pose: &Se3, h: &Vector3<f64>) -> Vec<Poly> {
+    let corner = |i: usize| {
+        let s = Vector3::new(
+            if i & 1 == 0 { -h.x } else { h.x },
+            if i & 2 == 0 { -h.y } else { h.y },
+            if i & 4 == 0 { -h.z } else { h.z },
+        );
+        pt(&pose.act_point(&s))
+    };
+    (0..8)
+        .flat_map(|i| [1, 2, 4].map(move |bit| (i, i | bit)))
+        .filter(|(i, j)| i != j)
+        .map(|(i, j)| vec![corner(i), corner(j)])
+        .collect()
+}
 
 fn pt(v: &Vector3<f64>) -> (f64, f64, f64) {
     (v.x, v.y, v.z)
@@ -138,6 +163,17 @@ impl Staging {
             wheels,
             arm,
             tool,
+            client_boxes: ClientBody::new(&config.client)
+                .map(|b| {
+                    b.colliders
+                        .iter()
+                        .filter_map(|c| match c.shape {
+                            Shape::Box { size } => Some((c.placement, size / 2.0)),
+                            _ => None,
+                        })
+                        .collect()
+                })
+                .unwrap_or_default(),
         })
     }
 
@@ -146,20 +182,7 @@ impl Staging {
     fn shapes(&mut self, q: &[f64]) -> (Vec<Poly>, Vec<Poly>, Poly) {
         forward_kinematics(&self.model, &mut self.data, q);
         let base = &self.data.o_m_i[0];
-        let h = Vector3::from(self.box_size) / 2.0;
-        let corner = |i: usize| {
-            let s = Vector3::new(
-                if i & 1 == 0 { -h.x } else { h.x },
-                if i & 2 == 0 { -h.y } else { h.y },
-                if i & 4 == 0 { -h.z } else { h.z },
-            );
-            pt(&(base.rot * s + base.trans))
-        };
-        let edges = (0..8)
-            .flat_map(|i| [1, 2, 4].map(move |bit| (i, i | bit)))
-            .filter(|(i, j)| i != j)
-            .map(|(i, j)| vec![corner(i), corner(j)])
-            .collect();
+        let edges = box_edges(base, &(Vector3::from(self.box_size) / 2.0));
         let discs = self
             .wheels
             .iter()
@@ -243,6 +266,15 @@ impl Staging {
             chart
                 .draw_series(LineSeries::new([a, b], BLACK.stroke_width(2)))
                 .map_err(err)?;
+        }
+        if let Some(client) = &frame.client_frame {
+            for (placement, half) in &self.client_boxes {
+                for e in box_edges(&client.compose(placement), half) {
+                    chart
+                        .draw_series(LineSeries::new(e, MAGENTA.stroke_width(2)))
+                        .map_err(err)?;
+                }
+            }
         }
         if let Some([cx, cy, cz]) = frame.client {
             // The client's centre and the handle to the fixture it turns.

@@ -127,6 +127,9 @@ pub struct ContactSummary {
     pub by_pair: std::collections::BTreeMap<String, usize>,
     /// Starts drawn again because they touched, over all episodes.
     pub start_redraws: u64,
+    /// Targets drawn again because the client (`[client]`) would touch the
+    /// robot at the start or sweep into its bus, over all episodes.
+    pub client_redraws: u64,
 }
 
 /// Columns of the per-episode CSV: the errors [m, rad], tool and target
@@ -449,7 +452,7 @@ fn run_episode(
         }
         if done {
             if let Some(set) = env.collision_set() {
-                tally.contact(&contact, set, env.start_redraws());
+                tally.contact(&contact, set, &env);
             }
             return Ok((info, worst, env.steps()));
         }
@@ -516,9 +519,10 @@ impl Tally {
     /// An episode ended with `last`, its largest base error `worst`, after
     /// `steps` steps.
     /// An episode's contact, merged over its steps; `set` names the pairs.
-    fn contact(&mut self, c: &Contact, set: &CollisionSet, redraws: u32) {
+    fn contact(&mut self, c: &Contact, set: &CollisionSet, env: &Env) {
         let t = self.contact.get_or_insert_with(ContactSummary::default);
-        t.start_redraws += u64::from(redraws);
+        t.start_redraws += u64::from(env.start_redraws());
+        t.client_redraws += u64::from(env.client_redraws());
         if !c.touching() {
             return;
         }
@@ -598,6 +602,7 @@ impl Recording {
                 q: env.state().q.as_slice().to_vec(),
                 target: [target.x, target.y, target.z],
                 client: env.target_client_centre().map(Into::into),
+                client_frame: env.client().map(|_| env.client_frame()),
             });
         }
     }

@@ -244,6 +244,7 @@ impl Env {
             q: self.env.state().q.as_slice().to_vec(),
             target: [target.x, target.y, target.z],
             client: self.env.target_client_centre().map(Into::into),
+            client_frame: self.env.client().map(|_| self.env.client_frame()),
         };
         let staging = self.staging.as_mut().expect("just built");
         let pixels = staging

@@ -2,11 +2,13 @@
 //! is paid for and reported), names its pair, starts that touch are drawn
 //! again, and the check changes nothing where nothing touches.
 
+use nalgebra::Vector3;
 use rfsr_common::collision::PairGroup;
 use rfsr_common::config::{ContactRule, RunConfig};
 use rfsr_common::env::Env;
 use rfsr_common::State;
 use rfsr_tests::wide_config;
+use std::path::Path;
 
 fn paper() -> RunConfig {
     let mut c = RunConfig::paper();
@@ -112,4 +114,56 @@ fn the_check_changes_nothing_where_nothing_touches() {
     let (with, touched) = run(true);
     assert!(!touched, "the commands must not reach a contact");
     assert_eq!(with, run(false).0);
+}
+
+fn with_client() -> RunConfig {
+    RunConfig::from_file(Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/client.toml"))
+        .expect("configs/client.toml loads")
+}
+
+/// The client's frame puts the fixture `standoff` in front of the centre of
+/// the bus's -z face, the approach axis along the client's z, at every
+/// instant of a tumbling, drifting episode; the client is checked against
+/// the robot (pairs of the `client` group) and starts clear of it.
+#[test]
+fn the_client_body_carries_the_fixture_and_is_checked() {
+    let c = with_client();
+    let mut env = Env::new(&c, 5, 0).unwrap();
+    let body = env.client().unwrap().clone();
+    assert_eq!(body.colliders.len(), 3, "the bus and two panels");
+    let set = env.collision_set().unwrap().clone();
+    assert!(set.pairs().iter().any(|p| p.group == PairGroup::Client));
+    for _ in 0..200 {
+        let (p, r) = env.target();
+        let frame = env.client_frame();
+        let face = frame.act_point(&Vector3::new(0.0, 0.0, -0.5 * c.client.size[2]));
+        let approach = r * Vector3::x();
+        assert!((p + approach * c.client.standoff - face).norm() < 1e-12);
+        assert!((frame.rot.column(2) - approach).norm() < 1e-12);
+        let info = env.step(&vec![0.0; env.action_dim()]).unwrap();
+        if info.terminated || info.truncated {
+            env.reset();
+        }
+    }
+    assert!(env.target_motion().is_some(), "the client tumbles");
+}
+
+/// Bad input: a client body with `target.spin_radius` set, a negative size,
+/// panels shorter than the bus, and a client that always touches the robot.
+#[test]
+fn a_bad_client_is_refused_naming_its_key() {
+    let refused = |edit: &dyn Fn(&mut RunConfig), key: &str| {
+        let mut c = with_client();
+        edit(&mut c);
+        let message = match c.validate() {
+            Err(e) => e.to_string(),
+            Ok(()) => Env::new(&c, 0, 0).map(|_| ()).unwrap_err().to_string(),
+        };
+        assert!(message.contains(key), "{key}: {message}");
+    };
+    refused(&|c| c.target.spin_radius = 0.1, "target.spin_radius");
+    refused(&|c| c.client.size = [1.0, -1.0, 1.0], "client.size");
+    refused(&|c| c.client.panel_span = 0.5, "client.panel_span");
+    // A 3 m bus whose face is 0.1 m beyond the target: it engulfs the arm.
+    refused(&|c| c.client.size = [3.0, 3.0, 3.0], "client.size");
 }

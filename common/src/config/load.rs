@@ -26,6 +26,7 @@ struct FilePatch {
     robot: Option<RobotPatch>,
     sensing: Option<SensingPatch>,
     contact: Option<ContactPatch>,
+    client: Option<ClientPatch>,
     ppo: Option<PpoPatch>,
     baseline: Option<BaselinePatch>,
 }
@@ -156,6 +157,7 @@ impl RunConfig {
             robot,
             sensing,
             contact,
+            client,
             ppo,
             baseline
         );

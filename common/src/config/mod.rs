@@ -16,6 +16,7 @@
 //! (`section`), every section (`sections`), the whole config and the rules
 //! between keys (`run`), loading (`load`), the reference (`reference`).
 
+mod bodies;
 mod error;
 mod load;
 mod reference;

@@ -18,6 +18,7 @@ impl RunConfig {
             RobotSection::params(),
             SensingSection::params(),
             ContactSection::params(),
+            ClientSection::params(),
             PpoSection::params(),
             BaselineSection::params(),
         ]

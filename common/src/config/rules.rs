@@ -92,6 +92,15 @@ impl Rule<f64> for NonNegative {
     }
 }
 
+impl<const N: usize> Rule<[f64; N]> for NonNegative {
+    fn holds(&self, v: &[f64; N]) -> bool {
+        v.iter().all(|&x| non_negative(x))
+    }
+    fn text(&self) -> String {
+        "each >= 0".into()
+    }
+}
+
 /// A real above 0, infinity included (a bound that may be off).
 pub(super) struct PositiveOrInf;
 

@@ -31,6 +31,8 @@ pub struct RunConfig {
     pub sensing: SensingSection,
     /// The robot's surfaces: distances and contact.
     pub contact: ContactSection,
+    /// The body the target fixture is on.
+    pub client: ClientSection,
     /// Learner.
     pub ppo: PpoSection,
     /// The model-based baseline controller.
@@ -73,6 +75,7 @@ impl RunConfig {
         self.robot.check_ranges()?;
         self.sensing.check_ranges()?;
         self.contact.check_ranges()?;
+        self.client.check_ranges()?;
         self.ppo.check_ranges()?;
         self.baseline.check_ranges()?;
         let arm = self.task.arm_joints.len();
@@ -128,6 +131,27 @@ impl RunConfig {
             "paper",
             "\"extended\" when the target is randomized (the policy must see it)",
         )?;
+        let c = &self.client;
+        if c.has_body() {
+            check(
+                c.size.iter().all(|&x| x > 0.0),
+                "client.size",
+                c.size,
+                "all three > 0 (or all 0: no body)",
+            )?;
+            check(
+                self.target.spin_radius == 0.0,
+                "target.spin_radius",
+                self.target.spin_radius,
+                "0 with a client body (the body's size and client.standoff set the fixture's lever)",
+            )?;
+            check(
+                c.panel_span == 0.0 || c.panel_span > c.size[1],
+                "client.panel_span",
+                c.panel_span,
+                format!("0 or more than the bus's client.size[1] = {} m", c.size[1]),
+            )?;
+        }
         check(
             o.target_velocity || !self.target.moving(),
             "observation.target_velocity",

@@ -8,6 +8,8 @@ use crate::physics::Integrator;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
+pub use super::bodies::*;
+
 /// Which reward the environment pays.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -367,39 +369,6 @@ impl SensingSection {
         ]
         .iter()
         .any(|&x| x > 0.0)
-    }
-}
-
-/// What a penetration does to the episode (`contact.on_contact`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ContactRule {
-    /// The episode ends, terminated without success.
-    End,
-    /// The episode goes on (it pays `contact.penalty` for each physics step
-    /// in contact): contact is reported, the motion is not changed.
-    Continue,
-}
-
-section! {
-    /// `[contact]`: the robot's surfaces (the URDF's `<collision>`
-    /// geometry). After every physics step, every pair that can touch
-    /// (docs/CONTACT.md) gets its signed distance: arm against the base's
-    /// bus and wheels (`arm_base`), arm against itself (`arm_self`). Off by
-    /// default: nothing is computed and the run is the one without it.
-    "contact" ContactSection / ContactPatch {
-        /// Check the distances after every physics step.
-        check: bool = false, "-", BOOL;
-        /// `"end"`: a penetration ends the episode (terminated, not a
-        /// success); `"continue"`: it is reported and the episode goes on.
-        on_contact: ContactRule = ContactRule::End, "-", Any("\"end\" or \"continue\"");
-        /// Reward paid for each physics step with a penetration (subtracted;
-        /// with `"end"` once, at the step that ends the episode).
-        penalty: f64 = 0.0, "reward", NonNegative;
-        /// Pairs whose bounding spheres are farther apart than this get no
-        /// exact distance (their distance is reported as at least this):
-        /// the broad phase.
-        cutoff: f64 = 0.1, "m", Positive;
     }
 }
 

@@ -1,10 +1,11 @@
 //! The robot's surfaces in the environment (`[contact]`): the collision
 //! pairs as the roles define them (the base side is the root body and the
-//! wheels, the arm everything else, the home pose `reset.home_joints`), and
-//! what a physics step's distances say.
+//! wheels, the arm everything else, the home pose `reset.home_joints`; the
+//! client's body, `[client]`, its own side), and what a physics step's
+//! distances say.
 
 use super::Roles;
-use crate::collision::{CollisionSet, DistanceScratch, PairGroup};
+use crate::collision::{CollisionSet, DistanceScratch, PairGroup, Side};
 use crate::config::{ContactRule, ContactSection};
 use crate::dynamics::{forward_kinematics, Data};
 use crate::model::{Collider, Model};
@@ -73,11 +74,24 @@ impl Contact {
     }
 }
 
+/// Which pairs [`ContactCheck::touching`] asks about.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Pairs {
+    /// The robot's own (`arm_base`, `arm_self`).
+    Robot,
+    /// Every checked pair.
+    All,
+    /// The client against the robot's base side (the bus and the wheels).
+    ClientBase,
+}
+
 /// One environment's contact check: the pairs and their buffers.
 #[derive(Debug)]
 pub struct ContactCheck {
     set: CollisionSet,
     scratch: DistanceScratch,
+    /// Kinematics of the configurations the reset checks.
+    data: Data,
     cutoff: f64,
     /// Whether a penetration ends the episode.
     pub ends: bool,
@@ -87,12 +101,14 @@ pub struct ContactCheck {
 
 impl ContactCheck {
     /// The check `config` asks for, or `None` (off, or a robot without
-    /// collision geometry: said once per process on stderr).
+    /// collision geometry: said once per process on stderr); `client` the
+    /// client's colliders (its frame's; empty: no body).
     pub fn new(
         config: &ContactSection,
         model: &Model,
         roles: &Roles,
         home: &[f64],
+        client: &[Collider],
     ) -> Option<Self> {
         if !config.check {
             return None;
@@ -107,9 +123,10 @@ impl ContactCheck {
             });
             return None;
         }
-        let set = collision_set(model, roles, home, &[]);
+        let set = collision_set(model, roles, home, client);
         Some(ContactCheck {
             scratch: set.scratch(),
+            data: Data::new(model),
             set,
             cutoff: config.cutoff,
             ends: config.on_contact == ContactRule::End,
@@ -122,21 +139,29 @@ impl ContactCheck {
         &self.set
     }
 
-    /// Whether anything penetrates at the placements of `data` (GJK alone:
-    /// no EPA, no allocation).
-    pub fn touching(&mut self, data: &Data) -> bool {
-        self.set
-            .touching(&data.o_m_i, &Se3::identity(), &mut self.scratch)
+    /// Whether any of the pairs `which` names penetrates with `model` at
+    /// configuration `q`, the client's frame at `client` (GJK alone: no EPA,
+    /// no allocation).
+    pub fn touching(&mut self, model: &Model, q: &[f64], client: &Se3, which: Pairs) -> bool {
+        forward_kinematics(model, &mut self.data, q);
+        let set = &self.set;
+        set.touching(
+            &self.data.o_m_i,
+            client,
+            &mut self.scratch,
+            |p| match which {
+                Pairs::Robot => p.group != PairGroup::Client,
+                Pairs::All => true,
+                Pairs::ClientBase => p.group == PairGroup::Client && set.side(p.a) == Side::Base,
+            },
+        )
     }
 
-    /// The distances at the placements of `data` (after forward kinematics).
-    pub fn check(&mut self, data: &Data) -> Contact {
-        self.set.distances(
-            &data.o_m_i,
-            &Se3::identity(),
-            self.cutoff,
-            &mut self.scratch,
-        );
+    /// The distances at the placements of `data` (after forward kinematics),
+    /// the client's frame at `client`.
+    pub fn check(&mut self, data: &Data, client: &Se3) -> Contact {
+        self.set
+            .distances(&data.o_m_i, client, self.cutoff, &mut self.scratch);
         let mut c = Contact {
             smallest: self.set.smallest(&self.scratch),
             ..Contact::NONE

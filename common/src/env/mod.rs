@@ -6,6 +6,7 @@
 
 mod baseline;
 mod bounds;
+mod client;
 mod contact;
 mod ik;
 mod observation;
@@ -18,6 +19,7 @@ mod vec;
 
 pub use baseline::BaselineController;
 pub use bounds::ObsBounds;
+pub use client::ClientBody;
 pub use contact::{collision_set, Contact, ContactCheck};
 pub use ik::{
     reached, solve_ik, IkErrors, IkResult, IkSettings, IkSolver, BASELINE_PLAN, REACH_CHECK,

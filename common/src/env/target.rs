@@ -21,7 +21,8 @@ pub struct TargetMotion {
     pub drift: [f64; 3],
     /// Spin: axis times rate [rad/s, world].
     pub spin: [f64; 3],
-    /// The fixture relative to the centre at t = 0 [m, world], normal to the spin.
+    /// The fixture relative to the centre at t = 0 [m, world] (normal to the
+    /// spin without a client body).
     pub offset: [f64; 3],
     /// The fixture's orientation at t = 0, quaternion (x, y, z, w), world.
     pub rotation: [f64; 4],
@@ -45,11 +46,16 @@ pub(crate) fn random_direction(rng: &mut impl Rng) -> Vector3<f64> {
 impl TargetMotion {
     /// Draws a motion whose fixture is at `position` [m] with `rotation` at
     /// t = 0, from `config`'s ranges. Draw order: drift direction and speed,
-    /// spin axis and rate, the offset's direction about the axis.
+    /// spin axis and rate, the offset's direction about the axis. With a
+    /// client body, `lever` [m] is its centre's distance from the fixture
+    /// along the approach axis (the tool's x at the target): the centre is
+    /// there, whatever the spin axis (the offset's direction is still drawn,
+    /// and not used).
     pub fn draw(
         config: &TargetSection,
         position: Vector3<f64>,
         rotation: UnitQuaternion<f64>,
+        lever: Option<f64>,
         rng: &mut impl Rng,
     ) -> TargetMotion {
         let mut magnitude = |max: f64| match config.draw {
@@ -70,7 +76,10 @@ impl TargetMotion {
         let e1 = axis.cross(&helper).normalize();
         let e2 = axis.cross(&e1);
         let angle = rng.random_range(0.0..std::f64::consts::TAU);
-        let offset = (e1 * angle.cos() + e2 * angle.sin()) * config.spin_radius;
+        let offset = match lever {
+            Some(l) => -(rotation * Vector3::x()) * l,
+            None => (e1 * angle.cos() + e2 * angle.sin()) * config.spin_radius,
+        };
         let q = rotation.coords;
         TargetMotion {
             centre: (position - offset).into(),
@@ -134,7 +143,7 @@ mod tests {
         for _ in 0..50 {
             let p0 = Vector3::new(-0.25, 0.6, 1.25);
             let r0 = UnitQuaternion::from_scaled_axis(Vector3::new(0.3, -0.2, 0.1));
-            let m = TargetMotion::draw(&moving(), p0, r0, &mut rng);
+            let m = TargetMotion::draw(&moving(), p0, r0, None, &mut rng);
             let (p, r) = m.pose_at(0.0);
             assert!((p - p0).norm() < 1e-12 && r.angle_to(&r0) < 1e-12);
             assert!(Vector3::from(m.drift).norm() <= 0.02);
@@ -164,7 +173,13 @@ mod tests {
             draw: MotionDraw::Max,
             ..moving()
         };
-        let m = TargetMotion::draw(&c, Vector3::zeros(), UnitQuaternion::identity(), &mut rng);
+        let m = TargetMotion::draw(
+            &c,
+            Vector3::zeros(),
+            UnitQuaternion::identity(),
+            None,
+            &mut rng,
+        );
         assert!((Vector3::from(m.drift).norm() - 0.02).abs() < 1e-15);
         assert!((Vector3::from(m.spin).norm() - 5f64.to_radians()).abs() < 1e-15);
     }

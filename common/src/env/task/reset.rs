@@ -5,7 +5,7 @@
 use super::observe::canonical;
 use super::{Env, EnvError};
 use crate::config::RobotDraw;
-use crate::dynamics::forward_kinematics;
+use crate::env::contact::Pairs;
 use crate::env::ik::{reached, REACH_CHECK, UPRIGHT};
 use crate::env::target::{random_direction, TargetMotion};
 use crate::model::BodyScale;
@@ -60,7 +60,19 @@ impl Env {
     /// The first episode of a new environment: an error where a moving
     /// target finds no fixture within reach.
     pub(super) fn first_reset(&mut self) -> Result<(), EnvError> {
-        if !self.reset_drawing() && self.config.target.moving() {
+        let found = self.reset_drawing();
+        if !found && self.client_redraws as usize == REACH_DRAWS {
+            return Err(EnvError::Unreachable {
+                key: "client.size",
+                message: format!(
+                    "in {REACH_DRAWS} draws the client always touched the robot at the start or swept \
+                     into its bus during the episode: make the client smaller (client.size, \
+                     client.panel_span), move the target away (task.target_position) or raise \
+                     client.standoff"
+                ),
+            });
+        }
+        if !found && self.config.target.moving() {
             return Err(EnvError::Unreachable {
                 key: "target.spin_radius",
                 message: format!(
@@ -125,7 +137,13 @@ impl Env {
         let model = self.nominal.as_ref().map_or(self.sim.model(), |n| &n.model);
         let s = &self.state;
         let tool = self.roles.tool;
-        let draws = if self.ik.is_some() { REACH_DRAWS } else { 1 };
+        // A client body is checked against the robot (with contact.check).
+        let client_checked = self.client.is_some() && self.contact.is_some();
+        let draws = if self.ik.is_some() || client_checked {
+            REACH_DRAWS
+        } else {
+            1
+        };
         let nominal = (
             Vector3::from(c.task.target_position),
             target_rotation(c.task.target_roll),
@@ -148,7 +166,8 @@ impl Env {
                 }
             }
             let r = random_rotation(&mut self.rng, c.reset.target_orientation_noise) * nominal.1;
-            let m = moving.then(|| TargetMotion::draw(&c.target, p, r, &mut self.rng));
+            let lever = self.client.as_ref().map(|b| b.lever);
+            let m = moving.then(|| TargetMotion::draw(&c.target, p, r, lever, &mut self.rng));
             let reachable = match self.ik.as_mut() {
                 None => true,
                 Some(ik) => (0..samples).all(|k| {
@@ -181,7 +200,27 @@ impl Env {
                     reached(e.position, e.orientation)
                 }),
             };
-            if reachable {
+            // The client clear of the whole robot at the start, and of its
+            // bus and wheels (which the arm cannot move away) along the
+            // episode, the base where it starts.
+            let clear = !reachable
+                || match (self.client.as_ref(), self.contact.as_mut()) {
+                    (Some(body), Some(check)) => (0..samples).all(|k| {
+                        let t = horizon * k as f64 / (samples.max(2) - 1) as f64;
+                        let (tp, tr) = m.map_or((p, r), |m| m.pose_at(t));
+                        let which = if k == 0 {
+                            Pairs::All
+                        } else {
+                            Pairs::ClientBase
+                        };
+                        !check.touching(model, s.q.as_slice(), &body.frame(&tp, &tr), which)
+                    }),
+                    _ => true,
+                };
+            if !clear {
+                self.client_redraws += 1;
+            }
+            if reachable && clear {
                 (position, rotation, motion, found) = (p, r, m, true);
                 break;
             }
@@ -209,11 +248,12 @@ impl Env {
         if self.contact.is_none() {
             return;
         }
+        // The robot alone: the client is placed with the target, after.
+        let client = Se3::identity();
         for _ in 1..START_DRAWS {
-            let (model, data) = self.sim.model_and_data();
-            forward_kinematics(model, data, self.state.q.as_slice());
+            let model = self.sim.model();
             let check = self.contact.as_mut().expect("checked above");
-            if !check.touching(self.sim.data()) {
+            if !check.touching(model, self.state.q.as_slice(), &client, Pairs::Robot) {
                 return;
             }
             self.start_redraws += 1;

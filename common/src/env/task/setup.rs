@@ -1,6 +1,7 @@
 //! The environment's state and how it is built: [`Env`] with its buffers,
 //! the errors it reports, and what the rest of the crate reads of it.
 
+use super::super::client::ClientBody;
 use super::super::contact::{Contact, ContactCheck};
 use super::super::ik::IkSolver;
 use super::super::observation::ObsLayout;
@@ -168,6 +169,11 @@ pub struct Env {
     /// Starts drawn again because they touched (`contact.check`), since
     /// the environment was built.
     pub(super) start_redraws: u32,
+    /// The body the fixture is on (`[client]`; `None`: the fixture alone).
+    pub(super) client: Option<ClientBody>,
+    /// Targets drawn again because the client would touch the robot at the
+    /// start or sweep into its bus (`[client]` with `contact.check`).
+    pub(super) client_redraws: u32,
 }
 
 impl Env {
@@ -204,8 +210,15 @@ impl Env {
             .then(|| Box::new(IkSolver::new(&model, roles.arm())));
         let joints = model.n_joints();
         let nq = model.nq;
-        let contact = ContactCheck::new(&config.contact, &model, &roles, &config.reset.home_joints)
-            .map(Box::new);
+        let client = ClientBody::new(&config.client);
+        let contact = ContactCheck::new(
+            &config.contact,
+            &model,
+            &roles,
+            &config.reset.home_joints,
+            client.as_ref().map_or(&[], |c| c.colliders.as_slice()),
+        )
+        .map(Box::new);
         let nominal = config.robot.randomized().then(|| {
             Box::new(Nominal {
                 data: Data::new(&model),
@@ -253,6 +266,8 @@ impl Env {
             in_flight: vec![0.0; config.sensing.action_delay as usize * n],
             contact,
             start_redraws: 0,
+            client,
+            client_redraws: 0,
         };
         env.reseed(seed, stream);
         env.first_reset()?;
@@ -382,6 +397,25 @@ impl Env {
     /// the environment was built.
     pub fn start_redraws(&self) -> u32 {
         self.start_redraws
+    }
+
+    /// Targets drawn again because the client would touch the robot at the
+    /// start or sweep into its bus during the episode, since the
+    /// environment was built.
+    pub fn client_redraws(&self) -> u32 {
+        self.client_redraws
+    }
+
+    /// The client's body (`[client]`), if it has one.
+    pub fn client(&self) -> Option<&ClientBody> {
+        self.client.as_ref()
+    }
+
+    /// The client's frame now (world); identity without a body.
+    pub fn client_frame(&self) -> Se3 {
+        self.client.as_ref().map_or(Se3::identity(), |c| {
+            c.frame(&self.target_position, &self.target_rotation)
+        })
     }
 
     /// The config.

@@ -96,8 +96,9 @@ impl Env {
         self.update_errors();
         // A penetration that ends the episode is no success.
         let mut ends_in_contact = false;
+        let client = self.client_frame();
         if let Some(c) = self.contact.as_mut() {
-            let now = c.check(self.sim.data());
+            let now = c.check(self.sim.data(), &client);
             if now.touching() {
                 info.reward -= c.penalty;
                 ends_in_contact = c.ends;

@@ -1,0 +1,80 @@
+//! The sections of the run config about bodies and their surfaces:
+//! `[contact]` (the robot's collision pairs) and `[client]` (the body the
+//! target fixture is on).
+
+use super::rules::*;
+use super::section::section;
+use super::ConfigError;
+use serde::{Deserialize, Serialize};
+
+/// What a penetration does to the episode (`contact.on_contact`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ContactRule {
+    /// The episode ends, terminated without success.
+    End,
+    /// The episode goes on (it pays `contact.penalty` for each physics step
+    /// in contact): contact is reported, the motion is not changed.
+    Continue,
+}
+
+section! {
+    /// `[contact]`: the robot's surfaces (the URDF's `<collision>`
+    /// geometry). After every physics step, every pair that can touch
+    /// (docs/CONTACT.md) gets its signed distance: arm against the base's
+    /// bus and wheels (`arm_base`), arm against itself (`arm_self`). Off by
+    /// default: nothing is computed and the run is the one without it.
+    "contact" ContactSection / ContactPatch {
+        /// Check the distances after every physics step.
+        check: bool = false, "-", BOOL;
+        /// `"end"`: a penetration ends the episode (terminated, not a
+        /// success); `"continue"`: it is reported and the episode goes on.
+        on_contact: ContactRule = ContactRule::End, "-", Any("\"end\" or \"continue\"");
+        /// Reward paid for each physics step with a penetration (subtracted;
+        /// with `"end"` once, at the step that ends the episode).
+        penalty: f64 = 0.0, "reward", NonNegative;
+        /// Pairs whose bounding spheres are farther apart than this get no
+        /// exact distance (their distance is reported as at least this):
+        /// the broad phase.
+        cutoff: f64 = 0.1, "m", Positive;
+    }
+}
+
+section! {
+    /// `[client]`: the body the target fixture is on (a satellite to
+    /// service). Its frame: origin at the bus's centre, z along the
+    /// fixture's approach axis (the tool's x at the target), x along the
+    /// tool's y at the target. The fixture sits `standoff` in front of the
+    /// centre of the bus's -z face, so the tool reaches it without touching
+    /// the bus; the client moves with `[target]`'s drift and tumble (the
+    /// spin axis through the bus's centre, so `target.spin_radius` must be
+    /// 0: the body sets the fixture's lever). All sizes 0: no body (the
+    /// fixture alone, as before).
+    "client" ClientSection / ClientPatch {
+        /// The bus's edge lengths along the client's x, y, z (all 0: no
+        /// body; else all > 0).
+        size: [f64; 3] = [0.0, 0.0, 0.0], "m", NonNegative;
+        /// The fixture's distance in front of the bus's -z face.
+        standoff: f64 = 0.1, "m", NonNegative;
+        /// Two solar panels along the client's y axis, tip to tip (0: none;
+        /// else more than `size[1]`): thin boxes from the bus's sides.
+        panel_span: f64 = 0.0, "m", NonNegative;
+        /// Each panel's width (along the client's x).
+        panel_width: f64 = 0.5, "m", Positive;
+        /// Each panel's thickness (along the client's z).
+        panel_thickness: f64 = 0.02, "m", Positive;
+        /// The client's mass (carried for the capture; the client's motion
+        /// is prescribed by `[target]`, so nothing here uses it yet).
+        mass: f64 = 0.0, "kg", NonNegative;
+        /// Its principal moments of inertia about its centre, client axes
+        /// (carried as `mass` is).
+        inertia: [f64; 3] = [0.0, 0.0, 0.0], "kg m^2", NonNegative;
+    }
+}
+
+impl ClientSection {
+    /// Whether the client has a body.
+    pub fn has_body(&self) -> bool {
+        self.size.iter().any(|&x| x > 0.0)
+    }
+}
