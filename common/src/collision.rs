@@ -171,6 +171,8 @@ impl PairDistance {
 pub struct CollisionSet {
     parts: Vec<Part>,
     pairs: Vec<Pair>,
+    /// Each pair's distance in the home pose [m] (infinite for client pairs).
+    home: Vec<f64>,
     excluded: Vec<(usize, usize, Exclusion)>,
 }
 
@@ -389,6 +391,7 @@ impl CollisionSet {
         let mut set = CollisionSet {
             parts,
             pairs: Vec::new(),
+            home: Vec::new(),
             excluded: Vec::new(),
         };
         let adjacent = |x: usize, y: usize| {
@@ -411,6 +414,7 @@ impl CollisionSet {
                     (a, b)
                 };
                 let (pa, pb) = (&set.parts[a], &set.parts[b]);
+                let mut at_home = f64::INFINITY;
                 if let (Attach::Robot(x), Attach::Robot(y)) = (pa.attach, pb.attach) {
                     let why = if x == y {
                         Some(Exclusion::SameBody)
@@ -421,17 +425,9 @@ impl CollisionSet {
                             home[x].compose(&pa.placement),
                             home[y].compose(&pb.placement),
                         );
-                        narrow(
-                            pa,
-                            &wa,
-                            pb,
-                            &wb,
-                            HOME_CONTACT + pa.radius + pb.radius,
-                            &mut simplex,
-                            &mut epa,
-                        )
-                        .filter(|d| d.distance <= HOME_CONTACT)
-                        .map(|_| Exclusion::TouchingAtHome)
+                        at_home = narrow(pa, &wa, pb, &wb, f64::INFINITY, &mut simplex, &mut epa)
+                            .map_or(f64::INFINITY, |d| d.distance);
+                        (at_home <= HOME_CONTACT).then_some(Exclusion::TouchingAtHome)
                     };
                     if let Some(why) = why {
                         set.excluded.push((a, b, why));
@@ -439,6 +435,7 @@ impl CollisionSet {
                     }
                 }
                 set.pairs.push(Pair { a, b, group });
+                set.home.push(at_home);
             }
         }
         set
@@ -447,6 +444,11 @@ impl CollisionSet {
     /// The checked pairs.
     pub fn pairs(&self) -> &[Pair] {
         &self.pairs
+    }
+
+    /// Pair `k`'s distance in the home pose [m] (infinite for a client pair).
+    pub fn home_distance(&self, k: usize) -> f64 {
+        self.home[k]
     }
 
     /// The pairs left out, with why.

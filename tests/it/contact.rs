@@ -167,3 +167,65 @@ fn a_bad_client_is_refused_naming_its_key() {
     // A 3 m bus whose face is 0.1 m beyond the target: it engulfs the arm.
     refused(&|c| c.client.size = [3.0, 3.0, 3.0], "client.size");
 }
+
+/// The safety layer keeps its distance: arm commands that fold the arm
+/// into the bus and into itself penetrate without it; with `contact.shield`
+/// every checked pair stays at least `contact.margin` apart, or half its
+/// home distance where that is less (to 2 mm: the barrier is a one-step
+/// linearization).
+#[test]
+fn the_safety_layer_keeps_the_margin() {
+    let margin = 0.03;
+    let run = |shield: bool, action: &[f32]| {
+        let mut c = paper();
+        c.contact.on_contact = ContactRule::Continue;
+        c.contact.shield = shield;
+        c.contact.margin = margin;
+        c.task.max_steps = 100_000;
+        let mut env = Env::new(&c, 0, 0).unwrap();
+        let set = env.collision_set().unwrap().clone();
+        let mut out = set.scratch();
+        let mut data = rfsr_common::Data::new(env.model());
+        // The smallest distance over the run, and the worst shortfall from
+        // each pair's kept distance.
+        let (mut least, mut short, mut changed) = (f64::INFINITY, f64::NEG_INFINITY, 0.0);
+        for _ in 0..1500 {
+            changed += env.step(action).unwrap().shield;
+            rfsr_common::dynamics::forward_kinematics(
+                env.model(),
+                &mut data,
+                env.state().q.as_slice(),
+            );
+            set.distances(
+                &data.o_m_i,
+                &rfsr_common::spatial::Se3::identity(),
+                1.0,
+                &mut out,
+            );
+            for (k, d) in out.pairs.iter().enumerate() {
+                least = least.min(d.distance);
+                short = short.max(margin.min(0.5 * set.home_distance(k)) - d.distance);
+            }
+        }
+        (least, short, changed)
+    };
+    let mut reached = 0;
+    for joints in [
+        [0.0, 1.0, 1.0, 0.0, 0.0, 0.0],
+        [0.5, -1.0, 0.6, 1.0, 0.0, 0.3],
+        [0.0, 0.0, 1.0, 1.0, 1.0, 0.0],
+    ] {
+        let mut action = vec![0.0f32; 3];
+        action.extend(joints.map(|x: f64| x as f32));
+        let (free, _, _) = run(false, &action);
+        let (kept, short, changed) = run(true, &action);
+        println!("commands {joints:?}: least distance {free:.4} m without the layer, {kept:.4} m with it, short of the kept distance by at most {short:.4} m");
+        reached += usize::from(free < 0.0);
+        assert!(changed > 0.0 && kept > 0.0, "{joints:?}: {kept} m");
+        assert!(short < 0.002, "{joints:?}: {short} m short");
+    }
+    assert_eq!(
+        reached, 3,
+        "the commands must reach a contact without the layer"
+    );
+}

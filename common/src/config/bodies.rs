@@ -37,6 +37,17 @@ section! {
         /// exact distance (their distance is reported as at least this):
         /// the broad phase.
         cutoff: f64 = 0.1, "m", Positive;
+        /// The safety layer keeps every checked pair closer than `cutoff`
+        /// at least `margin` apart: a barrier on each one's distance,
+        /// `ḋ >= -shield_gain (d - margin)`, through its closest points'
+        /// Jacobians over every commanded rate (the base's motion from
+        /// momentum conservation), solved together with the base-attitude
+        /// barrier (`action.base_shield`) where that is on. Needs `check`.
+        shield: bool = false, "-", BOOL;
+        /// The distance the safety layer keeps.
+        margin: f64 = 0.02, "m", NonNegative;
+        /// How fast a distance may close toward `margin`.
+        shield_gain: f64 = 5.0, "1/s", Positive;
     }
 }
 

@@ -131,6 +131,12 @@ impl RunConfig {
             "paper",
             "\"extended\" when the target is randomized (the policy must see it)",
         )?;
+        check(
+            self.contact.check || !self.contact.shield,
+            "contact.shield",
+            true,
+            "false unless contact.check is true (the layer keeps the distances the check measures)",
+        )?;
         let c = &self.client;
         if c.has_body() {
             check(

@@ -4,6 +4,7 @@
 //! client's body, `[client]`, its own side), and what a physics step's
 //! distances say.
 
+use super::shield::Shield;
 use super::Roles;
 use crate::collision::{CollisionSet, DistanceScratch, PairGroup, Side};
 use crate::config::{ContactRule, ContactSection};
@@ -97,6 +98,11 @@ pub struct ContactCheck {
     pub ends: bool,
     /// Reward paid per physics step in contact.
     pub penalty: f64,
+    /// The safety layer's distance barriers (`contact.shield`): margin [m]
+    /// and gain [1/s]; `None`: off.
+    pub keep: Option<(f64, f64)>,
+    /// One distance gradient (over the generalized velocity).
+    row: Vec<f64>,
 }
 
 impl ContactCheck {
@@ -131,6 +137,8 @@ impl ContactCheck {
             cutoff: config.cutoff,
             ends: config.on_contact == ContactRule::End,
             penalty: config.penalty,
+            keep: config.shield.then_some((config.margin, config.shield_gain)),
+            row: vec![0.0; model.nv],
         })
     }
 
@@ -155,6 +163,54 @@ impl ContactCheck {
                 Pairs::ClientBase => p.group == PairGroup::Client && set.side(p.a) == Side::Base,
             },
         )
+    }
+
+    /// Adds to `shield` a distance barrier for every pair closer than the
+    /// cutoff at the placements of `data` (after forward kinematics, with
+    /// `model`), the client's frame at `client` moving with the twist
+    /// `client_twist` (linear velocity [m/s] of its point `client_point`
+    /// [m], angular velocity [rad/s]; world). After [`Shield::prepare`].
+    pub fn keep_distances(
+        &mut self,
+        model: &Model,
+        data: &Data,
+        client: &Se3,
+        client_twist: (
+            &nalgebra::Vector3<f64>,
+            &nalgebra::Vector3<f64>,
+            &nalgebra::Vector3<f64>,
+        ),
+        joints: &[usize],
+        shield: &mut Shield,
+    ) {
+        let Some((margin, gain)) = self.keep else {
+            return;
+        };
+        self.set
+            .distances(&data.o_m_i, client, self.cutoff, &mut self.scratch);
+        let (point, velocity, spin) = client_twist;
+        for (k, pair) in self.set.pairs().iter().enumerate() {
+            let d = self.scratch.pairs[k];
+            if !d.exact || d.distance >= self.cutoff {
+                continue;
+            }
+            self.set
+                .distance_gradient(model, data, k, &d, &mut self.row);
+            let extra = if pair.group == PairGroup::Client {
+                d.normal.dot(&(velocity + spin.cross(&(d.point_b - point))))
+            } else {
+                0.0
+            };
+            // A pair that rests closer than the margin in the home pose (a
+            // housing by the next link) keeps half its home distance.
+            let keep = margin.min(0.5 * self.set.home_distance(k));
+            shield.keep_distance(model, joints, &self.row, extra, d.distance, keep, gain);
+        }
+    }
+
+    /// The number of pairs (the most distance barriers a step adds).
+    pub fn pair_count(&self) -> usize {
+        self.set.pairs().len()
     }
 
     /// The distances at the placements of `data` (after forward kinematics),

@@ -28,7 +28,7 @@ pub use ik::{
 pub use observation::{obs_dim, obs_names, Bound, NoiseDraw, ObsGroup, ObsLayout, Quantity};
 pub use reward::{penalty, reward, scheduled, Errors};
 pub use roles::{RoleError, Roles};
-pub use shield::{barrier, Barrier, Projector, Shield, ShieldGains};
+pub use shield::{barrier, Barrier, MomentumMap, Projector, Shield, ShieldGains};
 pub use target::TargetMotion;
 pub use task::{target_rotation, Env, EnvError, EnvSnapshot, StepInfo, BASE_HEIGHT};
 pub use vec::{VecEnv, VecEnvSnapshot};

@@ -247,7 +247,13 @@ impl Env {
             prev_action: vec![0.0; n],
             action: vec![0.0; n],
             command: vec![0.0; n],
-            shield: Shield::new(n),
+            shield: Shield::new(
+                n,
+                contact
+                    .as_ref()
+                    .filter(|c| c.keep.is_some())
+                    .map_or(0, |c| c.pair_count()),
+            ),
             steps: 0,
             errors: Errors::default(),
             tool_pose: Se3::identity(),

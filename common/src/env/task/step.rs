@@ -131,19 +131,24 @@ impl Env {
         Ok(())
     }
 
-    /// The safety layer (`action.base_shield`) on `self.action`; the size of
-    /// its change (0 when off or when the command passed).
+    /// The safety layer on `self.action`: the base-attitude barrier
+    /// (`action.base_shield`) and the distance barriers (`contact.shield`),
+    /// together; the size of its change (0 when off or when the command
+    /// passed).
     fn apply_shield(&mut self) -> f64 {
         let a = &self.config.action;
-        if !a.base_shield.is_finite() {
+        let keep = self.contact.as_ref().is_some_and(|c| c.keep.is_some());
+        if !a.base_shield.is_finite() && !keep {
             return 0.0;
         }
-        let gains = ShieldGains {
+        let gains = a.base_shield.is_finite().then_some(ShieldGains {
             bound: a.base_shield,
             gain: a.shield_gain,
             arm_weight: a.shield_arm_weight,
-        };
+        });
         let dt = self.config.physics.dt;
+        let client = self.client_frame();
+        let (velocity, spin) = self.target_velocity();
         let (model, data) = match self.nominal.as_mut() {
             Some(n) => {
                 // The controller's model at the same state: the simulator's
@@ -153,15 +158,22 @@ impl Env {
             }
             None => self.sim.model_and_data(),
         };
+        let joints = &self.roles.joints;
+        if !self
+            .shield
+            .prepare(model, data, &self.state, joints, &self.action_scale, dt)
+        {
+            return 0.0;
+        }
+        if let Some(c) = self.contact.as_mut() {
+            let twist = (&self.target_position, &velocity, &spin);
+            c.keep_distances(model, data, &client, twist, joints, &mut self.shield);
+        }
         self.shield.apply(
-            model,
-            data,
             &self.state,
-            &self.roles.joints,
             &self.action_scale,
             self.roles.wheels,
-            dt,
-            &gains,
+            gains.as_ref(),
             &mut self.action,
         )
     }
