@@ -258,10 +258,6 @@ impl Part {
     }
 }
 
-/// GJK restarts from its last normal up to this many times while that
-/// shortens the distance (curved cores converge slowly).
-const REFINE: usize = 3;
-
 /// Core distances below this [m] are checked with EPA for an overlap.
 const TOUCH: f64 = 1e-9;
 
@@ -326,26 +322,6 @@ fn narrow(
     if (p2 - p1).dot(n).abs() < TOUCH {
         if let Some(found) = overlap(&pos12, g1, g2, simplex, epa) {
             (p1, p2, n) = found;
-        }
-    }
-    for _ in 0..REFINE {
-        let d0 = (p2 - p1).dot(n);
-        if d0 <= 0.0 {
-            break;
-        }
-        simplex.reset(CsoPoint::from_shapes(&pos12, g1, g2, -n));
-        if let GJKResult::ClosestPoints(q1, q2, m) =
-            gjk::closest_points(&pos12, g1, g2, max_core, true, simplex)
-        {
-            if (q2 - q1).dot(m) < d0 {
-                p1 = q1;
-                p2 = q2;
-                n = m;
-            } else {
-                break;
-            }
-        } else {
-            break;
         }
     }
     let (p1, p2, n) = (
