@@ -26,7 +26,8 @@
     rfsr.urdf's ee_link.
   - collision geometry (assumption, no collision meshes are used): the bus as its
     box, each wheel as its disc; each Panda link a cylinder from its joint to the
-    next joint's origin and a sphere on its joint, radii after Franka Emika's
+    next joint's origin (the forearm's parallel to link 4's y axis, 0.0825 m
+    beside the elbow, as the arm folds) and a sphere on its joint, radii after Franka Emika's
     published dimension drawing of the arm (housings about 0.12-0.13 m across,
     thinner toward the wrist); the hand a 0.07 x 0.2 x 0.06 m box and its
     closed fingers a 0.02 x 0.06 x 0.045 m box reaching the TCP.
@@ -223,8 +224,8 @@
       <geometry><sphere radius="0.060"/></geometry>
     </collision>
     <collision>
-      <origin xyz="-0.04125 0.192 0" rpy="0 1.570796326794897 1.782423135560526"/>
-      <geometry><cylinder radius="0.055" length="0.392762"/></geometry>
+      <origin xyz="-0.0825 0.192 0" rpy="1.5707963267948966 0 0"/>
+      <geometry><cylinder radius="0.055" length="0.384"/></geometry>
     </collision>
   </link>
   <joint name="panda_joint4" type="revolute">

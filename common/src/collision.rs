@@ -136,9 +136,10 @@ pub enum Exclusion {
 /// (a link's housing on the next one's) and are not checked.
 pub const HOME_CONTACT: f64 = 1e-3;
 
-/// Deep overlaps per pair of core kinds that [`CollisionSet::scratch`] runs
-/// EPA on, to grow its buffers before the queries.
-const WARM_UP: usize = 48;
+/// Deep overlaps per pair of the set's distinct shapes that
+/// [`CollisionSet::scratch`] runs EPA on, to grow its buffers before the
+/// queries.
+const WARM_UP: usize = 24;
 
 /// The signed distance of one pair, world frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -477,6 +478,7 @@ impl CollisionSet {
         // meet (the allocation test's batch steps), once per set.
         let ball = |r: f64| Part {
             core: Core::Point(Ball::new(r)),
+            shape: Shape::Sphere { radius: r },
             radius: 0.0,
             ..self.parts[0].clone()
         };
@@ -487,10 +489,13 @@ impl CollisionSet {
             kinds.push(ball(0.3));
             kinds.push(ball(0.05));
         }
+        // Every distinct shape of the set (its size too: the polytopes
+        // differ with the aspect).
         for p in &self.parts {
-            let same =
-                |q: &Part| std::mem::discriminant(&q.core) == std::mem::discriminant(&p.core);
-            if !kinds.iter().any(same) {
+            if !kinds
+                .iter()
+                .any(|q| q.shape == p.shape && q.radius == p.radius)
+            {
                 kinds.push(p.clone());
             }
         }
@@ -498,8 +503,9 @@ impl CollisionSet {
             for b in &kinds[i..] {
                 for k in 0..WARM_UP {
                     let t = k as f64 * 0.61;
+                    let depth = [0.05, 0.2, 0.5][k % 3];
                     let offset = Vector3::new(t.sin(), (1.7 * t).cos(), (2.3 * t).sin())
-                        * 0.2
+                        * depth
                         * a.bound.min(b.bound);
                     let turn = Se3::new(crate::spatial::rpy(t, 0.5 * t, 1.3 * t), offset);
                     let (wa, wb) = (Se3::identity(), turn);

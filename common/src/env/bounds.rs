@@ -167,7 +167,7 @@ struct Limits<'a> {
     position: f64,
     /// The base's rate: every joint's velocity limit summed [rad/s].
     base_rate: f64,
-    /// The target's speed: drift plus spin times its radius [m/s].
+    /// The target's speed: drift plus spin times its lever [m/s].
     target_speed: f64,
     /// The target's spin [rad/s].
     target_spin: f64,
@@ -181,7 +181,10 @@ impl<'a> Limits<'a> {
         let t = &config.target;
         let episode = config.task.max_steps as f64 * config.physics.dt;
         let spin = t.spin_rate.to_radians();
-        let target_motion = t.drift_speed * episode + t.spin_radius;
+        // The fixture's distance from the spin axis: the client body's
+        // lever where it has one.
+        let lever = super::ClientBody::new(&config.client).map_or(t.spin_radius, |b| b.lever);
+        let target_motion = t.drift_speed * episode + lever;
         Limits {
             model,
             roles,
@@ -194,7 +197,7 @@ impl<'a> Limits<'a> {
                 .iter()
                 .map(|&j| model.bodies[j + 1].limits.velocity)
                 .sum(),
-            target_speed: t.drift_speed + spin * t.spin_radius,
+            target_speed: t.drift_speed + spin * lever,
             target_spin: spin,
             position_noise: config.sensing.position_noise,
         }
