@@ -59,6 +59,14 @@ const FILES: &[(&str, &str)] = &[
         "configs/uncertain.toml",
         include_str!("../../configs/uncertain.toml"),
     ),
+    (
+        "configs/client.toml",
+        include_str!("../../configs/client.toml"),
+    ),
+    (
+        "configs/client_capture.toml",
+        include_str!("../../configs/client_capture.toml"),
+    ),
     ("assets/rfsr.urdf", include_str!("../../assets/rfsr.urdf")),
     ("assets/panda.urdf", include_str!("../../assets/panda.urdf")),
 ];
