@@ -149,7 +149,8 @@ fn the_client_body_carries_the_fixture_and_is_checked() {
 }
 
 /// Bad input: a client body with `target.spin_radius` set, a negative size,
-/// panels shorter than the bus, and a client that always touches the robot.
+/// panels shorter than the bus, a negative margin, the distance layer
+/// without the check, and a client that always touches the robot.
 #[test]
 fn a_bad_client_is_refused_naming_its_key() {
     let refused = |edit: &dyn Fn(&mut RunConfig), key: &str| {
@@ -164,6 +165,14 @@ fn a_bad_client_is_refused_naming_its_key() {
     refused(&|c| c.target.spin_radius = 0.1, "target.spin_radius");
     refused(&|c| c.client.size = [1.0, -1.0, 1.0], "client.size");
     refused(&|c| c.client.panel_span = 0.5, "client.panel_span");
+    refused(&|c| c.contact.margin = -0.01, "contact.margin");
+    refused(
+        &|c| {
+            c.contact.check = false;
+            c.contact.shield = true
+        },
+        "contact.shield",
+    );
     // A 3 m bus whose face is 0.1 m beyond the target: it engulfs the arm.
     refused(&|c| c.client.size = [3.0, 3.0, 3.0], "client.size");
 }
