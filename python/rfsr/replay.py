@@ -8,7 +8,8 @@ it moves (``world/links/<link>``, its ``<box>``, ``<cylinder>`` and
 ``<sphere>`` visuals drawn in it; links without visuals, the UR5's arm, are
 joined by a line through their origins, ``world/arm``), the tool and target
 frames (``world/tool``, ``world/target``; the client body's centre,
-``world/client``, for a moving target), and as time series the errors
+``world/client``, for a moving target; the client's bus and panels,
+``world/client_body``, where it has a body), and as time series the errors
 (``errors/position`` [m], ``errors/orientation`` [rad], ``errors/base_attitude``
 [rad]), the safety layer's change (``errors/shield``) and the commands
 (``commands/<entry>``, in [-1, 1]). World frame, metres. Episode ``k`` of a
@@ -129,6 +130,14 @@ def record(
         _log_geometry(rr, rec, root, shapes)
         rec.log(f"{root}/tool", rr.TransformAxes3D(0.1), static=True)
         rec.log(f"{root}/target", rr.TransformAxes3D(0.1), static=True)
+        boxes = inner.client_boxes()
+        if boxes is not None:
+            # The client's bus and panels, in its frame (its pose per step).
+            rec.log(
+                f"{root}/client_body/shape",
+                rr.Boxes3D(centers=[c for c, _ in boxes], half_sizes=[h for _, h in boxes], fill_mode="solid"),
+                static=True,
+            )
         obs, _ = env.reset()
         info: dict[str, Any] = {}
         step = 0
@@ -144,6 +153,9 @@ def record(
             centre = inner.client_centre()
             if centre is not None:
                 rec.log(f"{root}/client", rr.Points3D([centre], radii=0.03))
+            frame = inner.client_frame()
+            if frame is not None:
+                rec.log(f"{root}/client_body", _transform(rr, np.asarray(frame)))
             if step > 0:
                 rec.log(f"{series}errors/position", rr.Scalars(info["e_p"]))
                 rec.log(f"{series}errors/orientation", rr.Scalars(info["e_ee"]))

@@ -363,6 +363,32 @@ impl Env {
     fn client_centre(&self) -> Option<[f64; 3]> {
         self.env.target_client_centre().map(Into::into)
     }
+
+    /// The client body's frame now (`[client]`), as `tool_pose`; None
+    /// without a body.
+    fn client_frame(&self) -> Option<[f64; 7]> {
+        self.env
+            .client()
+            .map(|_| pose_row(&self.env.client_frame()))
+    }
+
+    /// The client body's boxes (its bus, then its panels), each as
+    /// `(centre, half sizes)` [m] in the client's frame; None without a body.
+    #[allow(clippy::type_complexity)]
+    fn client_boxes(&self) -> Option<Vec<([f64; 3], [f64; 3])>> {
+        let body = self.env.client()?;
+        Some(
+            body.colliders
+                .iter()
+                .filter_map(|c| match c.shape {
+                    rfsr_common::model::Shape::Box { size } => {
+                        Some((c.placement.trans.into(), (size / 2.0).into()))
+                    }
+                    _ => None,
+                })
+                .collect(),
+        )
+    }
 }
 
 /// A pose as (x, y, z, qx, qy, qz, qw).

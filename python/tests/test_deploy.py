@@ -251,3 +251,29 @@ def test_video_example_writes_the_episode(tmp_path):
     start = env.render().astype(float)
     assert np.mean(np.abs(frames[0].astype(float) - start)) < 8.0
     clip.close()
+
+
+def test_replay_draws_the_client_body(tmp_path):
+    """With a client body (configs/client.toml), the replay draws its bus
+    and panels in the client's frame and moves that frame as the episode's
+    environment does."""
+    from rfsr import replay
+
+    out = tmp_path / "client.rrd"
+    replay.record(rfsr.Policy.load("tumbling"), "client", out, seed=5)
+    env = rfsr.Env("client", seed=5)
+    policy = rfsr.Policy.load("tumbling")
+    obs, _ = env.reset()
+    frames = [env._env.client_frame()]
+    for _ in range(20):
+        obs, _, terminated, truncated, _ = env.step(policy(obs))
+        frames.append(env._env.client_frame())
+        assert not (terminated or truncated)
+    cols = rrd_columns(out)
+    body = cols["/world/client_body"]["Transform3D:translation"]
+    for k in (0, 10, 20):
+        np.testing.assert_allclose(body[k], frames[k][:3], atol=1e-6)
+    halves = cols["/world/client_body/shape"]["Boxes3D:half_sizes"][-1]
+    np.testing.assert_allclose(halves[0], [0.5, 0.5, 0.5])
+    assert len(halves) == 3, "the bus and two panels"
+    assert not np.allclose(body[0], body[20]), "the client drifts and tumbles"
