@@ -68,10 +68,14 @@ fn views(config: &RunConfig) -> Views {
 #[test]
 fn a_group_added_to_the_layout_reaches_every_view() {
     type Toggle = fn(&mut RunConfig);
-    let toggles: [(Quantity, Toggle); 4] = [
+    let toggles: [(Quantity, Toggle); 5] = [
         (Quantity::ArmRates, |c| c.observation.joint_rates = true),
         (Quantity::WheelSpeeds, |c| c.observation.wheel_speeds = true),
         (Quantity::ToolErrors, |c| c.observation.tool_errors = true),
+        (Quantity::ContactDistances, |c| {
+            c.observation.contact_distances = true;
+            c.contact.check = true
+        }),
         (Quantity::FineErrors, |c| {
             c.observation.fine_errors = vec![0.05, 0.1]
         }),

@@ -108,6 +108,7 @@ impl RunConfig {
             ("observation.target_velocity", o.target_velocity),
             ("observation.tool_errors", o.tool_errors),
             ("observation.fine_errors", !o.fine_errors.is_empty()),
+            ("observation.contact_distances", o.contact_distances),
         ];
         if let Some(&(key, _)) = extras.iter().find(|e| e.1) {
             check(
@@ -130,6 +131,12 @@ impl RunConfig {
             "observation.kind",
             "paper",
             "\"extended\" when the target is randomized (the policy must see it)",
+        )?;
+        check(
+            self.contact.check || !o.contact_distances,
+            "observation.contact_distances",
+            true,
+            "false unless contact.check is true (the distances are the check's)",
         )?;
         check(
             self.contact.check || !self.contact.shield,

@@ -457,6 +457,11 @@ section! {
         /// normalizer, these still span most of [-1, 1], so the policy's mean
         /// can resolve the last centimetres. Empty: none.
         fine_errors: Vec<f64> = Vec::new(), "m, rad", Named(|x: &Vec<f64>| x.is_empty() || (x.len() == 2 && x.iter().all(|&s| positive(s))), "empty or [position scale, orientation scale], each finite and > 0");
+        /// Extended only, with `contact.check`: append the smallest signed
+        /// distance of each pair group (`arm_base`, `arm_self`, `client`)
+        /// after the last physics step, each at most `contact.cutoff` (a
+        /// group without pairs reads the cutoff).
+        contact_distances: bool = false, "-", BOOL;
     }
 }
 

@@ -173,6 +173,8 @@ struct Limits<'a> {
     target_spin: f64,
     /// The position noise [m] (the tool errors subtract two noisy positions).
     position_noise: f64,
+    /// The distances' ceiling (`contact.cutoff`) [m].
+    cutoff: f64,
 }
 
 impl<'a> Limits<'a> {
@@ -200,6 +202,7 @@ impl<'a> Limits<'a> {
             target_speed: t.drift_speed + spin * lever,
             target_spin: spin,
             position_noise: config.sensing.position_noise,
+            cutoff: config.contact.cutoff,
         }
     }
 
@@ -226,6 +229,9 @@ impl<'a> Limits<'a> {
                 out.extend([sym(std::f64::consts::PI, 0.0); 3]);
             }
             Bound::Unit => out.extend(std::iter::repeat_n(sym(1.0, 0.0), g.len())),
+            Bound::Distance => {
+                out.extend(std::iter::repeat_n(range(-1.0, self.cutoff, 0.0), g.len()))
+            }
         }
     }
 }

@@ -42,6 +42,9 @@ pub enum Quantity {
     ToolErrors,
     /// The tool errors squashed, `tanh(error / scale)` (unitless, 6).
     FineErrors,
+    /// The smallest signed distance of each pair group [m] (`arm_base`,
+    /// `arm_self`, `client`), at most `contact.cutoff`.
+    ContactDistances,
 }
 
 /// What an arriving value of a group may be ([`super::ObsBounds`] turns it
@@ -69,6 +72,9 @@ pub enum Bound {
     ToolErrors,
     /// Within [-1, 1] (a `tanh`).
     Unit,
+    /// A signed distance: a penetration up to 1 m deep, at most
+    /// `contact.cutoff` [m].
+    Distance,
 }
 
 /// The standard normals a group's noise takes from the step's draw, and
@@ -227,7 +233,7 @@ fn paper_groups(config: &RunConfig) -> [Declared; 5] {
 
 /// The extended observation's groups, observed as `[observation]` asks
 /// (their noise drawn either way).
-fn extended_groups(config: &RunConfig) -> [Declared; 8] {
+fn extended_groups(config: &RunConfig) -> [Declared; 9] {
     use Quantity as Q;
     let o = &config.observation;
     let n = &config.sensing;
@@ -299,6 +305,16 @@ fn extended_groups(config: &RunConfig) -> [Declared; 8] {
             fine,
             Bound::Unit,
             extended && !o.fine_errors.is_empty(),
+            (0, 0.0),
+        ),
+        group(
+            Q::ContactDistances,
+            "contact_distances",
+            ["d_arm_base", "d_arm_self", "d_client"]
+                .map(String::from)
+                .to_vec(),
+            Bound::Distance,
+            extended && o.contact_distances,
             (0, 0.0),
         ),
     ]
@@ -437,6 +453,6 @@ mod tests {
                 .iter()
                 .all(|h| h.quantity != g.quantity));
         }
-        assert_eq!(layout.groups().len(), 13);
+        assert_eq!(layout.groups().len(), 14);
     }
 }

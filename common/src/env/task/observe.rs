@@ -85,6 +85,12 @@ impl Env {
                     put.vector(&r.map(|x| (x / so).tanh()));
                 }
             }
+            Quantity::ContactDistances => {
+                let cutoff = self.config.contact.cutoff;
+                for d in self.contact_now.smallest {
+                    put.one(d.min(cutoff));
+                }
+            }
         }
     }
 

@@ -166,6 +166,8 @@ pub struct Env {
     pub(super) in_flight: Vec<f64>,
     /// The robot's surfaces (`[contact]`; `None`: not checked).
     pub(super) contact: Option<Box<ContactCheck>>,
+    /// The distances after the last physics step or reset (`[contact]`).
+    pub(super) contact_now: Contact,
     /// Starts drawn again because they touched (`contact.check`), since
     /// the environment was built.
     pub(super) start_redraws: u32,
@@ -271,6 +273,7 @@ impl Env {
             delay: 0,
             in_flight: vec![0.0; config.sensing.action_delay as usize * n],
             contact,
+            contact_now: Contact::NONE,
             start_redraws: 0,
             client,
             client_redraws: 0,

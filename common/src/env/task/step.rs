@@ -99,6 +99,7 @@ impl Env {
         let client = self.client_frame();
         if let Some(c) = self.contact.as_mut() {
             let now = c.check(self.sim.data(), &client);
+            self.contact_now = now;
             if now.touching() {
                 info.reward -= c.penalty;
                 ends_in_contact = c.ends;
