@@ -453,6 +453,18 @@ impl CollisionSet {
         &self.parts[i].shape
     }
 
+    /// Every collider's world placement into `out.world`: the robot's
+    /// bodies at `bodies`, the client's frame at `client`.
+    fn place(&self, bodies: &[Se3], client: &Se3, out: &mut DistanceScratch) {
+        for (w, p) in out.world.iter_mut().zip(&self.parts) {
+            let frame = match p.attach {
+                Attach::Robot(i) => &bodies[i],
+                Attach::Client => client,
+            };
+            *w = frame.compose(&p.placement);
+        }
+    }
+
     /// Which side collider `i` is on.
     pub fn side(&self, i: usize) -> Side {
         self.parts[i].side
@@ -522,13 +534,7 @@ impl CollisionSet {
     /// bounding spheres are more than `cutoff` [m] apart get the spheres'
     /// gap as a lower bound (`exact` false) and no narrow phase.
     pub fn distances(&self, bodies: &[Se3], client: &Se3, cutoff: f64, out: &mut DistanceScratch) {
-        for (w, p) in out.world.iter_mut().zip(&self.parts) {
-            let frame = match p.attach {
-                Attach::Robot(i) => &bodies[i],
-                Attach::Client => client,
-            };
-            *w = frame.compose(&p.placement);
-        }
+        self.place(bodies, client, out);
         for (pair, slot) in self.pairs.iter().zip(out.pairs.iter_mut()) {
             let (a, b) = (&self.parts[pair.a], &self.parts[pair.b]);
             let (wa, wb) = (&out.world[pair.a], &out.world[pair.b]);
@@ -561,13 +567,7 @@ impl CollisionSet {
         out: &mut DistanceScratch,
         only: impl Fn(&Pair) -> bool,
     ) -> bool {
-        for (w, p) in out.world.iter_mut().zip(&self.parts) {
-            let frame = match p.attach {
-                Attach::Robot(i) => &bodies[i],
-                Attach::Client => client,
-            };
-            *w = frame.compose(&p.placement);
-        }
+        self.place(bodies, client, out);
         self.pairs.iter().filter(|p| only(p)).any(|pair| {
             let (a, b) = (&self.parts[pair.a], &self.parts[pair.b]);
             let (wa, wb) = (&out.world[pair.a], &out.world[pair.b]);

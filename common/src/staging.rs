@@ -10,7 +10,7 @@
 use crate::config::RunConfig;
 use crate::dynamics::{forward_kinematics, frame_placement};
 use crate::env::ClientBody;
-use crate::model::{JointKind, Shape};
+use crate::model::JointKind;
 use crate::spatial::Se3;
 use crate::{Data, Model};
 use anyhow::Context;
@@ -164,15 +164,7 @@ impl Staging {
             arm,
             tool,
             client_boxes: ClientBody::new(&config.client)
-                .map(|b| {
-                    b.colliders
-                        .iter()
-                        .filter_map(|c| match c.shape {
-                            Shape::Box { size } => Some((c.placement, size / 2.0)),
-                            _ => None,
-                        })
-                        .collect()
-                })
+                .map(|b| b.boxes().collect())
                 .unwrap_or_default(),
         })
     }

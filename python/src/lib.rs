@@ -378,14 +378,8 @@ impl Env {
     fn client_boxes(&self) -> Option<Vec<([f64; 3], [f64; 3])>> {
         let body = self.env.client()?;
         Some(
-            body.colliders
-                .iter()
-                .filter_map(|c| match c.shape {
-                    rfsr_common::model::Shape::Box { size } => {
-                        Some((c.placement.trans.into(), (size / 2.0).into()))
-                    }
-                    _ => None,
-                })
+            body.boxes()
+                .map(|(placement, half)| (placement.trans.into(), half.into()))
                 .collect(),
         )
     }

@@ -51,6 +51,15 @@ impl ClientBody {
         })
     }
 
+    /// The body's boxes (the bus, then the panels): each one's placement in
+    /// the client's frame and its half edge lengths [m].
+    pub fn boxes(&self) -> impl Iterator<Item = (Se3, Vector3<f64>)> + '_ {
+        self.colliders.iter().filter_map(|c| match c.shape {
+            Shape::Box { size } => Some((c.placement, size / 2.0)),
+            _ => None,
+        })
+    }
+
     /// The client's frame in the world when the fixture is at `position`
     /// [m, world] with the tool orientation `rotation` (world).
     pub fn frame(&self, position: &Vector3<f64>, rotation: &UnitQuaternion<f64>) -> Se3 {

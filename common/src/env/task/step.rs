@@ -96,7 +96,10 @@ impl Env {
         self.update_errors();
         // A penetration that ends the episode is no success.
         let mut ends_in_contact = false;
-        let client = self.client_frame();
+        let client = match self.contact {
+            Some(_) => self.client_frame(),
+            None => crate::spatial::Se3::identity(),
+        };
         if let Some(c) = self.contact.as_mut() {
             let now = c.check(self.sim.data(), &client);
             self.contact_now = now;
@@ -148,8 +151,8 @@ impl Env {
             arm_weight: a.shield_arm_weight,
         });
         let dt = self.config.physics.dt;
-        let client = self.client_frame();
-        let (velocity, spin) = self.target_velocity();
+        // The client's frame and twist, for the distance barriers only.
+        let client = keep.then(|| (self.client_frame(), self.target_velocity()));
         let (model, data) = match self.nominal.as_mut() {
             Some(n) => {
                 // The controller's model at the same state: the simulator's
@@ -166,9 +169,9 @@ impl Env {
         {
             return 0.0;
         }
-        if let Some(c) = self.contact.as_mut() {
+        if let (Some(c), Some((frame, (velocity, spin)))) = (self.contact.as_mut(), client) {
             let twist = (&self.target_position, &velocity, &spin);
-            c.keep_distances(model, data, &client, twist, joints, &mut self.shield);
+            c.keep_distances(model, data, &frame, twist, joints, &mut self.shield);
         }
         self.shield.apply(
             &self.state,
