@@ -30,7 +30,6 @@ MAX_LINES = 700
 # were listed: none may grow, none may be added.
 STILL_LONG = {
     "learner/src/ppo.rs": 759,
-    "learner/src/storage.rs": 720,
     "tests/it/env_task.rs": 738,
 }
 

@@ -38,14 +38,15 @@ pub struct RolloutHeader {
 }
 
 /// Entries per finished episode in a rollout: return, length [physics steps],
-/// success (0/1) ([`Episode::record`]).
-pub const EPISODE_FIELDS: usize = 3;
+/// success (0/1), contact (0/1, -1 where not checked) ([`Episode::record`]).
+pub const EPISODE_FIELDS: usize = 4;
 
 /// A finished episode as a rollout carries it and the learner's window keeps
-/// it. In a rollout it is the record `[return, length, success]` (float32); in
-/// a checkpoint the array `[return, length, success]`.
+/// it. In a rollout it is the record `[return, length, success, contact]`
+/// (float32, contact -1 where not checked); in a checkpoint the array
+/// `[return, length, success]`, with `contact` (0/1) appended where checked.
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(from = "(f64, f64, f64)", into = "(f64, f64, f64)")]
+#[serde(from = "EpisodeRow", into = "EpisodeRow")]
 pub struct Episode {
     /// The undiscounted return.
     pub ret: f64,
@@ -53,6 +54,8 @@ pub struct Episode {
     pub length: f64,
     /// 1 for a success, 0 otherwise.
     pub success: f64,
+    /// Whether any step had a penetration (`None`: `contact.check` off).
+    pub contact: Option<bool>,
 }
 
 impl Episode {
@@ -62,28 +65,63 @@ impl Episode {
             ret: f64::from(record[0]),
             length: f64::from(record[1]),
             success: f64::from(record[2]),
+            contact: (record[3] >= 0.0).then_some(record[3] > 0.5),
         }
     }
 
     /// The rollout record of an episode (float32).
     pub fn record(&self) -> [f32; EPISODE_FIELDS] {
-        [self.ret as f32, self.length as f32, self.success as f32]
+        let contact = self.contact.map_or(-1.0, |c| f32::from(u8::from(c)));
+        [
+            self.ret as f32,
+            self.length as f32,
+            self.success as f32,
+            contact,
+        ]
+    }
+
+    /// Whether `record` is one an episode has: a whole length of at least
+    /// one step, success 0 or 1, contact -1, 0 or 1.
+    pub fn valid_record(record: &[f32]) -> bool {
+        let e = Episode::from_record(record);
+        e.length >= 1.0
+            && e.length.fract() == 0.0
+            && (e.success == 0.0 || e.success == 1.0)
+            && [-1.0, 0.0, 1.0].contains(&record[3])
     }
 }
 
-impl From<(f64, f64, f64)> for Episode {
-    fn from((ret, length, success): (f64, f64, f64)) -> Episode {
+/// An episode as a checkpoint writes it: three numbers, a fourth where
+/// contact was checked (so that a run without the check writes what it
+/// always has).
+#[derive(serde::Serialize, serde::Deserialize)]
+#[serde(untagged)]
+enum EpisodeRow {
+    Checked(f64, f64, f64, f64),
+    Plain(f64, f64, f64),
+}
+
+impl From<EpisodeRow> for Episode {
+    fn from(row: EpisodeRow) -> Episode {
+        let (ret, length, success, contact) = match row {
+            EpisodeRow::Checked(r, l, s, c) => (r, l, s, Some(c > 0.5)),
+            EpisodeRow::Plain(r, l, s) => (r, l, s, None),
+        };
         Episode {
             ret,
             length,
             success,
+            contact,
         }
     }
 }
 
-impl From<Episode> for (f64, f64, f64) {
-    fn from(e: Episode) -> (f64, f64, f64) {
-        (e.ret, e.length, e.success)
+impl From<Episode> for EpisodeRow {
+    fn from(e: Episode) -> EpisodeRow {
+        match e.contact {
+            Some(c) => EpisodeRow::Checked(e.ret, e.length, e.success, f64::from(u8::from(c))),
+            None => EpisodeRow::Plain(e.ret, e.length, e.success),
+        }
     }
 }
 
@@ -421,6 +459,7 @@ impl RolloutProducer {
                     ret: ep.ret,
                     length: f64::from(ep.length),
                     success: f64::from(u8::from(ep.success)),
+                    contact: ep.contact,
                 }
                 .record();
                 out.episodes[EPISODE_FIELDS * episodes..EPISODE_FIELDS * (episodes + 1)]
@@ -448,6 +487,34 @@ impl RolloutProducer {
 mod tests {
     use super::*;
     use crate::policy::NetworkSpec;
+
+    /// An episode reads back from its rollout record and from a checkpoint's
+    /// array as it was; a checkpoint writes three numbers where contact was
+    /// not checked (what runs without the check always wrote), four where it
+    /// was; records with another contact value are not valid.
+    #[test]
+    fn episode_records_round_trip() {
+        for contact in [None, Some(false), Some(true)] {
+            let e = Episode {
+                ret: -12.5,
+                length: 300.0,
+                success: 1.0,
+                contact,
+            };
+            assert_eq!(Episode::from_record(&e.record()), e);
+            assert!(Episode::valid_record(&e.record()));
+            let json = serde_json::to_string(&e).unwrap();
+            let expected = match contact {
+                None => "[-12.5,300.0,1.0]",
+                Some(false) => "[-12.5,300.0,1.0,0.0]",
+                Some(true) => "[-12.5,300.0,1.0,1.0]",
+            };
+            assert_eq!(json, expected);
+            assert_eq!(serde_json::from_str::<Episode>(&json).unwrap(), e);
+        }
+        assert!(!Episode::valid_record(&[0.0, 10.0, 1.0, 0.5]));
+        assert!(serde_json::from_str::<Episode>("[1.0,2.0]").is_err());
+    }
 
     /// The sampling-time log-probability equals the network's (the PPO ratio starts
     /// at exactly 1 only if they agree), to 1e-5.
@@ -518,7 +585,7 @@ mod tests {
         let layout = p.layout();
         assert_eq!(
             layout.len(),
-            32 * 20 + 32 * 9 + 4 * 32 + 32 * 20 + 2 * 20 + 96
+            32 * 20 + 32 * 9 + 4 * 32 + 32 * 20 + 2 * 20 + 32 * EPISODE_FIELDS
         );
         let spec = NetworkSpec {
             obs_dim: 20,
@@ -562,8 +629,9 @@ mod tests {
             .chain(r.log_probs)
             .chain(r.rewards)
             .all(|x| x.is_finite()));
-        assert!(r.episodes[..6]
-            .chunks(3)
-            .all(|e| e[1] == 10.0 && e[2] == 0.0));
+        // Two truncated episodes of 10 steps, no success, contact not checked.
+        assert!(r.episodes[..2 * EPISODE_FIELDS]
+            .chunks(EPISODE_FIELDS)
+            .all(|e| e[1] == 10.0 && e[2] == 0.0 && e[3] == -1.0));
     }
 }

@@ -220,6 +220,7 @@ impl RunState {
             mean_return: self.window.mean_return(),
             mean_length: self.window.mean_length(),
             success_rate: self.window.success_rate(),
+            contact_rate: self.window.contact_rate(),
             losses: stats,
             explained_variance: assembled.explained_variance,
             policy_lag: assembled.lag,

@@ -93,7 +93,8 @@ pub struct Summary {
     /// Fraction that reached the goal.
     pub success_rate: f64,
     /// Fraction that reached the goal with the base attitude error never above
-    /// `task.base_bound` at any step.
+    /// `task.base_bound` at any step (and, with `contact.check`, nothing
+    /// touching at any step).
     pub clean_success_rate: f64,
     /// Mean steps of the successful episodes (NaN if none).
     pub mean_steps_to_goal: f64,
@@ -491,7 +492,8 @@ fn csv_row(env: &Env, info: &StepInfo, action: &[f32]) -> Vec<f64> {
 #[derive(Default)]
 struct Tally {
     successes: usize,
-    /// Successes whose base stayed within `task.base_bound` at every step.
+    /// Successes whose base stayed within `task.base_bound` at every step and
+    /// that touched nothing (with `contact.check`).
     clean: usize,
     /// Steps of the successful episodes, summed.
     steps_to_goal: f64,
@@ -508,6 +510,8 @@ struct Tally {
     shielded: u64,
     /// With `contact.check`, what touched.
     contact: Option<ContactSummary>,
+    /// Whether the episode ending now touched anything.
+    touched: bool,
 }
 
 impl Tally {
@@ -523,6 +527,7 @@ impl Tally {
         let t = self.contact.get_or_insert_with(ContactSummary::default);
         t.start_redraws += u64::from(env.start_redraws());
         t.client_redraws += u64::from(env.client_redraws());
+        self.touched = c.touching();
         if !c.touching() {
             return;
         }
@@ -542,13 +547,14 @@ impl Tally {
     fn end_episode(&mut self, last: &StepInfo, worst: f64, steps: u32, base_bound: f64) {
         if last.success {
             self.successes += 1;
-            self.clean += usize::from(worst <= base_bound);
+            self.clean += usize::from(worst <= base_bound && !self.touched);
             self.steps_to_goal += f64::from(steps);
         }
         self.final_position_sum += last.errors.position;
         self.max_base = self.max_base.max(worst);
         self.worst_base_sum += worst;
         self.over += usize::from(worst > base_bound);
+        self.touched = false;
     }
 
     fn summary(&self, episodes: usize) -> Summary {

@@ -34,6 +34,11 @@ pub struct UpdateRecord {
     /// Fraction of them that ended in success.
     #[serde(deserialize_with = "nan_if_null")]
     pub success_rate: f64,
+    /// Fraction of them with a penetration at any step (NaN, written as
+    /// null, where `contact.check` is off and in runs from before it was
+    /// logged).
+    #[serde(default = "nan", deserialize_with = "nan_if_null")]
+    pub contact_rate: f64,
     /// Losses and diagnostics of the update.
     #[serde(flatten)]
     pub losses: UpdateStats,
@@ -81,6 +86,10 @@ pub struct EvalRecord {
     /// without one; NaN in runs from before it was logged, read as 0).
     #[serde(rename = "eval/stage", deserialize_with = "nan_if_null")]
     pub stage: f64,
+    /// Fraction of the evaluation episodes with a penetration at any step
+    /// (NaN where `contact.check` is off).
+    #[serde(rename = "eval/contact_rate", deserialize_with = "nan_if_null")]
+    pub contact_rate: f64,
 }
 
 impl Default for EvalRecord {
@@ -92,6 +101,7 @@ impl Default for EvalRecord {
             max_base_angle: f64::NAN,
             clean_success_rate: f64::NAN,
             stage: f64::NAN,
+            contact_rate: f64::NAN,
         }
     }
 }
@@ -154,6 +164,10 @@ impl Clock {
     pub fn session_s(&self) -> f64 {
         self.start.elapsed().as_secs_f64()
     }
+}
+
+fn nan() -> f64 {
+    f64::NAN
 }
 
 /// JSON has no NaN (serde_json writes null): reads null back as NaN.
@@ -219,6 +233,18 @@ impl EpisodeWindow {
     /// Success rate (NaN when empty).
     pub fn success_rate(&self) -> f64 {
         self.mean(|e| e.success)
+    }
+
+    /// Fraction of the episodes checked for contact that had any (NaN when
+    /// none was checked).
+    pub fn contact_rate(&self) -> f64 {
+        let checked = self.episodes.iter().filter_map(|e| e.contact);
+        let (n, touched) = checked.fold((0usize, 0usize), |(n, t), c| (n + 1, t + usize::from(c)));
+        if n == 0 {
+            f64::NAN
+        } else {
+            touched as f64 / n as f64
+        }
     }
 }
 
@@ -339,12 +365,17 @@ fn known(x: f64, decimals: usize) -> String {
 /// The progress bar's message after an update.
 pub fn progress_message(r: &UpdateRecord) -> String {
     format!(
-        "{:.0} steps/s, {:.0} samples/s | update {}, return {}, success {}, kl {:.4}",
+        "{:.0} steps/s, {:.0} samples/s | update {}, return {}, success {}{}, kl {:.4}",
         r.steps_per_s,
         r.samples_per_s,
         r.update,
         known(r.mean_return, 1),
         known(r.success_rate, 2),
+        if r.contact_rate.is_finite() {
+            format!(", contact {:.2}", r.contact_rate)
+        } else {
+            String::new()
+        },
         r.losses.approx_kl
     )
 }
@@ -361,6 +392,7 @@ mod tests {
             mean_return: f64::NAN,
             mean_length: f64::NAN,
             success_rate: success,
+            contact_rate: f64::NAN,
             losses: UpdateStats {
                 approx_kl: 0.0123,
                 applied: 3,
@@ -424,10 +456,17 @@ mod tests {
 
     #[test]
     fn window_keeps_the_last_hundred() {
-        let w =
-            EpisodeWindow::from_episodes((0..150).map(|i| Episode::from((f64::from(i), 1.0, 0.0))));
+        let w = EpisodeWindow::from_episodes((0..150).map(|i| Episode {
+            ret: f64::from(i),
+            length: 1.0,
+            success: 0.0,
+            contact: (i >= 100).then_some(i % 4 == 0),
+        }));
         assert_eq!(w.len(), WINDOW);
         assert_eq!(w.mean_return(), (50..150).sum::<i32>() as f64 / 100.0);
         assert!(EpisodeWindow::default().success_rate().is_nan());
+        // Episodes 100..150 were checked, every fourth touching: 13 of 50.
+        assert_eq!(w.contact_rate(), 13.0 / 50.0);
+        assert!(EpisodeWindow::default().contact_rate().is_nan());
     }
 }

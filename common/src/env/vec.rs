@@ -24,6 +24,9 @@ pub struct EpisodeStats {
     pub length: u32,
     /// Ended by success (terminated) rather than the step cap.
     pub success: bool,
+    /// Whether any physics step of it had a penetration (`None` where
+    /// `contact.check` is off).
+    pub contact: Option<bool>,
 }
 
 /// What a [`VecEnv`] continues from: each environment's snapshot and the return
@@ -34,6 +37,14 @@ pub struct VecEnvSnapshot {
     pub envs: Vec<EnvSnapshot>,
     /// Running episode returns.
     pub returns: Vec<f64>,
+    /// Whether each running episode has touched anything (written only
+    /// where one has: a run without contact checks snapshots as before).
+    #[serde(default, skip_serializing_if = "none_touched")]
+    pub touched: Vec<bool>,
+}
+
+fn none_touched(touched: &[bool]) -> bool {
+    !touched.contains(&true)
 }
 
 /// The batch of environments.
@@ -71,6 +82,8 @@ pub struct VecEnv {
     /// Episodes that ended on the last step.
     pub finished: Vec<EpisodeStats>,
     returns: Vec<f64>,
+    /// Whether each running episode has touched anything yet.
+    touched: Vec<bool>,
 }
 
 impl VecEnv {
@@ -111,6 +124,7 @@ impl VecEnv {
             contact: vec![Contact::NONE; k],
             finished: Vec::with_capacity(k),
             returns: vec![0.0; k],
+            touched: vec![false; k],
         };
         v.observe_all();
         v
@@ -131,6 +145,7 @@ impl VecEnv {
             env.reset();
         }
         self.returns.fill(0.0);
+        self.touched.fill(false);
         self.observe_all();
     }
 
@@ -170,6 +185,7 @@ impl VecEnv {
         VecEnvSnapshot {
             envs: self.envs.iter().map(Env::snapshot).collect(),
             returns: self.returns.clone(),
+            touched: self.touched.clone(),
         }
     }
 
@@ -187,6 +203,10 @@ impl VecEnv {
             env.observe(&mut self.obs[i * d..(i + 1) * d]);
         }
         self.returns.copy_from_slice(&snap.returns);
+        self.touched.fill(false);
+        for (t, &s) in self.touched.iter_mut().zip(&snap.touched) {
+            *t = s;
+        }
         Ok(())
     }
 
@@ -217,6 +237,7 @@ impl VecEnv {
             self.contact[i] = info.contact;
             self.torques[i * j..(i + 1) * j].copy_from_slice(env.torques());
             self.returns[i] += info.reward;
+            self.touched[i] |= info.contact.touching();
             let row = i * d..(i + 1) * d;
             if info.terminated || info.truncated {
                 env.observe(&mut self.final_obs[row.clone()]);
@@ -225,8 +246,10 @@ impl VecEnv {
                     ret: self.returns[i],
                     length: env.steps(),
                     success: info.success,
+                    contact: env.collision_set().is_some().then_some(self.touched[i]),
                 });
                 self.returns[i] = 0.0;
+                self.touched[i] = false;
                 env.reset();
             }
             env.observe(&mut self.obs[row]);

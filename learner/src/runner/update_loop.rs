@@ -317,6 +317,10 @@ impl<S: Service> Runner<'_, S> {
             max_base_angle: s.max_base_angle,
             clean_success_rate: s.clean_success_rate,
             stage: stage as f64,
+            contact_rate: s
+                .contact
+                .as_ref()
+                .map_or(f64::NAN, |c| c.episodes as f64 / s.episodes.max(1) as f64),
         };
         let best = best_eval(&state.history);
         if e.beats(&best.map_or_else(EvalRecord::default, |(_, b)| b)) {
