@@ -25,7 +25,7 @@ use nalgebra::{Matrix3, Vector3};
 use parry3d_f64::math::{Matrix as PMat3, Pose, Rotation, Vector};
 use parry3d_f64::query::epa::EPA;
 use parry3d_f64::query::gjk::{self, CsoPoint, GJKResult, VoronoiSimplex};
-use parry3d_f64::shape::{Ball, Cuboid, Cylinder, Segment, SupportMap};
+use parry3d_f64::shape::{Ball, ConvexPolyhedron, Cuboid, Cylinder, Segment, SupportMap};
 
 /// What a checked pair is between.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -79,6 +79,7 @@ enum Core {
     Cylinder(Cylinder),
     Segment(Segment),
     Point(Ball),
+    Convex(ConvexPolyhedron),
 }
 
 impl Core {
@@ -88,6 +89,7 @@ impl Core {
             Core::Cylinder(s) => s,
             Core::Segment(s) => s,
             Core::Point(s) => s,
+            Core::Convex(s) => s,
         }
     }
 }
@@ -221,6 +223,12 @@ fn to_parry_pose(m: &Se3) -> Pose {
 fn core_of(shape: &Shape) -> (Core, Matrix3<f64>, f64) {
     let turn_y_to_z = Matrix3::new(1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0);
     match *shape {
+        Shape::Convex { ref points } => {
+            let points: Vec<Vector> = points.iter().map(to_parry_vector).collect();
+            let hull = ConvexPolyhedron::from_convex_hull(&points)
+                .expect("a model's convex shape is the hull of its own vertices");
+            (Core::Convex(hull), Matrix3::identity(), 0.0)
+        }
         Shape::Box { size } => (
             Core::Cuboid(Cuboid::new(to_parry_vector(&(size * 0.5)))),
             Matrix3::identity(),

@@ -430,19 +430,29 @@ impl Model {
         };
         let text = crate::fsio::read_bounded(path, crate::fsio::Limit::Urdf)
             .map_err(|e| wrap(e.into()))?;
-        Model::from_urdf_str(&text).map_err(wrap)
+        let dir = path.parent().unwrap_or(Path::new("."));
+        Model::from_urdf_text(&text, Some(dir)).map_err(wrap)
     }
 
-    /// Parses and validates URDF text.
+    /// Parses and validates URDF text (its meshes, having no folder to be
+    /// found in, are an error: [`Model::from_urdf_file`] reads them).
     pub fn from_urdf_str(text: &str) -> Result<Model, ModelError> {
+        Model::from_urdf_text(text, None)
+    }
+
+    fn from_urdf_text(text: &str, dir: Option<&Path>) -> Result<Model, ModelError> {
         let lines = scan(text)?;
         let robot = urdf_rs::read_from_string(text).map_err(|e| ModelError::Xml {
             message: e.to_string(),
         })?;
-        Model::from_robot(&robot, &lines)
+        Model::from_robot(&robot, &lines, dir)
     }
 
-    fn from_robot(robot: &urdf_rs::Robot, lines: &Lines) -> Result<Model, ModelError> {
+    fn from_robot(
+        robot: &urdf_rs::Robot,
+        lines: &Lines,
+        dir: Option<&Path>,
+    ) -> Result<Model, ModelError> {
         if robot.links.is_empty() {
             return Err(ModelError::NoLinks);
         }
@@ -458,7 +468,7 @@ impl Model {
         let frames = merge_links(robot, &anchor, &inertias, &body_of_link, &mut bodies);
         check_masses(&bodies)?;
         let link_frames: Vec<_> = frames.iter().map(|f| (f.body, f.placement)).collect();
-        let colliders = geometry::colliders(robot, lines, &link_frames)?;
+        let colliders = geometry::colliders(robot, lines, &link_frames, dir)?;
         let n = bodies.len() - 1;
         Ok(Model {
             name: robot.name.clone(),

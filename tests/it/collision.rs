@@ -251,7 +251,7 @@ fn bad_collision_geometry_is_refused_naming_its_link() {
         (
             r#"<cylinder radius="0.055" length="0.425"/>"#,
             r#"<mesh filename="upper_arm.stl"/>"#,
-            "mesh 'upper_arm.stl'",
+            "mesh 'upper_arm.stl', and URDF text read without its file",
         ),
     ];
     for (from, to, says) in cases {
@@ -346,4 +346,131 @@ fn distances_match_pinocchio_and_coal() {
         counted[0], worst[0], counted[1], worst[1], counted[2], worst[2], counted[3], worst[3]
     );
     assert!(counted.iter().all(|&n| n > 50), "{counted:?}");
+}
+
+/// The unit cube centred on the origin as 12 triangles.
+fn unit_cube() -> Vec<stl_io::Triangle> {
+    let corner = |i: usize| {
+        stl_io::Vector::new([
+            if i & 1 == 0 { -0.5 } else { 0.5 },
+            if i & 2 == 0 { -0.5 } else { 0.5 },
+            if i & 4 == 0 { -0.5 } else { 0.5 },
+        ])
+    };
+    // Each face as two triangles of its four corners (winding is not read).
+    let faces = [
+        [0, 1, 3, 2],
+        [4, 5, 7, 6],
+        [0, 1, 5, 4],
+        [2, 3, 7, 6],
+        [0, 2, 6, 4],
+        [1, 3, 7, 5],
+    ];
+    faces
+        .iter()
+        .flat_map(|f| [[f[0], f[1], f[2]], [f[0], f[2], f[3]]])
+        .map(|t| stl_io::Triangle {
+            normal: stl_io::Vector::new([0.0, 0.0, 0.0]),
+            vertices: t.map(corner),
+        })
+        .collect()
+}
+
+/// A mesh is read as its convex hull, found beside the URDF file or through
+/// `package://`: the bus as a binary STL unit cube scaled to its size gives
+/// every pair the distance the box primitive gives, to 1e-9 m, on 20 random
+/// configurations; a missing file, a `package://` with no such folder and a
+/// flat mesh are errors naming the link and the file.
+#[test]
+fn a_mesh_is_read_as_its_convex_hull() {
+    let dir = std::env::temp_dir().join(format!("rfsr-mesh-{}", std::process::id()));
+    let urdf_dir = dir.join("rfsr_description/urdf");
+    std::fs::create_dir_all(dir.join("rfsr_description/meshes")).unwrap();
+    std::fs::create_dir_all(&urdf_dir).unwrap();
+    let mut file = std::fs::File::create(dir.join("rfsr_description/meshes/cube.stl")).unwrap();
+    stl_io::write_stl(&mut file, unit_cube().iter()).unwrap();
+    let text = std::fs::read_to_string(rfsr_common::model::default_urdf_path()).unwrap();
+    let bus = r#"<collision>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><box size="0.6 0.6 0.5"/></geometry>"#;
+    assert!(text.contains(bus));
+    let load = |filename: &str| {
+        let mesh = format!(
+            r#"<collision>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><mesh filename="{filename}" scale="0.6 0.6 0.5"/></geometry>"#
+        );
+        let path = urdf_dir.join("robot.urdf");
+        std::fs::write(&path, text.replacen(bus, &mesh, 1)).unwrap();
+        Model::from_urdf_file(&path)
+    };
+    let boxed = robot();
+    let config = RunConfig::from_file(config_path("paper.toml")).unwrap();
+    let roles = Roles::resolve(&config.task, &boxed, &config.physics.urdf).unwrap();
+    let set_of = |m: &Model| collision_set(m, &roles, &config.reset.home_joints, &[]);
+    let box_set = set_of(&boxed);
+    for filename in [
+        "../meshes/cube.stl",
+        "package://rfsr_description/meshes/cube.stl",
+    ] {
+        let meshed = load(filename).unwrap_or_else(|e| panic!("{filename}: {e}"));
+        let hull = meshed
+            .colliders
+            .iter()
+            .find(|c| c.link == "satellite")
+            .unwrap();
+        assert!(matches!(&hull.shape, Shape::Convex { points } if points.len() == 8));
+        let mesh_set = set_of(&meshed);
+        assert_eq!(mesh_set.pairs().len(), box_set.pairs().len());
+        let (mut a, mut b) = (box_set.scratch(), mesh_set.scratch());
+        let mut data = Data::new(&boxed);
+        let mut r = rng(3);
+        let mut worst = 0.0f64;
+        for _ in 0..20 {
+            let mut q = boxed.neutral();
+            for body in &boxed.bodies[1..] {
+                q[body.idx_q] = r.random_range(-3.0..3.0);
+            }
+            forward_kinematics(&boxed, &mut data, q.as_slice());
+            box_set.distances(&data.o_m_i, &Se3::identity(), f64::INFINITY, &mut a);
+            mesh_set.distances(&data.o_m_i, &Se3::identity(), f64::INFINITY, &mut b);
+            for (x, y) in a.pairs.iter().zip(&b.pairs) {
+                worst = worst.max((x.distance - y.distance).abs());
+            }
+        }
+        assert!(
+            worst < 1e-9,
+            "{filename}: the hull differs from the box by {worst} m"
+        );
+    }
+    std::fs::write(dir.join("rfsr_description/meshes/flat.stl"), {
+        let mut flat = Vec::new();
+        let t = stl_io::Triangle {
+            normal: stl_io::Vector::new([0.0, 0.0, 1.0]),
+            vertices: [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]].map(stl_io::Vector::new),
+        };
+        stl_io::write_stl(&mut flat, [t].iter()).unwrap();
+        flat
+    })
+    .unwrap();
+    for (filename, says) in [
+        ("../meshes/none.stl", "unable to open it"),
+        (
+            "package://other_description/cube.stl",
+            "no folder named 'other_description'",
+        ),
+        ("../meshes/flat.stl", "no convex hull with a volume"),
+    ] {
+        let e = load(filename).expect_err(filename);
+        // The message with its causes, as the command line prints it.
+        let message = std::iter::successors(Some(&e as &dyn std::error::Error), |e| e.source())
+            .map(ToString::to_string)
+            .collect::<Vec<_>>()
+            .join(": ");
+        assert!(
+            message.contains("link 'satellite'") && message.contains(says),
+            "{filename}: {message}"
+        );
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -54,7 +54,7 @@ impl ClientBody {
     /// The body's boxes (the bus, then the panels): each one's placement in
     /// the client's frame and its half edge lengths [m].
     pub fn boxes(&self) -> impl Iterator<Item = (Se3, Vector3<f64>)> + '_ {
-        self.colliders.iter().filter_map(|c| match c.shape {
+        self.colliders.iter().filter_map(|c| match &c.shape {
             Shape::Box { size } => Some((c.placement, size / 2.0)),
             _ => None,
         })
