@@ -103,6 +103,12 @@ pub struct ContactCheck {
     pub keep: Option<(f64, f64)>,
     /// One distance gradient (over the generalized velocity).
     row: Vec<f64>,
+    /// Whether `scratch` holds the distances of the current state: the
+    /// last [`ContactCheck::check`] measured it and nothing has moved since
+    /// (the environment checks after every step and every change of state),
+    /// so the safety layer's next step reads them instead of measuring
+    /// again.
+    fresh: bool,
 }
 
 impl ContactCheck {
@@ -139,6 +145,7 @@ impl ContactCheck {
             penalty: config.penalty,
             keep: config.shield.then_some((config.margin, config.shield_gain)),
             row: vec![0.0; model.nv],
+            fresh: false,
         })
     }
 
@@ -152,6 +159,7 @@ impl ContactCheck {
     /// no allocation).
     pub fn touching(&mut self, model: &Model, q: &[f64], client: &Se3, which: Pairs) -> bool {
         forward_kinematics(model, &mut self.data, q);
+        self.fresh = false;
         let set = &self.set;
         set.touching(
             &self.data.o_m_i,
@@ -170,6 +178,9 @@ impl ContactCheck {
     /// `model`), the client's frame at `client` moving with the twist
     /// `client_twist` (linear velocity [m/s] of its point `client_point`
     /// [m], angular velocity [rad/s]; world). After [`Shield::prepare`].
+    /// The distances are those [`ContactCheck::check`] measured last: the
+    /// environment checks every state it moves to, so they are the
+    /// current state's.
     pub fn keep_distances(
         &mut self,
         model: &Model,
@@ -186,8 +197,12 @@ impl ContactCheck {
         let Some((margin, gain)) = self.keep else {
             return;
         };
-        self.set
-            .distances(&data.o_m_i, client, self.cutoff, &mut self.scratch);
+        if !self.fresh {
+            self.set
+                .distances(&data.o_m_i, client, self.cutoff, &mut self.scratch);
+        }
+        // The step about to be taken moves the state.
+        self.fresh = false;
         let (point, velocity, spin) = client_twist;
         for (k, pair) in self.set.pairs().iter().enumerate() {
             let d = self.scratch.pairs[k];
@@ -218,6 +233,7 @@ impl ContactCheck {
     pub fn check(&mut self, data: &Data, client: &Se3) -> Contact {
         self.set
             .distances(&data.o_m_i, client, self.cutoff, &mut self.scratch);
+        self.fresh = true;
         let mut c = Contact {
             smallest: self.set.smallest(&self.scratch),
             ..Contact::NONE

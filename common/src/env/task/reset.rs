@@ -237,11 +237,7 @@ impl Env {
         self.prev_action.fill(0.0);
         self.steps = 0;
         self.update_errors();
-        // The start's distances, for the first observation.
-        let client = self.client_frame();
-        if let Some(c) = self.contact.as_mut() {
-            self.contact_now = c.check(self.sim.data(), &client);
-        }
+        self.refresh_contact();
         self.draw_noise();
         found
     }

@@ -309,6 +309,19 @@ impl Env {
     pub fn set_state(&mut self, state: State) {
         self.state = state;
         self.update_errors();
+        self.refresh_contact();
+    }
+
+    /// The current state's distances (`contact.check`), for the observation
+    /// and the safety layer's next step.
+    pub(super) fn refresh_contact(&mut self) {
+        if self.contact.is_none() {
+            return;
+        }
+        let client = self.client_frame();
+        if let Some(c) = self.contact.as_mut() {
+            self.contact_now = c.check(self.sim.data(), &client);
+        }
     }
 
     /// Errors of the current state.
