@@ -521,6 +521,16 @@ impl Model {
         merge_inertias(&nominal.frames, &mut self.bodies, |i| scales[i]);
     }
 
+    /// Body `body` carries `payload` too (an inertia in the body's frame:
+    /// a grasped client), every derived quantity of the body (its merged
+    /// inertia, principal axes) recomputed. Allocates nothing; undone by
+    /// putting back the body's `inertia` and `principal` as they were.
+    pub fn carry(&mut self, body: usize, payload: &Inertia) {
+        let b = &mut self.bodies[body];
+        b.inertia = b.inertia.add(payload);
+        b.principal = PrincipalInertia::new(&b.inertia.rot_inertia);
+    }
+
     /// The neutral configuration: base at the origin with identity attitude, all
     /// joints at 0 rad.
     pub fn neutral(&self) -> nalgebra::DVector<f64> {

@@ -7,6 +7,7 @@ mod contact;
 mod dynamics_laws;
 mod env_task;
 mod fuzz_inputs;
+mod grasp;
 mod moving_target;
 mod obs_bounds;
 mod observation;
