@@ -172,6 +172,15 @@ impl PrincipalInertia {
     }
 }
 
+/// One body's inertial parameters, as [`Model::body_inertia`] saves them.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BodyInertia {
+    /// The body's merged inertia, its frame.
+    pub inertia: Inertia,
+    /// Its principal moments and axes.
+    pub principal: PrincipalInertia,
+}
+
 /// A named frame rigidly attached to a body (one per URDF link).
 #[derive(Clone, Debug)]
 pub struct Frame {
@@ -524,11 +533,28 @@ impl Model {
     /// Body `body` carries `payload` too (an inertia in the body's frame:
     /// a grasped client), every derived quantity of the body (its merged
     /// inertia, principal axes) recomputed. Allocates nothing; undone by
-    /// putting back the body's `inertia` and `principal` as they were.
+    /// [`Model::restore_body`] with what [`Model::body_inertia`] saved.
     pub fn carry(&mut self, body: usize, payload: &Inertia) {
         let b = &mut self.bodies[body];
         b.inertia = b.inertia.add(payload);
         b.principal = PrincipalInertia::new(&b.inertia.rot_inertia);
+    }
+
+    /// Body `body`'s inertial parameters as they are now (to put back with
+    /// [`Model::restore_body`] after a [`Model::carry`]).
+    pub fn body_inertia(&self, body: usize) -> BodyInertia {
+        let b = &self.bodies[body];
+        BodyInertia {
+            inertia: b.inertia,
+            principal: b.principal,
+        }
+    }
+
+    /// Puts body `body`'s inertial parameters back as `saved` holds them.
+    pub fn restore_body(&mut self, body: usize, saved: &BodyInertia) {
+        let b = &mut self.bodies[body];
+        b.inertia = saved.inertia;
+        b.principal = saved.principal;
     }
 
     /// The neutral configuration: base at the origin with identity attitude, all

@@ -460,6 +460,22 @@ impl Simulator {
         self.data.invalidate_kinematics();
     }
 
+    /// Body `body` of the stepped robot carries `payload` too (a grasped
+    /// client: [`Model::carry`]); the memoised kinematics are dropped.
+    /// Allocates nothing.
+    pub fn carry(&mut self, body: usize, payload: &crate::spatial::Inertia) {
+        self.model.carry(body, payload);
+        self.data.invalidate_kinematics();
+    }
+
+    /// Puts body `body`'s inertial parameters back as they were (what
+    /// [`Simulator::carry`] added, released); the memoised kinematics are
+    /// dropped.
+    pub fn restore_body(&mut self, body: usize, saved: &crate::model::BodyInertia) {
+        self.model.restore_body(body, saved);
+        self.data.invalidate_kinematics();
+    }
+
     /// Step settings.
     pub fn config(&self) -> &PhysicsConfig {
         &self.config

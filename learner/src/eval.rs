@@ -1,10 +1,13 @@
 //! `learner eval`: runs a trained policy (deterministic: the Gaussian's mean;
 //! or sampled from the Gaussian, as in training) or the model-based baseline
 //! for N episodes on the same starts, writes one CSV trajectory per episode and
-//! returns the summary.
+//! returns the summary. What it counts of the capture lives in `grasp`.
+
+mod grasp;
 
 use crate::checkpoint::Checkpoint;
 use anyhow::Context;
+use grasp::{GraspEnd, GraspTrack};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rfsr_common::collision::{CollisionSet, PairGroup};
@@ -15,6 +18,8 @@ use rfsr_common::rl::RunningNormalizer;
 use rfsr_common::rollout::normal;
 use std::io::Write;
 use std::path::Path;
+
+pub use grasp::GraspSummary;
 
 /// Who acts.
 pub enum Controller {
@@ -113,6 +118,9 @@ pub struct Summary {
     /// With `contact.check`: what touched (absent without it).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub contact: Option<ContactSummary>,
+    /// With `[grasp]`: the captures (absent without it).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub grasp: Option<GraspSummary>,
 }
 
 /// What `learner eval` counts of contact (`contact.check`).
@@ -408,6 +416,7 @@ fn run_episode(
     noise.set_stream(1);
     let mut worst = env.errors().base;
     let mut contact = Contact::NONE;
+    let mut grasp = GraspTrack::default();
     let mut csv = match csv {
         Some(path) => Some(std::io::BufWriter::new(std::fs::File::create(path)?)),
         None => None,
@@ -441,6 +450,9 @@ fn run_episode(
         }
         worst = worst.max(info.worst_base);
         contact.merge(&info.contact);
+        if let Some(s) = env.grasp_status() {
+            grasp.step(&s);
+        }
         tally.step(&info);
         if let Some(w) = csv.as_mut() {
             let mut row = csv_row(&env, &info, &action);
@@ -454,6 +466,19 @@ fn run_episode(
         if done {
             if let Some(set) = env.collision_set() {
                 tally.contact(&contact, set, &env);
+            }
+            if let Some(status) = env.grasp_status() {
+                let end = GraspEnd {
+                    status,
+                    success: info.success,
+                    steps: env.steps(),
+                    rest_steps: env.rest_steps(),
+                    dt: config.physics.dt,
+                };
+                tally
+                    .grasp
+                    .get_or_insert_with(GraspSummary::default)
+                    .end_episode(&grasp, &end);
             }
             return Ok((info, worst, env.steps()));
         }
@@ -512,6 +537,8 @@ struct Tally {
     contact: Option<ContactSummary>,
     /// Whether the episode ending now touched anything.
     touched: bool,
+    /// With `[grasp]`, the captures.
+    grasp: Option<GraspSummary>,
 }
 
 impl Tally {
@@ -520,8 +547,6 @@ impl Tally {
         self.shielded += u64::from(info.shield > 0.0);
     }
 
-    /// An episode ended with `last`, its largest base error `worst`, after
-    /// `steps` steps.
     /// An episode's contact, merged over its steps; `set` names the pairs.
     fn contact(&mut self, c: &Contact, set: &CollisionSet, env: &Env) {
         let t = self.contact.get_or_insert_with(ContactSummary::default);
@@ -544,6 +569,8 @@ impl Tally {
         }
     }
 
+    /// An episode ended with `last`, its largest base error `worst`, after
+    /// `steps` steps.
     fn end_episode(&mut self, last: &StepInfo, worst: f64, steps: u32, base_bound: f64) {
         if last.success {
             self.successes += 1;
@@ -574,6 +601,7 @@ impl Tally {
             mean_final_position_error: self.final_position_sum / n,
             shielded_step_fraction: self.shielded as f64 / self.steps.max(1) as f64,
             contact: self.contact.clone(),
+            grasp: self.grasp.clone(),
         }
     }
 }

@@ -3,16 +3,23 @@
 //! robot and client unchanged (1e-12 relative), kinetic energy not increased,
 //! the client moving with the body that holds it afterwards, and the impulse
 //! passive at every joint off the path from that body to the base (the
-//! wheels', and on the path only what the grasp's wrench transmits).
+//! wheels', and on the path only what the grasp's wrench transmits). Then
+//! the grasp in the environment (configs/mission.toml): the same laws for
+//! the client as `[target]` moves it, the fixture held by the tool after,
+//! the snapshot carrying the held client bit for bit, the reset putting the
+//! robot back, and a client beyond the wheels' momentum refused.
 
 use nalgebra::{DVector, Matrix3, UnitQuaternion, Vector3};
 use rand::Rng;
+use rfsr_common::config::RunConfig;
 use rfsr_common::dynamics::{
     crba, forward_kinematics_velocity, kinetic_energy, spatial_momentum, FreeBody, Joining,
 };
+use rfsr_common::env::Env;
 use rfsr_common::spatial::{Inertia, Se3};
 use rfsr_common::{Data, Model};
 use rfsr_tests::{panda, random_state, rng, robot, FAST, MODERATE};
+use std::path::Path;
 
 /// The tool's body of each shipped robot.
 fn robots_and_tools() -> Vec<(Model, usize)> {
@@ -166,4 +173,119 @@ fn grasp_of_a_comoving_client_is_no_impact() {
             );
         }
     }
+}
+
+fn mission() -> RunConfig {
+    RunConfig::from_file(Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/mission.toml"))
+        .expect("configs/mission.toml loads")
+}
+
+/// The robot's momentum and energy in `env` now, with the model it steps.
+fn robot_momentum(env: &Env) -> (nalgebra::Vector6<f64>, f64) {
+    let model = env.simulated_model();
+    let mut data = Data::new(model);
+    let s = env.state();
+    forward_kinematics_velocity(model, &mut data, s.q.as_slice(), s.v.as_slice());
+    (
+        spatial_momentum(model, &data).to_vector(),
+        kinetic_energy(model, &data),
+    )
+}
+
+/// The environment's grasp, closed wherever the tool is after a few random
+/// commands, conserves the momentum of robot and client (1e-12 relative)
+/// and loses energy; after it the stepped robot carries the drawn client,
+/// the fixture stays where the tool holds it, and the reset puts the tool's
+/// body back as the URDF has it.
+#[test]
+fn the_environment_joins_the_client_it_draws() {
+    let config = mission();
+    let mut r = rng(8);
+    let (mut joined, mut worst) = (0, 0.0f64);
+    for seed in 0..8 {
+        let mut env = Env::new(&config, seed, 0).unwrap();
+        let urdf = env.simulated_model().clone();
+        for _ in 0..r.random_range(1..40) {
+            let a: Vec<f32> = (0..env.action_dim())
+                .map(|_| r.random_range(-1.0..1.0))
+                .collect();
+            let info = env.step(&a).unwrap();
+            if info.terminated || info.truncated || env.grasped() {
+                break;
+            }
+        }
+        if env.grasped() {
+            continue;
+        }
+        let (h_robot, e_robot) = robot_momentum(&env);
+        let client = env.close_grasp().unwrap().expect("a grasp closes");
+        assert!(env.grasped());
+        let before = h_robot + client.momentum().to_vector();
+        let (after, e_after) = robot_momentum(&env);
+        let error = (after - before).norm() / before.norm();
+        assert!(
+            error < 1e-12,
+            "seed {seed}: momentum changed by {error:e} relative"
+        );
+        worst = worst.max(error);
+        joined += 1;
+        assert!(e_after <= (e_robot + client.kinetic_energy()) * (1.0 + 1e-12));
+        let body = env.simulated_model().frames[env.tool_frame()].body;
+        let carried = env.simulated_model().bodies[body].inertia.mass;
+        let own = urdf.bodies[body].inertia.mass;
+        assert!((carried - own - client.inertia.mass).abs() < 1e-9);
+        assert!((client.inertia.mass / config.client.mass - 1.0).abs() <= 0.3 + 1e-12);
+        // The fixture moves with the tool: the tool's error to it stays.
+        let held = env.errors();
+        for _ in 0..20 {
+            env.step(&vec![0.3; env.action_dim()]).unwrap();
+            let e = env.errors();
+            assert!((e.position - held.position).abs() < 1e-9);
+            assert!((e.orientation - held.orientation).abs() < 1e-8);
+        }
+        env.reset();
+        assert!(!env.grasped());
+        let back = &env.simulated_model().bodies[body].inertia;
+        assert_eq!(back.mass, urdf.bodies[body].inertia.mass);
+        assert_eq!(back.rot_inertia, urdf.bodies[body].inertia.rot_inertia);
+    }
+    assert!(joined >= 6, "{joined} of 8 grasps closed by the test");
+    eprintln!("the environment's grasp: worst relative momentum change {worst:e}");
+}
+
+/// A snapshot taken while the client is held restores it: the restored
+/// environment steps on bit for bit, through its JSON form too.
+#[test]
+fn a_snapshot_carries_the_held_client() {
+    let config = mission();
+    let mut env = Env::new(&config, 3, 0).unwrap();
+    env.step(&vec![0.2; env.action_dim()]).unwrap();
+    env.close_grasp().unwrap().expect("a grasp closes");
+    for _ in 0..5 {
+        env.step(&vec![-0.4; env.action_dim()]).unwrap();
+    }
+    let snap = env.snapshot();
+    assert!(snap.grasp.as_ref().is_some_and(|g| g.held.is_some()));
+    let text = serde_json::to_string(&snap).unwrap();
+    let mut other = Env::new(&config, 99, 0).unwrap();
+    other
+        .restore(&serde_json::from_str(&text).unwrap())
+        .unwrap();
+    assert!(other.grasped());
+    let action = vec![0.5; env.action_dim()];
+    let a = rfsr_tests::observe_run(&mut env, &action, 30);
+    let b = rfsr_tests::observe_run(&mut other, &action, 30);
+    assert_eq!(a, b);
+    assert_eq!(env.state().v, other.state().v);
+}
+
+/// A client whose momentum the wheels cannot store is refused, naming the
+/// key.
+#[test]
+fn a_client_beyond_the_wheels_is_refused() {
+    let mut config = mission();
+    config.client.mass = 800.0;
+    config.client.inertia = [225.0, 119.7, 228.0];
+    let e = Env::new(&config, 0, 0).unwrap_err().to_string();
+    assert!(e.contains("client.inertia") && e.contains("N m s"), "{e}");
 }

@@ -5,7 +5,8 @@
 //! randomized starts (the fixed-base and the free-floating check) and the
 //! base-attitude safety layer acting, on both shipped robots, and with every
 //! draw of `configs/uncertain.toml` on: moving target, drawn robot, noise,
-//! delay), and with the contact check on, through penetrations.
+//! delay), and with the contact check on, through penetrations; and across
+//! grasps, each episode's client joined to the tool and released.
 
 use rfsr_common::dynamics::{aba, crba, rnea};
 use rfsr_common::env::VecEnv;
@@ -165,4 +166,31 @@ fn step_and_algorithms_allocate_nothing() {
             after - before
         );
     }
+    // Across grasps (configs/mission.toml): each episode closes the
+    // gripper, steps the held stack, and resets (the robot put back).
+    let mission = rfsr_common::config::RunConfig::from_file(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/mission.toml"),
+    )
+    .expect("configs/mission.toml loads");
+    let mut env = rfsr_common::env::Env::new(&mission, 0, 0).unwrap();
+    let action = vec![0.3f32; env.action_dim()];
+    env.step(&action).unwrap();
+    let before = ALLOCATIONS.load(Ordering::SeqCst);
+    let mut grasps = 0;
+    for _ in 0..10 {
+        env.reset();
+        env.step(&action).unwrap();
+        grasps += usize::from(env.close_grasp().unwrap().is_some());
+        for _ in 0..20 {
+            env.step(&action).unwrap();
+        }
+    }
+    let after = ALLOCATIONS.load(Ordering::SeqCst);
+    assert_eq!(grasps, 10);
+    assert_eq!(
+        after - before,
+        0,
+        "{} allocations across 10 grasps",
+        after - before
+    );
 }

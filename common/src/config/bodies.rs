@@ -74,11 +74,12 @@ section! {
         panel_width: f64 = 0.5, "m", Positive;
         /// Each panel's thickness (along the client's z).
         panel_thickness: f64 = 0.02, "m", Positive;
-        /// The client's mass (carried for the capture; the client's motion
-        /// is prescribed by `[target]`, so nothing here uses it yet).
+        /// The client's mass: what `[grasp]` joins to the tool (before the
+        /// grasp the client's motion is prescribed by `[target]`). Its
+        /// centre of mass is the bus's centre.
         mass: f64 = 0.0, "kg", NonNegative;
         /// Its principal moments of inertia about its centre, client axes
-        /// (carried as `mass` is).
+        /// (used as `mass` is).
         inertia: [f64; 3] = [0.0, 0.0, 0.0], "kg m^2", NonNegative;
     }
 }
@@ -87,5 +88,49 @@ impl ClientSection {
     /// Whether the client has a body.
     pub fn has_body(&self) -> bool {
         self.size.iter().any(|&x| x > 0.0)
+    }
+}
+
+section! {
+    /// `[grasp]`: the capture as a physical event. When the tool reaches the
+    /// fixture (within `position`), the gripper closes by itself, as a
+    /// latching capture mechanism does: inside the rest of the envelope
+    /// (`orientation`, `speed`, `spin`) the client is joined rigidly to the
+    /// tool (a perfectly plastic impulse, the joints passive during it) and
+    /// the episode goes on with the stack; outside it the capture fails
+    /// with its reason and the episode ends. Success is then the stack
+    /// brought to rest and pointed: every body but the wheels turning slower
+    /// than `rest_rate`, the base within `task.success_base`, for
+    /// `rest_time`, touching nothing, no joint at its effort limit and no
+    /// wheel at its speed limit. Needs a client body with a mass
+    /// (`client.size`, `client.mass`, `client.inertia`).
+    "grasp" GraspSection / GraspPatch {
+        /// Join the client to the tool when the tool reaches the fixture.
+        enabled: bool = false, "-", BOOL;
+        /// The tool's distance from the fixture at which the gripper closes.
+        position: f64 = 0.02, "m", NonNegative;
+        /// The largest tool orientation error to the fixture at closing.
+        orientation: f64 = 0.05, "rad", NonNegative;
+        /// The largest speed of the tool's point relative to the fixture's
+        /// at closing.
+        speed: f64 = 0.05, "m/s", NonNegative;
+        /// The largest angular speed of the tool relative to the client at
+        /// closing.
+        spin: f64 = 0.05, "rad/s", NonNegative;
+        /// At rest: every body but the wheels turns slower than this.
+        rest_rate: f64 = 0.1, "deg/s", Positive;
+        /// How long the stack stays at rest and pointed for a success.
+        rest_time: f64 = 2.0, "s", Positive;
+        /// The client's mass and moments of inertia are each drawn per
+        /// episode as `client.mass` (`client.inertia`) times a factor
+        /// uniform in [1 - x, 1 + x]; the controllers (the policy's
+        /// observation, the safety layer, the baseline) know only the
+        /// nominal client.
+        mass_spread: f64 = 0.0, "-", Interval::FRACTION;
+        /// Reward paid once, at the grasp.
+        bonus: f64 = 0.0, "reward", NonNegative;
+        /// After the grasp, reward per physics step `-rate_weight * w`, `w`
+        /// the fastest body's angular rate (the wheels excepted) [rad/s].
+        rate_weight: f64 = 0.0, "reward s/rad", NonNegative;
     }
 }

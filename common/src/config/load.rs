@@ -27,6 +27,7 @@ struct FilePatch {
     sensing: Option<SensingPatch>,
     contact: Option<ContactPatch>,
     client: Option<ClientPatch>,
+    grasp: Option<GraspPatch>,
     ppo: Option<PpoPatch>,
     baseline: Option<BaselinePatch>,
 }
@@ -158,6 +159,7 @@ impl RunConfig {
             sensing,
             contact,
             client,
+            grasp,
             ppo,
             baseline
         );

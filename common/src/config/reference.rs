@@ -19,6 +19,7 @@ impl RunConfig {
             SensingSection::params(),
             ContactSection::params(),
             ClientSection::params(),
+            GraspSection::params(),
             PpoSection::params(),
             BaselineSection::params(),
         ]

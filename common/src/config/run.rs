@@ -33,6 +33,8 @@ pub struct RunConfig {
     pub contact: ContactSection,
     /// The body the target fixture is on.
     pub client: ClientSection,
+    /// The capture: the client joined to the tool.
+    pub grasp: GraspSection,
     /// Learner.
     pub ppo: PpoSection,
     /// The model-based baseline controller.
@@ -76,6 +78,7 @@ impl RunConfig {
         self.sensing.check_ranges()?;
         self.contact.check_ranges()?;
         self.client.check_ranges()?;
+        self.grasp.check_ranges()?;
         self.ppo.check_ranges()?;
         self.baseline.check_ranges()?;
         let arm = self.task.arm_joints.len();
@@ -163,6 +166,20 @@ impl RunConfig {
                 "client.panel_span",
                 c.panel_span,
                 format!("0 or more than the bus's client.size[1] = {} m", c.size[1]),
+            )?;
+        }
+        if self.grasp.enabled {
+            check(
+                c.has_body() && c.mass > 0.0 && c.inertia.iter().all(|&x| x > 0.0),
+                "grasp.enabled",
+                true,
+                "false unless the client has a body with a mass (client.size, client.mass > 0, client.inertia each > 0): the grasp joins it to the tool",
+            )?;
+            check(
+                o.kind == ObservationKind::Extended,
+                "grasp.enabled",
+                true,
+                "only with observation.kind = \"extended\" (the policy sees the grasp's state)",
             )?;
         }
         check(

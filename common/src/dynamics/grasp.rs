@@ -94,7 +94,9 @@ impl Joining {
     /// [`FreeBody::inertia_in`] the body's placement); `q` the configuration
     /// (unchanged by an impulse), `v` the velocities before (overwritten with
     /// those after). `data` is left with `joined`'s kinematics at `q`
-    /// (placements and world inertias; not its velocities).
+    /// (placements and world inertias; not its velocities). The same as
+    /// [`Joining::momentum`] with `robot`, then [`Joining::solve`] with
+    /// `joined`: one model changed in place between them needs no copy.
     pub fn join(
         &mut self,
         robot: &Model,
@@ -105,17 +107,43 @@ impl Joining {
         body: usize,
         client: &FreeBody,
     ) -> Result<(), GraspError> {
+        self.momentum(robot, data, q, v, body, client);
+        self.solve(joined, data, q, v)
+    }
+
+    /// The grasp's first half, with the robot before it: the generalized
+    /// momentum of robot and client together, `M v⁻ + Jᵀ h_c`.
+    pub fn momentum(
+        &mut self,
+        robot: &Model,
+        data: &mut Data,
+        q: &[f64],
+        v: &[f64],
+        body: usize,
+        client: &FreeBody,
+    ) {
         let m = crba(robot, data, q);
         for (i, p) in self.p.iter_mut().enumerate() {
             *p = m.row(i).iter().zip(v.iter()).map(|(a, b)| a * b).sum();
         }
         add_generalized_force(robot, data, body, &client.momentum(), self.p.as_mut_slice());
+    }
+
+    /// The grasp's second half, with the joined robot: the velocities `v`
+    /// whose momentum is [`Joining::momentum`]'s.
+    pub fn solve(
+        &mut self,
+        joined: &Model,
+        data: &mut Data,
+        q: &[f64],
+        v: &mut [f64],
+    ) -> Result<(), GraspError> {
         // The kinematics memo is keyed by `q` alone: the joined model's
         // world inertias differ at the same `q`.
         data.invalidate_kinematics();
         self.m.copy_from(crba(joined, data, q));
         let Some(cholesky) = Cholesky::new(std::mem::take(&mut self.m)) else {
-            self.m = DMatrix::zeros(robot.nv, robot.nv);
+            self.m = DMatrix::zeros(joined.nv, joined.nv);
             return Err(GraspError::Singular);
         };
         cholesky.solve_mut(&mut self.p);

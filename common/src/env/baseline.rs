@@ -23,6 +23,11 @@
 //! start its Cartesian path drives the elbow into its ±π limit and stalls 0.6 m
 //! short, so the arm is steered in joint space toward a kinematic solution instead.
 //!
+//! - **after a grasp** (`[grasp]`): the arm holds still (rate 0) and the
+//!   wheels' law above, with the stack's momentum (the controller's model
+//!   carries the nominal client), brings the base, and with it every body,
+//!   to rest at its attitude: the client's momentum moves into the wheels.
+//!
 //! Gains and caps: the config's `[baseline]` section ([`BaselineSection`]).
 
 use super::ik::{reached, IkSolver, BASELINE_PLAN};
@@ -79,8 +84,11 @@ impl BaselineController {
                 .map(|&k| q[env.model().bodies[k + 1].idx_q])
                 .collect()
         };
+        // Held (`[grasp]`): the arm holds still and the wheels take in the
+        // stack's momentum, turning the base back to its attitude.
+        let held = env.grasped();
         // Arm: track an IK solution for the current base pose.
-        if self.plan.is_none() || self.steps % g.replan_every == 0 {
+        if !held && (self.plan.is_none() || self.steps % g.replan_every == 0) {
             if self.plan.is_none() {
                 // The episode's start pose: where a redundant arm keeps near.
                 self.ik.set_rest(Some(&angles(&state.q)));
@@ -123,13 +131,14 @@ impl BaselineController {
             self.plan = Some(plan);
         }
         self.steps += 1;
-        let plan = self.plan.as_ref().expect("planned above");
         let mut rates = vec![0.0; n];
-        for (slot, &k) in arm.iter().enumerate() {
-            let i = env.model().bodies[k + 1].idx_q;
-            rates[wheels + slot] = g.joint * (plan[i] - state.q[i]);
+        if let Some(plan) = self.plan.as_ref().filter(|_| !held) {
+            for (slot, &k) in arm.iter().enumerate() {
+                let i = env.model().bodies[k + 1].idx_q;
+                rates[wheels + slot] = g.joint * (plan[i] - state.q[i]);
+            }
         }
-        let moving = env.target_motion().is_some();
+        let moving = env.target_motion().is_some() && !held;
         let (lin, ang) = env.target_velocity();
         let tool = env.tool_frame();
         let (model, data) = env.controller_model_and_data();

@@ -109,6 +109,9 @@ pub struct ContactCheck {
     /// so the safety layer's next step reads them instead of measuring
     /// again.
     fresh: bool,
+    /// Whether the client is held (`[grasp]`): its pairs are still checked
+    /// but get no barrier, the client then moving with the commands.
+    held: bool,
 }
 
 impl ContactCheck {
@@ -146,6 +149,7 @@ impl ContactCheck {
             keep: config.shield.then_some((config.margin, config.shield_gain)),
             row: vec![0.0; model.nv],
             fresh: false,
+            held: false,
         })
     }
 
@@ -206,7 +210,10 @@ impl ContactCheck {
         let (point, velocity, spin) = client_twist;
         for (k, pair) in self.set.pairs().iter().enumerate() {
             let d = self.scratch.pairs[k];
-            if !d.exact || d.distance >= self.cutoff {
+            if !d.exact
+                || d.distance >= self.cutoff
+                || (self.held && pair.group == PairGroup::Client)
+            {
                 continue;
             }
             self.set
@@ -221,6 +228,11 @@ impl ContactCheck {
             let keep = margin.min(0.5 * self.set.home_distance(k));
             shield.keep_distance(model, joints, &self.row, extra, d.distance, keep, gain);
         }
+    }
+
+    /// Whether the client is held (its pairs then get no barrier).
+    pub fn hold_client(&mut self, held: bool) {
+        self.held = held;
     }
 
     /// The number of pairs (the most distance barriers a step adds).

@@ -6,6 +6,7 @@
 
 mod baseline;
 mod bounds;
+mod capture;
 mod client;
 mod contact;
 mod ik;
@@ -19,6 +20,7 @@ mod vec;
 
 pub use baseline::BaselineController;
 pub use bounds::ObsBounds;
+pub use capture::{client_momentum, wheel_budget, GraspFailure, GraspStatus, Held};
 pub use client::ClientBody;
 pub use contact::{collision_set, Contact, ContactCheck};
 pub use ik::{
@@ -30,5 +32,5 @@ pub use reward::{penalty, reward, scheduled, Errors};
 pub use roles::{RoleError, Roles};
 pub use shield::{barrier, Barrier, MomentumMap, Projector, Shield, ShieldGains};
 pub use target::TargetMotion;
-pub use task::{target_rotation, Env, EnvError, EnvSnapshot, StepInfo, BASE_HEIGHT};
+pub use task::{target_rotation, Env, EnvError, EnvSnapshot, GraspSnapshot, StepInfo, BASE_HEIGHT};
 pub use vec::{VecEnv, VecEnvSnapshot};

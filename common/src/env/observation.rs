@@ -45,6 +45,9 @@ pub enum Quantity {
     /// The smallest signed distance of each pair group [m] (`arm_base`,
     /// `arm_self`, `client`), at most `contact.cutoff`.
     ContactDistances,
+    /// The grasp (`[grasp]`): 1 while the client is held (else 0), then
+    /// the wheels' smallest speed margin, `1 - |speed| / limit` (unitless).
+    GraspState,
 }
 
 /// What an arriving value of a group may be ([`super::ObsBounds`] turns it
@@ -233,7 +236,7 @@ fn paper_groups(config: &RunConfig) -> [Declared; 5] {
 
 /// The extended observation's groups, observed as `[observation]` asks
 /// (their noise drawn either way).
-fn extended_groups(config: &RunConfig) -> [Declared; 9] {
+fn extended_groups(config: &RunConfig) -> [Declared; 10] {
     use Quantity as Q;
     let o = &config.observation;
     let n = &config.sensing;
@@ -315,6 +318,14 @@ fn extended_groups(config: &RunConfig) -> [Declared; 9] {
                 .to_vec(),
             Bound::Distance,
             extended && o.contact_distances,
+            (0, 0.0),
+        ),
+        group(
+            Q::GraspState,
+            "grasp_state",
+            ["grasp_held", "wheel_margin"].map(String::from).to_vec(),
+            Bound::Unit,
+            extended && config.grasp.enabled,
             (0, 0.0),
         ),
     ]
@@ -453,6 +464,6 @@ mod tests {
                 .iter()
                 .all(|h| h.quantity != g.quantity));
         }
-        assert_eq!(layout.groups().len(), 14);
+        assert_eq!(layout.groups().len(), 15);
     }
 }

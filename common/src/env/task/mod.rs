@@ -9,8 +9,10 @@
 //! opt-in) → scale → physics → kinematics → errors → reward → done flags.
 //!
 //! By role: [`Env`] and how it is built (`setup`), the reset (`reset`), the
-//! step (`step`), the observation (`observe`), the snapshot (`snapshot`).
+//! step (`step`), the observation (`observe`), the snapshot (`snapshot`),
+//! the capture (`grasp`).
 
+mod grasp;
 mod observe;
 mod reset;
 mod setup;
@@ -19,4 +21,4 @@ mod step;
 
 pub use reset::{target_rotation, BASE_HEIGHT};
 pub use setup::{Env, EnvError, StepInfo};
-pub use snapshot::EnvSnapshot;
+pub use snapshot::{EnvSnapshot, GraspSnapshot};

@@ -85,6 +85,11 @@ impl Env {
                     put.vector(&r.map(|x| (x / so).tanh()));
                 }
             }
+            Quantity::GraspState => {
+                let held = self.grasped();
+                put.one(if held { 1.0 } else { 0.0 });
+                put.one(self.wheel_margin());
+            }
             Quantity::ContactDistances => {
                 let cutoff = self.config.contact.cutoff;
                 for d in self.contact_now.smallest {

@@ -1,6 +1,7 @@
 //! The reset: each episode's robot draw (`[robot]`), start (`[reset]`),
-//! target and its motion (`[target]`, checked for reach), command delay and
-//! first observation noise, all from the environment's own random stream.
+//! target and its motion (`[target]`, checked for reach), command delay, the
+//! client's mass (`grasp.mass_spread`) and first observation noise, all from
+//! the environment's own random stream.
 
 use super::observe::canonical;
 use super::{Env, EnvError};
@@ -131,6 +132,7 @@ impl Env {
     /// [`Env::reset`]; false when no drawn target passed the reach check
     /// (the nominal target, at rest, stands in).
     pub(super) fn reset_drawing(&mut self) -> bool {
+        self.release();
         self.draw_robot();
         self.draw_clear_start();
         let c = &self.config;
@@ -234,6 +236,7 @@ impl Env {
             self.delay = self.rng.random_range(0..=max_delay);
         }
         self.in_flight.fill(0.0);
+        self.draw_client();
         self.prev_action.fill(0.0);
         self.steps = 0;
         self.update_errors();

@@ -1,6 +1,7 @@
 //! The environment's state and how it is built: [`Env`] with its buffers,
 //! the errors it reports, and what the rest of the crate reads of it.
 
+use super::super::capture::{client_momentum, wheel_budget, Grasp};
 use super::super::client::ClientBody;
 use super::super::contact::{Contact, ContactCheck};
 use super::super::ik::IkSolver;
@@ -63,6 +64,19 @@ pub enum EnvError {
         nq: usize,
         /// Its velocity length.
         nv: usize,
+    },
+    /// The client brings more angular momentum than the wheels can store.
+    #[error(
+        "config key `client.inertia`: a drawn client brings up to {brought:.3} N m s of angular \
+         momentum (its spin at target.spin_rate, its drift at target.drift_speed, \
+         grasp.mass_spread included), more than the wheels can store along their weakest \
+         direction ({budget:.3} N m s): make the client lighter or slower"
+    )]
+    Budget {
+        /// The client's largest angular momentum [N m s].
+        brought: f64,
+        /// The wheels' budget [N m s].
+        budget: f64,
     },
     /// A batch snapshot has the wrong number of environments.
     #[error("snapshot holds {got} environments, expected {expected}")]
@@ -176,6 +190,8 @@ pub struct Env {
     /// Targets drawn again because the client would touch the robot at the
     /// start or sweep into its bus (`[client]` with `contact.check`).
     pub(super) client_redraws: u32,
+    /// The capture (`[grasp]`; `None`: the client is never held).
+    pub(super) grasp: Option<Box<Grasp>>,
 }
 
 impl Env {
@@ -221,13 +237,28 @@ impl Env {
             client.as_ref().map_or(&[], |c| c.colliders.as_slice()),
         )
         .map(Box::new);
-        let nominal = config.robot.randomized().then(|| {
+        // The controllers' robot: the URDF's where the simulated one is
+        // drawn, or carries a drawn client (`[grasp]`).
+        let nominal = (config.robot.randomized() || config.grasp.enabled).then(|| {
             Box::new(Nominal {
                 data: Data::new(&model),
                 scales: vec![BodyScale::ONE; model.bodies.len()],
                 model: model.clone(),
             })
         });
+        let grasp = config
+            .grasp
+            .enabled
+            .then(|| Box::new(Grasp::new(model.frames[roles.tool].body, model.nv)));
+        if grasp.is_some() {
+            let budget = wheel_budget(&model, &roles.joints[..roles.wheels]);
+            let robot_mass: f64 = model.bodies.iter().map(|b| b.inertia.mass).sum();
+            let lever = client.as_ref().map_or(0.0, |c| c.lever);
+            let brought = client_momentum(config, robot_mass, lever);
+            if brought > budget {
+                return Err(EnvError::Budget { brought, budget });
+            }
+        }
         let sim = Simulator::new(model, config.physics_config());
         let layout = ObsLayout::new(config);
         let noise_len = if config.sensing.noisy() {
@@ -277,6 +308,7 @@ impl Env {
             start_redraws: 0,
             client,
             client_redraws: 0,
+            grasp,
         };
         env.reseed(seed, stream);
         env.first_reset()?;
@@ -369,6 +401,14 @@ impl Env {
     /// The target fixture's twist now: linear [m/s] and angular [rad/s]
     /// velocity, world (zero while it stands).
     pub fn target_velocity(&self) -> (Vector3<f64>, Vector3<f64>) {
+        if let Some(body) = self.grasp_body().filter(|_| self.grasped()) {
+            // Held: the fixture moves with the tool's body.
+            let twist = self.sim.data().v[body];
+            return (
+                twist.lin + twist.ang.cross(&self.target_position),
+                twist.ang,
+            );
+        }
         self.motion
             .map_or((Vector3::zeros(), Vector3::zeros()), |m| {
                 m.velocity_at(self.time())

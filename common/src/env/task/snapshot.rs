@@ -2,6 +2,7 @@
 //! (worker restarts, `--resume`).
 
 use super::{Env, EnvError};
+use crate::env::capture::{GraspFailure, Held};
 use crate::env::target::TargetMotion;
 use crate::model::BodyScale;
 use crate::physics::State;
@@ -45,6 +46,25 @@ pub struct EnvSnapshot {
     /// (`sensing.action_delay`); absent when there is none.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub delay: Option<(u32, Vec<f64>)>,
+    /// The capture (`[grasp]`); absent without one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grasp: Option<GraspSnapshot>,
+}
+
+/// What carries the capture from one step to the next.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct GraspSnapshot {
+    /// The episode's client factors: on the mass, then on each moment.
+    pub factors: [f64; 4],
+    /// How the client is held; absent while it is not.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub held: Option<Held>,
+    /// Physics steps the stack has been at rest and pointed.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub rest: u32,
+    /// Why the capture failed, if it did.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub failure: Option<GraspFailure>,
 }
 
 fn is_zero(x: &u32) -> bool {
@@ -73,6 +93,12 @@ impl Env {
                     self.delay,
                     self.in_flight[..self.delay as usize * n].to_vec(),
                 )
+            }),
+            grasp: self.grasp.as_ref().map(|g| GraspSnapshot {
+                factors: g.factors,
+                held: g.held,
+                rest: g.status.rest,
+                failure: g.status.failure,
             }),
         }
     }
@@ -125,12 +151,29 @@ impl Env {
                 })
             }
         }
+        if self.grasp.is_some() != snap.grasp.is_some() {
+            return Err(EnvError::Snapshot {
+                nq: snap.q.len(),
+                nv: snap.v.len(),
+            });
+        }
         self.rng = snap.rng.clone();
+        self.release();
         if let (Some(n), Some(scales)) = (self.nominal.as_mut(), &snap.robot) {
             n.scales.copy_from_slice(scales);
             self.sim.scale_model(&n.model, &n.scales);
         }
         self.sim.data_mut().invalidate_kinematics();
+        if let (Some(g), Some(s)) = (self.grasp.as_mut(), &snap.grasp) {
+            g.factors = s.factors;
+            g.status.rest = s.rest;
+            g.status.failure = s.failure;
+            if let Some(held) = s.held {
+                // The client carried as the grasp left it (the velocities
+                // after it are the snapshot's).
+                self.join(held, false)?;
+            }
+        }
         self.set_state(State {
             q: nalgebra::DVector::from_column_slice(&snap.q),
             v: nalgebra::DVector::from_column_slice(&snap.v),

@@ -11,6 +11,7 @@ use crate::spatial::quaternion_of;
 
 impl Env {
     /// Kinematics of the current state -> tool pose and the three errors.
+    /// A held client's fixture (the target) moves with the tool's body.
     pub(super) fn update_errors(&mut self) {
         let (model, data) = self.sim.model_and_data();
         forward_kinematics_velocity(
@@ -20,8 +21,13 @@ impl Env {
             self.state.v.as_slice(),
         );
         self.tool_pose = frame_placement(model, data, self.roles.tool);
-        let tool_rot = quaternion_of(&self.tool_pose.rot);
         let base_rot = quaternion_of(&data.o_m_i[0].rot);
+        let body_pose = self.grasp_body().map(|b| self.sim.data().o_m_i[b]);
+        if let Some(fixture) = body_pose.and_then(|p| self.held_fixture(&p)) {
+            self.target_position = fixture.trans;
+            self.target_rotation = quaternion_of(&fixture.rot);
+        }
+        let tool_rot = quaternion_of(&self.tool_pose.rot);
         self.errors = Errors {
             position: (self.target_position - self.tool_pose.trans).norm(),
             orientation: (self.target_rotation * tool_rot.inverse()).angle(),
@@ -90,8 +96,11 @@ impl Env {
         let applied = self.sim.step(&mut self.state, &self.targets)?;
         self.torques.copy_from_slice(applied);
         self.steps += 1;
-        if let Some(m) = &self.motion {
-            (self.target_position, self.target_rotation) = m.pose_at(self.time());
+        match &self.motion {
+            Some(m) if !self.grasped() => {
+                (self.target_position, self.target_rotation) = m.pose_at(self.time());
+            }
+            _ => {}
         }
         self.update_errors();
         // A penetration that ends the episode is no success.
@@ -109,12 +118,19 @@ impl Env {
             }
             info.contact.merge(&now);
         }
+        let (grasp_reward, grasp_lost) = self.grasp_step()?;
+        info.reward += grasp_reward;
         let t = &self.config.task;
         let e = &self.errors;
         let [sp, so, sb] = self.success;
         let within = e.position < sp && e.orientation < so && e.base < sb;
         self.held = if within { self.held + 1 } else { 0 };
-        let success = self.held >= self.hold_steps && !ends_in_contact;
+        // With `[grasp]`, success is the held stack at rest and pointed.
+        let done = match self.grasp_status() {
+            Some(g) => g.rest >= self.rest_steps(),
+            None => self.held >= self.hold_steps,
+        };
+        let success = done && !ends_in_contact && !grasp_lost;
         let violated = !success && e.base > t.base_limit;
         info.reward += reward(
             &self.config.reward,
@@ -128,7 +144,7 @@ impl Env {
         }
         self.prev_action.copy_from_slice(&self.action);
         info.success = success;
-        info.terminated = success || violated || ends_in_contact;
+        info.terminated = success || violated || ends_in_contact || grasp_lost;
         info.truncated = !info.terminated && self.steps >= t.max_steps;
         info.errors = self.errors;
         info.worst_base = info.worst_base.max(e.base);
