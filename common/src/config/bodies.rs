@@ -101,9 +101,10 @@ section! {
     /// with its reason and the episode ends. Success is then the stack
     /// brought to rest and pointed: every body but the wheels turning slower
     /// than `rest_rate`, the base within `task.success_base`, for
-    /// `rest_time`, touching nothing, no joint at its effort limit and no
-    /// wheel at its speed limit. Needs a client body with a mass
-    /// (`client.size`, `client.mass`, `client.inertia`).
+    /// `rest_time`, touching nothing, no joint at its effort limit (from the
+    /// first command after the grasp) and no wheel at its speed limit.
+    /// Needs a client body with a mass (`client.size`, `client.mass`,
+    /// `client.inertia`).
     "grasp" GraspSection / GraspPatch {
         /// Join the client to the tool when the tool reaches the fixture.
         enabled: bool = false, "-", BOOL;
@@ -127,6 +128,10 @@ section! {
         /// observation, the safety layer, the baseline) know only the
         /// nominal client.
         mass_spread: f64 = 0.0, "-", Interval::FRACTION;
+        /// How much of the episode the reach check follows the fixture for
+        /// (`reset.reachable_targets`; at most `task.max_steps`): once
+        /// held, the fixture no longer moves on its own.
+        approach_time: f64 = 10.0, "s", Positive;
         /// Reward paid once, at the grasp.
         bonus: f64 = 0.0, "reward", NonNegative;
         /// After the grasp, reward per physics step `-rate_weight * w`, `w`

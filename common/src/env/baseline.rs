@@ -23,7 +23,12 @@
 //! start its Cartesian path drives the elbow into its ±π limit and stalls 0.6 m
 //! short, so the arm is steered in joint space toward a kinematic solution instead.
 //!
-//! - **after a grasp** (`[grasp]`): the arm holds still (rate 0) and the
+//! - **the grasp** (`[grasp]`): the tool first aligns at a pre-grasp pose
+//!   6 cm back from the fixture along its approach axis, then closes in at
+//!   2 cm/s relative to it (the gripper closes on arrival, inside the
+//!   envelope only if aligned and slow);
+//! - **after a grasp** (`[grasp]`): the arm comes to rest (its rates
+//!   decaying with a 0.5 s time constant, gently enough for its motors) and the
 //!   wheels' law above, with the stack's momentum (the controller's model
 //!   carries the nominal client), brings the base, and with it every body,
 //!   to rest at its attitude: the client's momentum moves into the wheels.
@@ -44,7 +49,22 @@ pub struct BaselineController {
     ik: IkSolver,
     plan: Option<DVector<f64>>,
     steps: u32,
+    /// With `[grasp]`: when the tool, aligned at the pre-grasp pose, began
+    /// closing in on the fixture [s, episode time].
+    closing_since: Option<f64>,
 }
+
+/// With `[grasp]`, the tool first aligns this far back from the fixture
+/// along its approach axis [m] (the gripper closes on arrival, so it must
+/// arrive aligned) ...
+const PRE_GRASP: f64 = 0.06;
+
+/// After the grasp, the arm joints' rates decay with this time constant [s].
+const HOLD_SETTLE: f64 = 0.5;
+
+/// ... then closes in at this speed relative to the fixture [m/s] (within
+/// `grasp.speed`'s default 0.05), to 2 cm past it so that it arrives.
+const CLOSING_SPEED: f64 = 0.02;
 
 impl BaselineController {
     /// A controller for `env`'s robot, with its config's `[baseline]` settings.
@@ -54,6 +74,7 @@ impl BaselineController {
             ik: IkSolver::new(env.model(), env.roles().arm()),
             plan: None,
             steps: 0,
+            closing_since: None,
         }
     }
 
@@ -61,6 +82,7 @@ impl BaselineController {
     pub fn reset(&mut self) {
         self.plan = None;
         self.steps = 0;
+        self.closing_since = None;
     }
 
     /// The configuration the arm tracks now (the last IK solution; `None`
@@ -94,7 +116,7 @@ impl BaselineController {
                 self.ik.set_rest(Some(&angles(&state.q)));
             }
             // A moving fixture: where it will be one plan ahead.
-            let (p, r) = match env.target_motion() {
+            let (mut p, r) = match env.target_motion() {
                 Some(m) => {
                     let c = env.config();
                     let ahead = f64::from(g.replan_every * c.action.repeat) * c.physics.dt;
@@ -102,6 +124,23 @@ impl BaselineController {
                 }
                 None => env.target(),
             };
+            let grasp = &env.config().grasp;
+            if grasp.enabled {
+                // The pre-grasp pose until aligned there, then in along the
+                // approach axis (the tool's x) at CLOSING_SPEED.
+                let e = env.errors();
+                if self.closing_since.is_none()
+                    && e.orientation < 0.5 * grasp.orientation
+                    && e.position < PRE_GRASP + 0.01
+                {
+                    self.closing_since = Some(env.time());
+                }
+                let back = match self.closing_since {
+                    None => PRE_GRASP,
+                    Some(t0) => (PRE_GRASP - CLOSING_SPEED * (env.time() - t0)).max(-0.02),
+                };
+                p -= r * Vector3::x() * back;
+            }
             let target = Se3::from_quaternion(&r, p);
             let ik = &mut self.ik;
             // The solve from `start`'s arm angles and the current base.
@@ -132,7 +171,15 @@ impl BaselineController {
         }
         self.steps += 1;
         let mut rates = vec![0.0; n];
-        if let Some(plan) = self.plan.as_ref().filter(|_| !held) {
+        if held {
+            // The joints brought to rest gently after the grasp's impulse
+            // (at once would take more than their effort limits).
+            let c = env.config();
+            let decay = (-f64::from(c.action.repeat) * c.physics.dt / HOLD_SETTLE).exp();
+            for (slot, &k) in arm.iter().enumerate() {
+                rates[wheels + slot] = state.v[env.model().bodies[k + 1].idx_v] * decay;
+            }
+        } else if let Some(plan) = self.plan.as_ref() {
             for (slot, &k) in arm.iter().enumerate() {
                 let i = env.model().bodies[k + 1].idx_q;
                 rates[wheels + slot] = g.joint * (plan[i] - state.q[i]);

@@ -123,6 +123,10 @@ pub(crate) struct Grasp {
     pub(crate) saved: Option<(BodyInertia, Option<BodyInertia>)>,
     /// The grasp as the episode has it now.
     pub(crate) status: GraspStatus,
+    /// Whether a command has begun since the grasp: the effort limit
+    /// counts from then (the command the grasp interrupts was chosen for
+    /// the robot without the client).
+    pub(crate) commanded: bool,
 }
 
 impl Grasp {
@@ -136,6 +140,7 @@ impl Grasp {
             held: None,
             saved: None,
             status: GraspStatus::OPEN,
+            commanded: false,
         }
     }
 }

@@ -51,6 +51,7 @@ impl Env {
             }
         }
         g.held = None;
+        g.commanded = false;
         g.status = GraspStatus::OPEN;
         if let Some(c) = self.contact.as_mut() {
             c.hold_client(false);
@@ -210,6 +211,8 @@ impl Env {
         let reward = -cfg.rate_weight * rate;
         let g = self.grasp.as_mut().expect("checked above");
         g.status.rate = rate;
+        // The effort limit counts from the first command after the grasp.
+        let effort = if g.commanded { effort } else { 0.0 };
         g.status.effort = effort;
         g.status.wheel_margin = wheel_margin;
         g.status.rest = if rate < rest_rate && pointed {
@@ -226,6 +229,14 @@ impl Env {
         };
         g.status.failure = failure;
         Ok((reward, failure.is_some()))
+    }
+
+    /// A command begins: with the client held, the effort limit counts
+    /// from now.
+    pub(super) fn grasp_command(&mut self) {
+        if let Some(g) = self.grasp.as_mut() {
+            g.commanded |= g.held.is_some();
+        }
     }
 
     /// Physics steps at rest that make a success (`grasp.rest_time`,

@@ -153,7 +153,11 @@ impl Env {
         // A moving fixture is checked along the episode: at REACH_SAMPLES
         // times evenly from 0 to the cap, each solve from the one before.
         let moving = c.target.moving();
-        let horizon = f64::from(c.task.max_steps) * c.physics.dt;
+        let mut horizon = f64::from(c.task.max_steps) * c.physics.dt;
+        if c.grasp.enabled {
+            // Once held, the fixture no longer moves on its own.
+            horizon = horizon.min(c.grasp.approach_time);
+        }
         let samples = if moving { REACH_SAMPLES } else { 1 };
         // The nominal target, at rest, stands when no draw is reachable.
         let (mut position, mut rotation) = nominal;

@@ -71,6 +71,7 @@ impl Env {
             worst_base: 0.0,
             contact: Contact::NONE,
         };
+        self.grasp_command();
         for _ in 0..self.config.action.repeat {
             self.physics_step(&mut info)?;
             if info.terminated || info.truncated {
