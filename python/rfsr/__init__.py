@@ -10,8 +10,9 @@ environments, stepped by rfsr's Rust simulator, and its trained policies.
   the GIL released, with same-step autoreset.
 - ``rfsr.Policy.load(path_or_name)``: a trained checkpoint (or a shipped
   policy: ``"paper"``, ``"robust"``, ``"precision"``, ``"shielded"``, ``"precision_wide"``,
-  ``"shielded_hold"``, ``"panda"``, ``"tumbling"``, ``"capture"``, ``"uncertain"``) as a
-  callable from observations to actions.
+  ``"shielded_hold"``, ``"panda"``, ``"tumbling"``, ``"capture"``, ``"uncertain"``,
+  ``"tumbling_client"``, ``"capture_client"``) as a callable from observations
+  to actions.
 
 Registered ids for ``gymnasium.make``: ``rfsr/Paper-v0``, ``rfsr/Robust-v0``,
 ``rfsr/Precision-v0``, ``rfsr/Shielded-v0`` (the robust starts with the
@@ -23,7 +24,11 @@ reaction wheels in a pyramid and a 7-joint Franka Emika Panda arm),
 ``rfsr/Tumbling-v0`` (the target a fixture on a drifting, tumbling client,
 held 0.5 s), ``rfsr/Capture-v0`` (the same at a grasp's 2 cm / 0.05 rad),
 ``rfsr/Uncertain-v0`` (the tumbling task on a robot drawn per episode around
-its URDF, with noisy sensing and delayed commands).
+its URDF, with noisy sensing and delayed commands), ``rfsr/TumblingClient-v0``
+and ``rfsr/CaptureClient-v0`` (those tasks against the client's body, a 1 m
+bus with 3 m of solar panels, with the robot's surfaces checked and kept
+apart), ``rfsr/Mission-v0`` (approach, grasp and bring the captured stack to
+rest: configs/mission.toml).
 
 Units: actions are in [-1, 1] (one rate target per reaction wheel, then per
 arm joint: 3 + 6 for the UR5 robot, 4 + 7 for the Panda robot; scaled by
@@ -119,7 +124,12 @@ class Env(gymnasium.Env):
     deepest penetration [m] (0: none), ``contact_pair``, the names of its two
     colliders (``None`` when nothing touched), and ``d_arm_base``,
     ``d_arm_self``, ``d_client``, the smallest distance of each pair group [m]
-    (at least ``contact.cutoff`` where none is closer).
+    (at least ``contact.cutoff`` where none is closer). With ``[grasp]``
+    (``"mission"``): ``grasp_held`` (the client joined to the tool),
+    ``grasp_failure`` (``"misaligned"``, ``"too_fast"``, ``"spinning"``,
+    ``"wheel_limit"``, ``"effort_limit"``; ``None`` while none),
+    ``stack_rate``, the fastest body's angular rate but the wheels' [rad/s],
+    and ``wheel_margin``, the wheels' smallest speed margin.
 
     Seeding: ``Env(config, seed=s)`` and ``reset(seed=s)`` start the episodes
     of ``sim-worker replay --seed s`` (the same observations and rewards, bit
@@ -160,6 +170,9 @@ class Env(gymnasium.Env):
             depth, smallest, pair = contact
             _contact_info(info, depth, smallest)
             info["contact_pair"] = pair
+        grasp = self._env.grasp()
+        if grasp is not None:
+            info["grasp_held"], info["grasp_failure"], info["stack_rate"], info["wheel_margin"] = grasp
         return obs, reward, terminated, truncated, info
 
     def render(self) -> Optional[np.ndarray]:
@@ -333,6 +346,9 @@ _IDS = {
     "rfsr/Tumbling-v0": "tumbling",
     "rfsr/Capture-v0": "capture",
     "rfsr/Uncertain-v0": "uncertain",
+    "rfsr/TumblingClient-v0": "tumbling_client",
+    "rfsr/CaptureClient-v0": "capture_client",
+    "rfsr/Mission-v0": "mission",
 }
 
 for _id, _name in _IDS.items():

@@ -267,6 +267,21 @@ impl Env {
         Some((c.depth, c.smallest, pair))
     }
 
+    /// The capture (`[grasp]`; `None` without it): `(held, failure, rate,
+    /// wheel_margin)`: whether the client is held, why the capture failed
+    /// (`None` while it has not), the fastest body's angular rate but the
+    /// wheels' [rad/s, world; 0 before the grasp] and the wheels' smallest
+    /// speed margin `1 - |speed| / limit`.
+    fn grasp(&self) -> Option<(bool, Option<&'static str>, f64, f64)> {
+        let s = self.env.grasp_status()?;
+        Some((
+            s.held_since.is_some(),
+            s.failure.map(|f| f.name()),
+            s.rate,
+            s.wheel_margin,
+        ))
+    }
+
     /// Length of the observation.
     #[getter]
     fn obs_dim(&self) -> usize {

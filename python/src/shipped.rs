@@ -67,6 +67,22 @@ const FILES: &[(&str, &str)] = &[
         "configs/client_capture.toml",
         include_str!("../../configs/client_capture.toml"),
     ),
+    (
+        "configs/tumbling_client.toml",
+        include_str!("../../configs/tumbling_client.toml"),
+    ),
+    (
+        "configs/capture_client.toml",
+        include_str!("../../configs/capture_client.toml"),
+    ),
+    (
+        "configs/panda_contact.toml",
+        include_str!("../../configs/panda_contact.toml"),
+    ),
+    (
+        "configs/mission.toml",
+        include_str!("../../configs/mission.toml"),
+    ),
     ("assets/rfsr.urdf", include_str!("../../assets/rfsr.urdf")),
     ("assets/panda.urdf", include_str!("../../assets/panda.urdf")),
 ];
@@ -103,6 +119,14 @@ pub(crate) const POLICIES: &[(&str, &str)] = &[
     (
         "uncertain",
         include_str!("../../assets/policies/uncertain.json"),
+    ),
+    (
+        "tumbling_client",
+        include_str!("../../assets/policies/tumbling_client.json"),
+    ),
+    (
+        "capture_client",
+        include_str!("../../assets/policies/capture_client.json"),
     ),
 ];
 

@@ -28,6 +28,9 @@ IDS = [
     "rfsr/Tumbling-v0",
     "rfsr/Capture-v0",
     "rfsr/Uncertain-v0",
+    "rfsr/TumblingClient-v0",
+    "rfsr/CaptureClient-v0",
+    "rfsr/Mission-v0",
 ]
 
 
@@ -281,3 +284,14 @@ def test_contact_reaches_info_in_env_and_vecenv(tmp_path):
         np.testing.assert_array_equal(batched[:, i, :], single[i])
     _, _, _, _, info = rfsr.Env("robust", seed=1).step(swing[0])
     assert "contact_depth" not in info
+
+
+def test_mission_info_carries_the_grasp():
+    env = rfsr.Env("mission", seed=1)
+    env.reset()
+    _, _, _, _, info = env.step(np.zeros(env.action_space.shape, dtype=np.float32))
+    assert info["grasp_held"] is False and info["grasp_failure"] is None
+    assert 0.0 < info["wheel_margin"] <= 1.0
+    plain = rfsr.Env("tumbling", seed=1)
+    plain.reset()
+    assert "grasp_held" not in plain.step(np.zeros(9, dtype=np.float32))[4]

@@ -193,3 +193,20 @@ fn uncertain_policy_holds_on_drawn_robots_and_at_their_corners() {
         assert_eq!(c.episodes_base_over_threshold, 0, "{corner}: {c:?}");
     }
 }
+
+/// docs/RESULTS.md §12: the policies trained against the client's body
+/// with the robot's surfaces (`configs/tumbling_client.toml`, seed 42's
+/// `best.json`; `configs/capture_client.toml`, seed 41's), the safety
+/// layer keeping the distances and the base. On the first 50 report starts
+/// (measured: tumbling 98 %, 393 steps, capture 98 %, 563 steps; neither
+/// touched anything nor passed the base bound) they touch nothing.
+#[test]
+fn client_policies_reach_the_fixture_touching_nothing() {
+    for (name, steps) in [("tumbling_client", 450.0), ("capture_client", 650.0)] {
+        let s = held_on_wide_starts(&format!("{name}.toml"), &format!("{name}.json"), 50);
+        let c = s.contact.as_ref().expect("contact is checked");
+        assert_eq!(c.episodes, 0, "{name}: {s:?}");
+        assert!(s.success_rate >= 0.9, "{name}: {s:?}");
+        assert!(s.mean_steps_to_goal < steps, "{name}: {s:?}");
+    }
+}
