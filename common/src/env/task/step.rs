@@ -140,7 +140,9 @@ impl Env {
             &self.prev_action,
             success,
         );
-        if violated {
+        // A failed capture costs what passing the base limit does: ending
+        // the episode must not be cheaper than carrying on.
+        if violated || grasp_lost {
             info.reward -= self.config.reward.base_limit_penalty;
         }
         self.prev_action.copy_from_slice(&self.action);
