@@ -242,7 +242,7 @@ impl Env {
     /// Physics steps at rest that make a success (`grasp.rest_time`,
     /// rounded up; at least 1).
     pub fn rest_steps(&self) -> u32 {
-        ((self.config.grasp.rest_time / self.config.physics.dt - 1e-9).ceil() as u32).max(1)
+        super::setup::physics_steps(self.config.grasp.rest_time, self.config.physics.dt)
     }
 
     /// The fastest body's angular rate now, the wheels excepted [rad/s,

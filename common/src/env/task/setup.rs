@@ -521,5 +521,11 @@ impl Env {
 /// Physics steps within the thresholds that make a success: `task.hold_time`
 /// in steps (rounded up), at least 1.
 fn hold_steps(config: &RunConfig) -> u32 {
-    ((config.task.hold_time / config.physics.dt - 1e-9).ceil() as u32).max(1)
+    physics_steps(config.task.hold_time, config.physics.dt)
+}
+
+/// A duration `time` [s] in physics steps of `dt` [s]: rounded up, at
+/// least 1.
+pub(super) fn physics_steps(time: f64, dt: f64) -> u32 {
+    ((time / dt - 1e-9).ceil() as u32).max(1)
 }
