@@ -289,3 +289,14 @@ fn a_client_beyond_the_wheels_is_refused() {
     let e = Env::new(&config, 0, 0).unwrap_err().to_string();
     assert!(e.contains("client.inertia") && e.contains("N m s"), "{e}");
 }
+
+/// The wheels take in only what they can be driven to: the mission's client
+/// fits the wheels at their 600 rad/s limit, not at a 60 rad/s command bound.
+#[test]
+fn the_budget_is_what_the_wheels_can_be_commanded() {
+    let mut config = mission();
+    assert!(Env::new(&config, 0, 0).is_ok());
+    config.action.wheel_speed = 60.0;
+    let e = Env::new(&config, 0, 0).unwrap_err().to_string();
+    assert!(e.contains("client.inertia") && e.contains("N m s"), "{e}");
+}

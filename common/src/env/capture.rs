@@ -163,11 +163,13 @@ pub(crate) fn client_inertia(config: &crate::config::ClientSection, factors: &[f
 /// The angular momentum [N m s] the wheels (joints `wheels`, on the base)
 /// can take in along their weakest direction: the smallest over unit
 /// directions `d` of `Σ I_w ω_w |a_w · d|`, `I_w` each wheel's inertia
-/// about its axis `a_w` (base frame), `ω_w` its speed limit. That sum is a
+/// about its axis `a_w` (base frame), `ω_w` the fastest it can be driven:
+/// its speed limit or the rate target at action ±1 (`command` [rad/s],
+/// `action.wheel_speed`), whichever is lower. That sum is a
 /// polyhedral norm of `d`, least on the sphere where two of its terms
 /// vanish: at the directions normal to two wheel axes, the ones tried (0
 /// where the axes do not span 3-D).
-pub fn wheel_budget(model: &crate::Model, wheels: &[usize]) -> f64 {
+pub fn wheel_budget(model: &crate::Model, wheels: &[usize], command: f64) -> f64 {
     let axes: Vec<(Vector3<f64>, f64)> = wheels
         .iter()
         .filter_map(|&j| {
@@ -175,7 +177,7 @@ pub fn wheel_budget(model: &crate::Model, wheels: &[usize]) -> f64 {
             let crate::model::JointKind::Revolute { axis } = b.kind else {
                 return None;
             };
-            let store = axis.dot(&(b.inertia.rot_inertia * axis)) * b.limits.velocity;
+            let store = axis.dot(&(b.inertia.rot_inertia * axis)) * b.limits.velocity.min(command);
             Some((b.placement.rot * axis, store))
         })
         .collect();

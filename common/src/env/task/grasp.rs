@@ -266,15 +266,18 @@ impl Env {
             .fold(0.0, f64::max)
     }
 
-    /// The wheels' smallest speed margin now, `1 - |speed| / limit` (1
-    /// without wheels).
+    /// The wheels' smallest speed margin now, `1 - |speed| / fastest` (1
+    /// without wheels), `fastest` the speed limit or the rate target at
+    /// action ±1, whichever is lower: a wheel driven that fast takes in no
+    /// more momentum.
     pub(super) fn wheel_margin(&self) -> f64 {
         let model = self.sim.model();
         self.roles.joints[..self.roles.wheels]
             .iter()
-            .map(|&j| {
+            .zip(&self.action_scale)
+            .map(|(&j, &command)| {
                 let b = &model.bodies[j + 1];
-                1.0 - self.state.v[b.idx_v].abs() / b.limits.velocity
+                1.0 - self.state.v[b.idx_v].abs() / b.limits.velocity.min(command)
             })
             .fold(1.0, f64::min)
     }

@@ -70,7 +70,8 @@ pub enum EnvError {
         "config key `client.inertia`: a drawn client brings up to {brought:.3} N m s of angular \
          momentum (its spin at target.spin_rate, its drift at target.drift_speed, \
          grasp.mass_spread included), more than the wheels can store along their weakest \
-         direction ({budget:.3} N m s): make the client lighter or slower"
+         direction ({budget:.3} N m s, at their speed limit or action.wheel_speed, whichever \
+         is lower): make the client lighter or slower"
     )]
     Budget {
         /// The client's largest angular momentum [N m s].
@@ -251,7 +252,11 @@ impl Env {
             .enabled
             .then(|| Box::new(Grasp::new(model.frames[roles.tool].body, model.nv)));
         if grasp.is_some() {
-            let budget = wheel_budget(&model, &roles.joints[..roles.wheels]);
+            let budget = wheel_budget(
+                &model,
+                &roles.joints[..roles.wheels],
+                config.action.wheel_speed,
+            );
             let robot_mass: f64 = model.bodies.iter().map(|b| b.inertia.mass).sum();
             let lever = client.as_ref().map_or(0.0, |c| c.lever);
             let brought = client_momentum(config, robot_mass, lever);
