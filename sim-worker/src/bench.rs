@@ -1,6 +1,7 @@
 //! `sim-worker bench`: single-thread timings of the dynamics algorithms, the
 //! physics step and the environment step on the rfsr robot (also with the
-//! safety layer, every draw, and the contact check). Progress goes to stderr, the figures as one
+//! safety layer, every draw, the contact check, and the mission before and
+//! after the grasp). Progress goes to stderr, the figures as one
 //! JSON object on the last line of stdout. Each figure is the median over
 //! repeated batches of calls on a realistic moving state.
 
@@ -86,12 +87,28 @@ fn step_ns(model: &Model, config: PhysicsConfig, budget: Duration) -> f64 {
 /// reward, resets included. Returns the time per step [ns] and the share of
 /// steps whose command the safety layer changed.
 fn env_step_ns(config: &RunConfig, budget: Duration) -> anyhow::Result<(f64, f64)> {
+    env_step_with(config, budget, 1.0, false)
+}
+
+/// [`env_step_ns`] with actions uniform in `[-amplitude, amplitude]` and,
+/// where `held`, the client grasped at every reset (`[grasp]`).
+fn env_step_with(
+    config: &RunConfig,
+    budget: Duration,
+    amplitude: f32,
+    held: bool,
+) -> anyhow::Result<(f64, f64)> {
     use rand::{Rng, SeedableRng};
     let mut env = Env::new(config, 0, 0)?;
+    if held {
+        env.close_grasp()?;
+    }
     let (mut steps, mut shielded) = (0u64, 0u64);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
     let n = env.action_dim();
-    let actions: Vec<f32> = (0..4096 * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let actions: Vec<f32> = (0..4096 * n)
+        .map(|_| rng.random_range(-amplitude..=amplitude))
+        .collect();
     let mut obs = vec![0.0f32; env.obs_dim()];
     let mut k = 0;
     let mut failure = None;
@@ -104,6 +121,11 @@ fn env_step_ns(config: &RunConfig, budget: Duration) -> anyhow::Result<(f64, f64
                 shielded += u64::from(info.shield > 0.0);
                 if info.terminated || info.truncated {
                     env.reset();
+                    if held {
+                        if let Err(e) = env.close_grasp() {
+                            failure = Some(e);
+                        }
+                    }
                 }
                 env.observe(&mut obs);
                 black_box(&obs);
@@ -284,6 +306,18 @@ pub fn run(urdf: Option<&Path>, seconds: f64) -> anyhow::Result<()> {
         "bench: env step with every draw on (moving target, drawn robot, noise, delay, hold, shield) {all_ns:.0} ns ({:.0} % corrected)",
         all_share * 100.0
     );
+    // The mission (configs/mission.toml: client body, contact, safety
+    // layer, grasp) with small commands, before the grasp and with the
+    // client held.
+    let mission = RunConfig::from_file(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/mission.toml"),
+    )?;
+    let (approach_ns, _) = env_step_with(&mission, budget, 0.05, false)?;
+    let (held_ns, _) = env_step_with(&mission, budget, 0.05, true)?;
+    eprintln!(
+        "bench: mission env step {approach_ns:.0} ns before the grasp, {held_ns:.0} ns with the client held ({:.2}x)",
+        held_ns / approach_ns
+    );
     let m = crba(&model, &mut data, q).clone();
     let (llt15_faer, llt15_nalgebra) = llt_ns::<15>(&m, budget);
     let (llt9_faer, llt9_nalgebra) = llt_ns::<9>(&m, budget);
@@ -304,6 +338,8 @@ pub fn run(urdf: Option<&Path>, seconds: f64) -> anyhow::Result<()> {
         "env_steps_per_s_everything_on": 1e9 / all_ns,
         "env_steps_per_s_contact": 1e9 / contact_ns,
         "env_steps_per_s_contact_every_pair": 1e9 / contact_all_ns,
+        "env_steps_per_s_mission_approach": 1e9 / approach_ns,
+        "env_steps_per_s_mission_held": 1e9 / held_ns,
         "step_no_momentum_correction_ns": step_plain,
         "step_rk4_ns": step_rk4,
         "llt15_faer_ns": llt15_faer,

@@ -25,8 +25,9 @@
 //!
 //! - **the grasp** (`[grasp]`): the tool first aligns at a pre-grasp pose
 //!   6 cm back from the fixture along its approach axis, then closes in at
-//!   2 cm/s relative to it (the gripper closes on arrival, inside the
-//!   envelope only if aligned and slow);
+//!   about 2 cm/s relative to it (the gripper closes on arrival, inside the
+//!   envelope only if aligned and slow); where it aims follows from the
+//!   tool's errors now, nothing remembered, so a policy can clone it;
 //! - **after a grasp** (`[grasp]`): the arm comes to rest (its rates
 //!   decaying with a 0.5 s time constant, gently enough for its motors) and the
 //!   wheels' law above, with the stack's momentum (the controller's model
@@ -49,9 +50,6 @@ pub struct BaselineController {
     ik: IkSolver,
     plan: Option<DVector<f64>>,
     steps: u32,
-    /// With `[grasp]`: when the tool, aligned at the pre-grasp pose, began
-    /// closing in on the fixture [s, episode time].
-    closing_since: Option<f64>,
 }
 
 /// With `[grasp]`, the tool first aligns this far back from the fixture
@@ -62,9 +60,14 @@ const PRE_GRASP: f64 = 0.06;
 /// After the grasp, the arm joints' rates decay with this time constant [s].
 const HOLD_SETTLE: f64 = 0.5;
 
-/// ... then closes in at this speed relative to the fixture [m/s] (within
-/// `grasp.speed`'s default 0.05), to 2 cm past it so that it arrives.
-const CLOSING_SPEED: f64 = 0.02;
+/// ... once its orientation error is below this share of
+/// `grasp.orientation` ...
+const ALIGNED: f64 = 0.5;
+
+/// ... then closes in, each plan aiming this much nearer than the tool is
+/// [m] (with the joint gain's 2/s, about 2 cm/s: within `grasp.speed`'s
+/// default 0.05 m/s), down to 2 cm past the fixture so that it arrives.
+const CLOSING_LEAD: f64 = 0.01;
 
 impl BaselineController {
     /// A controller for `env`'s robot, with its config's `[baseline]` settings.
@@ -74,7 +77,6 @@ impl BaselineController {
             ik: IkSolver::new(env.model(), env.roles().arm()),
             plan: None,
             steps: 0,
-            closing_since: None,
         }
     }
 
@@ -82,7 +84,6 @@ impl BaselineController {
     pub fn reset(&mut self) {
         self.plan = None;
         self.steps = 0;
-        self.closing_since = None;
     }
 
     /// The configuration the arm tracks now (the last IK solution; `None`
@@ -127,17 +128,15 @@ impl BaselineController {
             let grasp = &env.config().grasp;
             if grasp.enabled {
                 // The pre-grasp pose until aligned there, then in along the
-                // approach axis (the tool's x) at CLOSING_SPEED.
+                // approach axis (the tool's x), aiming CLOSING_LEAD nearer
+                // than the tool is (a function of the errors alone, so that
+                // a policy observing them can learn it).
                 let e = env.errors();
-                if self.closing_since.is_none()
-                    && e.orientation < 0.5 * grasp.orientation
-                    && e.position < PRE_GRASP + 0.01
+                let back = if e.position < PRE_GRASP + 0.01 && e.orientation < ALIGNED * grasp.orientation
                 {
-                    self.closing_since = Some(env.time());
-                }
-                let back = match self.closing_since {
-                    None => PRE_GRASP,
-                    Some(t0) => (PRE_GRASP - CLOSING_SPEED * (env.time() - t0)).max(-0.02),
+                    (e.position - CLOSING_LEAD).clamp(-0.02, PRE_GRASP)
+                } else {
+                    PRE_GRASP
                 };
                 p -= r * Vector3::x() * back;
             }
