@@ -72,6 +72,18 @@ pub struct Frame {
     /// The client body's frame (world), where it has a body (`[client]`):
     /// its bus and panels are drawn.
     pub client_frame: Option<Se3>,
+    /// Whether the client is held (`[grasp]`): it is drawn in green, and
+    /// the caption says so.
+    pub held: bool,
+}
+
+/// A frame's caption: its step, and whether the client is held.
+fn caption(frame: &Frame) -> String {
+    if frame.held {
+        format!("step {} (client held)", frame.step)
+    } else {
+        format!("step {}", frame.step)
+    }
 }
 
 type Poly = Vec<(f64, f64, f64)>;
@@ -260,10 +272,15 @@ impl Staging {
                 .map_err(err)?;
         }
         if let Some(client) = &frame.client_frame {
+            let colour = if frame.held {
+                RGBColor(0, 150, 0)
+            } else {
+                MAGENTA
+            };
             for (placement, half) in &self.client_boxes {
                 for e in box_edges(&client.compose(placement), half) {
                     chart
-                        .draw_series(LineSeries::new(e, MAGENTA.stroke_width(2)))
+                        .draw_series(LineSeries::new(e, colour.stroke_width(2)))
                         .map_err(err)?;
                 }
             }
@@ -299,7 +316,7 @@ impl Staging {
         {
             let root = BitMapBackend::with_buffer(&mut pixels, (width, height)).into_drawing_area();
             root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
-            self.draw(&root, frame, &format!("step {}", frame.step))?;
+            self.draw(&root, frame, &caption(frame))?;
             root.present().map_err(|e| anyhow::anyhow!("{e}"))?;
         }
         Ok(pixels)
@@ -313,7 +330,7 @@ impl Staging {
         let n = frames.len() - 1;
         for (k, area) in root.split_evenly((2, 3)).iter().enumerate() {
             let f = &frames[k * n / 5];
-            self.draw(area, f, &format!("step {}", f.step))?;
+            self.draw(area, f, &caption(f))?;
         }
         root.present()
             .with_context(|| format!("unable to write {}", path.display()))
@@ -328,7 +345,7 @@ impl Staging {
         let stride = frames.len().div_ceil(80);
         for f in frames.iter().step_by(stride).chain(frames.last()) {
             root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
-            self.draw(&root, f, &format!("step {}", f.step))?;
+            self.draw(&root, f, &caption(f))?;
             root.present()
                 .with_context(|| format!("unable to write {}", path.display()))?;
         }

@@ -7,7 +7,7 @@ mod grasp;
 
 use crate::checkpoint::Checkpoint;
 use anyhow::Context;
-use grasp::{GraspEnd, GraspTrack};
+use grasp::{GraspEnd, GraspTrack, StackSeries};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rfsr_common::collision::{CollisionSet, PairGroup};
@@ -340,7 +340,9 @@ impl Figures {
 /// Runs `episodes` episodes with seeds `seed, seed+1, ...` (same starts for any
 /// controller); with `out`, writes `episode_<k>.csv` there and the paper's figures
 /// 4-9 (`fig4_ee_position.png` ... `fig9_joint_commands.png`), the tracking error
-/// (`fig10_tracking_error.png`) and the paths (`fig11_paths.png`) for the first episode.
+/// (`fig10_tracking_error.png`), the paths (`fig11_paths.png`) and, with
+/// `[grasp]`, the stack's rate and the wheels' momentum (`fig12_stack.png`,
+/// `fig13_wheel_momentum.png`) for the first episode.
 pub fn evaluate(
     config: &RunConfig,
     controller: &Controller,
@@ -426,6 +428,9 @@ fn run_episode(
         if env.collision_set().is_some() {
             h.push_str(CONTACT_COLUMNS);
         }
+        if env.grasp_status().is_some() {
+            h.push_str(&grasp::columns(&env));
+        }
         writeln!(w, "{h}")?;
     }
     loop {
@@ -459,6 +464,9 @@ fn run_episode(
             if env.collision_set().is_some() {
                 row.extend(info.contact.smallest);
                 row.push(info.contact.depth);
+            }
+            if let Some(status) = env.grasp_status() {
+                grasp::row(&env, &status, &mut row);
             }
             let line: Vec<String> = row.iter().map(|x| format!("{x}")).collect();
             writeln!(w, "{}", line.join(","))?;
@@ -610,6 +618,7 @@ impl Tally {
 /// staging frames.
 struct Recording {
     figures: Figures,
+    stack: StackSeries,
     frames: Vec<rfsr_common::staging::Frame>,
     /// The physics step of the next frame.
     next_frame: u32,
@@ -619,6 +628,7 @@ impl Recording {
     fn new() -> Recording {
         Recording {
             figures: Figures::default(),
+            stack: StackSeries::default(),
             frames: Vec::new(),
             next_frame: 1,
         }
@@ -628,6 +638,7 @@ impl Recording {
     /// first) and at the end.
     fn record(&mut self, env: &Env, action: &[f32], done: bool) {
         self.figures.record(env, action);
+        self.stack.record(env);
         if env.steps() >= self.next_frame || done {
             self.next_frame = env.steps() + 10;
             let (target, _) = env.target();
@@ -637,6 +648,7 @@ impl Recording {
                 target: [target.x, target.y, target.z],
                 client: env.target_client_centre().map(Into::into),
                 client_frame: env.client().map(|_| env.client_frame()),
+                held: env.grasped(),
             });
         }
     }
@@ -644,7 +656,7 @@ impl Recording {
     /// Figures 4-9, the staging figure and the GIF into `dir` (a warning on
     /// stderr for what cannot be drawn: the trajectories stand without them).
     fn write(&self, config: &RunConfig, dir: &Path) {
-        if let Err(e) = self.figures.write(dir) {
+        if let Err(e) = self.figures.write(dir).and_then(|()| self.stack.write(dir)) {
             eprintln!("warning: no figure plots: {e:#}");
         }
         let staged = rfsr_common::staging::Staging::new(config).and_then(|mut s| {

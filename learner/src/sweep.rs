@@ -3,12 +3,16 @@
 //! success, steps and the worst base angle against, say, the target's spin
 //! rate or the robot's mass error. Writes `sweep.csv` (one row per controller
 //! and value), `sweep.md` (the same as a Markdown table) and `sweep.png`
-//! (success, steps to goal and worst base angle against the value).
+//! (success, steps to goal and worst base angle against the value). With
+//! `[grasp]` the rows also count captures, full missions and failed
+//! captures by reason; a point whose client the wheels cannot store is a
+//! row of its own, refused, rather than an error ending the sweep.
 
 use crate::eval::{evaluate, Controller, Summary};
 use crate::plot::{panel_plot, Panel, Series};
 use anyhow::Context;
 use rfsr_common::config::RunConfig;
+use rfsr_common::env::{Env, EnvError};
 use std::path::Path;
 
 /// One point of a sweep.
@@ -18,8 +22,9 @@ pub struct SweepRow {
     pub controller: String,
     /// The value every swept key had, as written.
     pub value: String,
-    /// Its evaluation.
-    pub summary: Summary,
+    /// Its evaluation, or why the environment refused the point (a client
+    /// beyond the wheels' momentum budget).
+    pub summary: Result<Summary, String>,
 }
 
 /// Evaluates each `(name, controller)` with every key of `keys` set to each of
@@ -64,7 +69,10 @@ pub fn sweep(
     for (name, controller) in controllers {
         for (value, c) in &points {
             bar.set_message(format!("{name} at {value}"));
-            let summary = evaluate(c, controller, episodes, seed, None)?;
+            let summary = match Env::new(c, seed, 0) {
+                Err(e @ EnvError::Budget { .. }) => Err(e.to_string()),
+                _ => Ok(evaluate(c, controller, episodes, seed, None)?),
+            };
             rows.push(SweepRow {
                 controller: name.clone(),
                 value: value.clone(),
@@ -81,18 +89,46 @@ pub fn sweep(
 /// The CSV, the Markdown table and the figure.
 fn write(rows: &[SweepRow], keys: &[String], out: &Path, x_label: &str) -> anyhow::Result<()> {
     let key = keys.join("+");
+    let grasp = rows
+        .iter()
+        .any(|r| r.summary.as_ref().is_ok_and(|s| s.grasp.is_some()));
     let mut csv = String::from(
         "controller,key,value,episodes,success_rate,mean_steps_to_goal,mean_worst_base_angle,\
-         max_base_angle,episodes_base_over_threshold,mean_final_position_error,shielded_step_fraction\n",
+         max_base_angle,episodes_base_over_threshold,mean_final_position_error,shielded_step_fraction",
     );
     let mut md = format!(
-        "| controller | {key} | success | steps to goal | mean worst base [rad] | max base [rad] | base over bound | shielded steps |\n\
-         |---|---|---|---|---|---|---|---|\n"
+        "| controller | {key} | success | steps to goal | mean worst base [rad] | max base [rad] | base over bound | shielded steps |"
     );
+    if grasp {
+        csv.push_str(",captures,missions,failures");
+        md.push_str(" captures | full missions | failed captures |");
+    }
+    csv.push_str(",refused\n");
+    let columns = md.matches('|').count() - 1;
+    md.push_str(&format!("\n|{}\n", "---|".repeat(columns)));
     for r in rows {
-        let s = &r.summary;
+        let s = match &r.summary {
+            Ok(s) => s,
+            Err(why) => {
+                let blanks = if grasp { 11 } else { 8 };
+                csv.push_str(&format!(
+                    "{},{key},{}{},\"{}\"\n",
+                    r.controller,
+                    r.value,
+                    ",".repeat(blanks),
+                    why.replace('"', "'")
+                ));
+                md.push_str(&format!(
+                    "| {} | {} | refused: the wheels cannot store the client's momentum |{}\n",
+                    r.controller,
+                    r.value,
+                    " |".repeat(columns - 3)
+                ));
+                continue;
+            }
+        };
         csv.push_str(&format!(
-            "{},{key},{},{},{},{},{},{},{},{},{}\n",
+            "{},{key},{},{},{},{},{},{},{},{},{}",
             r.controller,
             r.value,
             s.episodes,
@@ -105,7 +141,7 @@ fn write(rows: &[SweepRow], keys: &[String], out: &Path, x_label: &str) -> anyho
             s.shielded_step_fraction
         ));
         md.push_str(&format!(
-            "| {} | {} | {:.3} | {:.0} | {:.4} | {:.4} | {} | {:.1} % |\n",
+            "| {} | {} | {:.3} | {:.0} | {:.4} | {:.4} | {} | {:.1} % |",
             r.controller,
             r.value,
             s.success_rate,
@@ -115,6 +151,24 @@ fn write(rows: &[SweepRow], keys: &[String], out: &Path, x_label: &str) -> anyho
             s.episodes_base_over_threshold,
             100.0 * s.shielded_step_fraction
         ));
+        if grasp {
+            let (captures, missions, failures) = s.grasp.as_ref().map_or_else(
+                || (0, 0, String::new()),
+                |g| {
+                    let failures: Vec<String> = g
+                        .failures
+                        .iter()
+                        .filter(|(_, &n)| n > 0)
+                        .map(|(why, n)| format!("{n} {why}"))
+                        .collect();
+                    (g.captures, g.missions, failures.join("; "))
+                },
+            );
+            csv.push_str(&format!(",{captures},{missions},\"{failures}\""));
+            md.push_str(&format!(" {captures} | {missions} | {failures} |"));
+        }
+        csv.push_str(",\n");
+        md.push('\n');
     }
     std::fs::write(out.join("sweep.csv"), csv)
         .with_context(|| format!("unable to write {}", out.join("sweep.csv").display()))?;
@@ -132,7 +186,10 @@ fn write(rows: &[SweepRow], keys: &[String], out: &Path, x_label: &str) -> anyho
                 points: rows
                     .iter()
                     .filter(|r| r.controller == *name)
-                    .map(|r| (r.value.parse().unwrap_or(f64::NAN), f(&r.summary)))
+                    .filter_map(|r| {
+                        let s = r.summary.as_ref().ok()?;
+                        Some((r.value.parse().unwrap_or(f64::NAN), f(s)))
+                    })
                     .collect(),
             })
             .collect()

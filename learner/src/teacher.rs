@@ -88,6 +88,13 @@ fn demonstrate(
                 }
             };
             let info = env.step(&action)?;
+            anyhow::ensure!(
+                info.reward.is_finite() && label.iter().all(|a| a.is_finite()),
+                "the warm start's episode {k} gave a non-finite reward ({}) or baseline action \
+                 ({label:?}) at step {}",
+                info.reward,
+                env.steps()
+            );
             d.obs.extend_from_slice(&obs);
             d.actions.extend_from_slice(&label);
             rewards.push(info.reward as f32);

@@ -12,7 +12,11 @@ frames (``world/tool``, ``world/target``; the client body's centre,
 ``world/client_body``, where it has a body), and as time series the errors
 (``errors/position`` [m], ``errors/orientation`` [rad], ``errors/base_attitude``
 [rad]), the safety layer's change (``errors/shield``) and the commands
-(``commands/<entry>``, in [-1, 1]). World frame, metres. Episode ``k`` of a
+(``commands/<entry>``, in [-1, 1]); with a grasp (``[grasp]``) also
+``grasp/held`` (1 once the client is held), ``grasp/stack_rate`` (the
+fastest body's rate but the wheels', deg/s), ``grasp/wheel_margin`` and, at
+the step the gripper closes or the capture fails, a ``grasp/events`` text
+entry. World frame, metres. Episode ``k`` of a
 multi-episode recording lies under ``episode_<k>/``.
 
 Needs the rerun SDK (``pip install "rfsr[replay]"``, a prebuilt wheel).
@@ -100,6 +104,17 @@ def _transform(rr: Any, pose: np.ndarray) -> Any:
     return rr.Transform3D(translation=pose[:3], quaternion=rr.Quaternion(xyzw=pose[3:]))
 
 
+def _log_grasp(rr: Any, rec: Any, series: str, info: dict[str, Any], step: int, was_held: bool) -> None:
+    """The capture's series at one step, and its events as text."""
+    rec.log(f"{series}grasp/held", rr.Scalars(float(info["grasp_held"])))
+    rec.log(f"{series}grasp/stack_rate", rr.Scalars(math.degrees(info["stack_rate"])))
+    rec.log(f"{series}grasp/wheel_margin", rr.Scalars(info["wheel_margin"]))
+    if info["grasp_held"] and not was_held:
+        rec.log(f"{series}grasp/events", rr.TextLog(f"step {step}: the gripper closed, the client is held"))
+    if info.get("grasp_failure"):
+        rec.log(f"{series}grasp/events", rr.TextLog(f"step {step}: capture failed ({info['grasp_failure']})"))
+
+
 def record(
     policy: rfsr.Policy,
     config: str,
@@ -141,6 +156,7 @@ def record(
         obs, _ = env.reset()
         info: dict[str, Any] = {}
         step = 0
+        held = False
         while True:
             rec.set_time("step", sequence=step)
             rec.set_time("time", duration=step * inner.dt)
@@ -161,6 +177,9 @@ def record(
                 rec.log(f"{series}errors/orientation", rr.Scalars(info["e_ee"]))
                 rec.log(f"{series}errors/base_attitude", rr.Scalars(info["e_b"]))
                 rec.log(f"{series}errors/shield", rr.Scalars(info["shield"]))
+                if "grasp_held" in info:
+                    _log_grasp(rr, rec, series, info, step, held)
+                    held = held or bool(info["grasp_held"])
             if info.get("done"):
                 break
             a = policy(obs)

@@ -245,6 +245,7 @@ impl Env {
             target: [target.x, target.y, target.z],
             client: self.env.target_client_centre().map(Into::into),
             client_frame: self.env.client().map(|_| self.env.client_frame()),
+            held: self.env.grasped(),
         };
         let staging = self.staging.as_mut().expect("just built");
         let pixels = staging
@@ -271,7 +272,8 @@ impl Env {
     /// wheel_margin)`: whether the client is held, why the capture failed
     /// (`None` while it has not), the fastest body's angular rate but the
     /// wheels' [rad/s, world; 0 before the grasp] and the wheels' smallest
-    /// speed margin `1 - |speed| / limit`.
+    /// speed margin `1 - |speed| / fastest` (`fastest` the speed limit or
+    /// `action.wheel_speed`, whichever is lower).
     fn grasp(&self) -> Option<(bool, Option<&'static str>, f64, f64)> {
         let s = self.env.grasp_status()?;
         Some((

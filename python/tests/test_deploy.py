@@ -3,6 +3,7 @@ in onnxruntime against `learner eval`'s actions, and the TensorBoard event
 files through TensorBoard's own reader against `metrics.jsonl`."""
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -277,3 +278,29 @@ def test_replay_draws_the_client_body(tmp_path):
     np.testing.assert_allclose(halves[0], [0.5, 0.5, 0.5])
     assert len(halves) == 3, "the bus and two panels"
     assert not np.allclose(body[0], body[20]), "the client drifts and tumbles"
+
+
+def test_replay_logs_the_grasp_and_its_events():
+    """The capture's series and events as the replay writes them, through a
+    recorder that keeps what it is given."""
+    import rerun as rr
+
+    from rfsr import replay
+
+    class Keep:
+        def __init__(self):
+            self.logged = []
+
+        def log(self, path, item):
+            self.logged.append((path, item))
+
+    rec = Keep()
+    info = {"grasp_held": True, "stack_rate": math.radians(2.0), "wheel_margin": 0.5, "grasp_failure": None}
+    replay._log_grasp(rr, rec, "", info, 7, False)
+    paths = [p for p, _ in rec.logged]
+    assert paths == ["grasp/held", "grasp/stack_rate", "grasp/wheel_margin", "grasp/events"]
+    # Held before: no event; a failure is one.
+    rec.logged.clear()
+    replay._log_grasp(rr, rec, "episode_1/", {**info, "grasp_failure": "effort_limit"}, 9, True)
+    assert [p for p, _ in rec.logged][-1] == "episode_1/grasp/events"
+    assert len(rec.logged) == 4

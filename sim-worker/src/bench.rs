@@ -87,23 +87,24 @@ fn step_ns(model: &Model, config: PhysicsConfig, budget: Duration) -> f64 {
 /// reward, resets included. Returns the time per step [ns] and the share of
 /// steps whose command the safety layer changed.
 fn env_step_ns(config: &RunConfig, budget: Duration) -> anyhow::Result<(f64, f64)> {
-    env_step_with(config, budget, 1.0, false)
+    env_step_with(config, budget, 1.0, false).map(|(ns, shielded, _)| (ns, shielded))
 }
 
 /// [`env_step_ns`] with actions uniform in `[-amplitude, amplitude]` and,
-/// where `held`, the client grasped at every reset (`[grasp]`).
+/// where `held`, the client grasped at every reset (`[grasp]`); also
+/// returns the share of steps that ended an episode.
 fn env_step_with(
     config: &RunConfig,
     budget: Duration,
     amplitude: f32,
     held: bool,
-) -> anyhow::Result<(f64, f64)> {
+) -> anyhow::Result<(f64, f64, f64)> {
     use rand::{Rng, SeedableRng};
     let mut env = Env::new(config, 0, 0)?;
     if held {
         env.close_grasp()?;
     }
-    let (mut steps, mut shielded) = (0u64, 0u64);
+    let (mut steps, mut shielded, mut ends) = (0u64, 0u64, 0u64);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
     let n = env.action_dim();
     let actions: Vec<f32> = (0..4096 * n)
@@ -120,6 +121,7 @@ fn env_step_with(
                 steps += 1;
                 shielded += u64::from(info.shield > 0.0);
                 if info.terminated || info.truncated {
+                    ends += 1;
                     env.reset();
                     if held {
                         if let Err(e) = env.close_grasp() {
@@ -135,7 +137,11 @@ fn env_step_with(
     });
     match failure {
         Some(e) => Err(e.into()),
-        None => Ok((ns, shielded as f64 / steps.max(1) as f64)),
+        None => Ok((
+            ns,
+            shielded as f64 / steps.max(1) as f64,
+            ends as f64 / steps.max(1) as f64,
+        )),
     }
 }
 
@@ -308,15 +314,20 @@ pub fn run(urdf: Option<&Path>, seconds: f64) -> anyhow::Result<()> {
     );
     // The mission (configs/mission.toml: client body, contact, safety
     // layer, grasp) with small commands, before the grasp and with the
-    // client held.
-    let mission = RunConfig::from_file(
+    // client held (closed where the tool is at each reset: the client still,
+    // so that the joining takes no joint past its effort limit).
+    let mut mission = RunConfig::from_file(
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/mission.toml"),
     )?;
-    let (approach_ns, _) = env_step_with(&mission, budget, 0.05, false)?;
-    let (held_ns, _) = env_step_with(&mission, budget, 0.05, true)?;
+    mission.target.spin_rate = 0.0;
+    mission.target.drift_speed = 0.0;
+    let (approach_ns, _, approach_ends) = env_step_with(&mission, budget, 0.002, false)?;
+    let (held_ns, _, held_ends) = env_step_with(&mission, budget, 0.002, true)?;
     eprintln!(
-        "bench: mission env step {approach_ns:.0} ns before the grasp, {held_ns:.0} ns with the client held ({:.2}x)",
-        held_ns / approach_ns
+        "bench: mission env step {approach_ns:.0} ns before the grasp, {held_ns:.0} ns with the client held ({:.2}x; episodes ended per 1000 steps {:.2} and {:.2})",
+        held_ns / approach_ns,
+        approach_ends * 1e3,
+        held_ends * 1e3
     );
     let m = crba(&model, &mut data, q).clone();
     let (llt15_faer, llt15_nalgebra) = llt_ns::<15>(&m, budget);

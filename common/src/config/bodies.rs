@@ -128,6 +128,11 @@ section! {
         /// observation, the safety layer, the baseline) know only the
         /// nominal client.
         mass_spread: f64 = 0.0, "-", Interval::FRACTION;
+        /// The client's true mass and moments are also this times nominal
+        /// (before the spread's factor), unknown to the controllers as the
+        /// spread is: a mass error for sweeps (`learner sweep --key
+        /// grasp.mass_scale`).
+        mass_scale: f64 = 1.0, "-", Positive;
         /// How much of the episode the reach check follows the fixture for
         /// (`reset.reachable_targets`; at most `task.max_steps`): once
         /// held, the fixture no longer moves on its own.

@@ -132,7 +132,8 @@ impl BaselineController {
                 // than the tool is (a function of the errors alone, so that
                 // a policy observing them can learn it).
                 let e = env.errors();
-                let back = if e.position < PRE_GRASP + 0.01 && e.orientation < ALIGNED * grasp.orientation
+                let back = if e.position < PRE_GRASP + 0.01
+                    && e.orientation < ALIGNED * grasp.orientation
                 {
                     (e.position - CLOSING_LEAD).clamp(-0.02, PRE_GRASP)
                 } else {

@@ -167,9 +167,11 @@ struct Limits<'a> {
     position: f64,
     /// The base's rate: every joint's velocity limit summed [rad/s].
     base_rate: f64,
-    /// The target's speed: drift plus spin times its lever [m/s].
+    /// The target's speed: drift plus spin times its lever, or with a
+    /// grasp the held fixture's (drift plus the base rate times twice the
+    /// reach) [m/s].
     target_speed: f64,
-    /// The target's spin [rad/s].
+    /// The target's spin [rad/s] (with a grasp: the base rate).
     target_spin: f64,
     /// The position noise [m] (the tool errors subtract two noisy positions).
     position_noise: f64,
@@ -187,20 +189,30 @@ impl<'a> Limits<'a> {
         // lever where it has one.
         let lever = super::ClientBody::new(&config.client).map_or(t.spin_radius, |b| b.lever);
         let target_motion = t.drift_speed * episode + lever;
+        let position = nalgebra::Vector3::from(config.task.target_position).norm()
+            + 2.0 * reach
+            + 1.0
+            + target_motion;
+        let base_rate: f64 = roles
+            .joints
+            .iter()
+            .map(|&j| model.bodies[j + 1].limits.velocity)
+            .sum();
+        // Held (`[grasp]`), the fixture moves with the tool: the stack's
+        // centre at most as fast as the client drifted (momentum), the tool
+        // about it, within twice the reach, at any rate a body can turn at.
+        let (held_speed, held_spin) = if config.grasp.enabled {
+            (t.drift_speed + base_rate * 2.0 * reach, base_rate)
+        } else {
+            (0.0, 0.0)
+        };
         Limits {
             model,
             roles,
-            position: nalgebra::Vector3::from(config.task.target_position).norm()
-                + 2.0 * reach
-                + 1.0
-                + target_motion,
-            base_rate: roles
-                .joints
-                .iter()
-                .map(|&j| model.bodies[j + 1].limits.velocity)
-                .sum(),
-            target_speed: t.drift_speed + spin * lever,
-            target_spin: spin,
+            position,
+            base_rate,
+            target_speed: (t.drift_speed + spin * lever).max(held_speed),
+            target_spin: spin.max(held_spin),
             position_noise: config.sensing.position_noise,
             cutoff: config.contact.cutoff,
         }

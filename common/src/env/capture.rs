@@ -210,7 +210,7 @@ pub fn wheel_budget(model: &crate::Model, wheels: &[usize], command: f64) -> f64
 /// target, the robot's base near the origin).
 pub fn client_momentum(config: &crate::config::RunConfig, robot_mass: f64, lever: f64) -> f64 {
     let c = &config.client;
-    let grow = 1.0 + config.grasp.mass_spread;
+    let grow = config.grasp.mass_scale * (1.0 + config.grasp.mass_spread);
     let moment = c.inertia.iter().copied().fold(0.0, f64::max) * grow;
     let spin = moment * config.target.spin_rate.to_radians();
     let mass = c.mass * grow;

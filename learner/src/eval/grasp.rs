@@ -2,10 +2,11 @@
 //! closed, the failed captures by reason, the full missions (captured, then
 //! at rest and pointed), how long the stack took to come to rest, the peak
 //! joint torque, the smallest wheel-speed margin and the rate left at the
-//! end.
+//! end; and the per-episode CSV's capture columns and the stack's figures.
 
-use rfsr_common::env::{GraspFailure, GraspStatus};
+use rfsr_common::env::{Env, GraspFailure, GraspStatus};
 use std::collections::BTreeMap;
+use std::path::Path;
 
 /// The capture over an evaluation's episodes.
 #[derive(Clone, Debug, serde::Serialize)]
@@ -128,5 +129,85 @@ impl GraspSummary {
             self.mean_time_to_rest = self.rest_time_sum / self.missions as f64;
             self.max_time_to_rest = self.max_time_to_rest.max(t);
         }
+    }
+}
+
+/// The per-episode CSV's columns with `[grasp]` (after the contact ones):
+/// whether the client is held (1) or not (0), the fastest body's rate but
+/// the wheels' [deg/s], the wheels' smallest speed margin, then each
+/// wheel's angular momentum about its axis [N m s].
+pub(super) fn columns(env: &Env) -> String {
+    let mut h = String::from(",held,stack_rate,wheel_margin");
+    for k in 0..env.roles().wheels {
+        h.push_str(&format!(",h_wheel{k}"));
+    }
+    h
+}
+
+/// One row's [`columns`] values.
+pub(super) fn row(env: &Env, status: &GraspStatus, out: &mut Vec<f64>) {
+    out.push(f64::from(u8::from(status.held_since.is_some())));
+    out.push(env.stack_rate().to_degrees());
+    out.push(status.wheel_margin);
+    out.extend(env.wheel_momenta());
+}
+
+/// The first episode's stack over time for `fig12_stack.png` (the
+/// fastest body's rate, the grasp marked) and `fig13_wheel_momentum.png`.
+#[derive(Default)]
+pub(super) struct StackSeries {
+    /// Per step: time [s], held (0/1), the stack rate [deg/s], then each
+    /// wheel's momentum [N m s].
+    rows: Vec<Vec<f64>>,
+}
+
+impl StackSeries {
+    /// After a step of an environment with `[grasp]`.
+    pub(super) fn record(&mut self, env: &Env) {
+        let Some(status) = env.grasp_status() else {
+            return;
+        };
+        let mut r = vec![f64::from(env.steps()) * env.config().physics.dt];
+        row(env, &status, &mut r);
+        r.remove(3);
+        self.rows.push(r);
+    }
+
+    /// Writes the two figures into `dir` (nothing without a grasp).
+    pub(super) fn write(&self, dir: &Path) -> anyhow::Result<()> {
+        use crate::plot::multi_line_plot as plot;
+        let Some(first) = self.rows.first() else {
+            return Ok(());
+        };
+        let col = |name: &str, c: usize| -> (String, Vec<(f64, f64)>) {
+            (
+                name.to_string(),
+                self.rows.iter().map(|r| (r[0], r[c])).collect(),
+            )
+        };
+        let peak = self.rows.iter().map(|r| r[2]).fold(0.0, f64::max);
+        // The grasp as a step from 0 to the peak rate, so that it shows on
+        // the rate's own scale.
+        let held = (
+            "client held (scaled)".to_string(),
+            self.rows.iter().map(|r| (r[0], r[1] * peak)).collect(),
+        );
+        plot(
+            &dir.join("fig12_stack.png"),
+            "The stack: fastest body's rate (the wheels excepted)",
+            "t [s]",
+            "deg/s",
+            &[col("stack rate", 2), held],
+        )?;
+        let wheels: Vec<(String, Vec<(f64, f64)>)> = (3..first.len())
+            .map(|c| col(&format!("wheel {}", c - 2), c))
+            .collect();
+        plot(
+            &dir.join("fig13_wheel_momentum.png"),
+            "Reaction wheels: stored angular momentum",
+            "t [s]",
+            "N m s",
+            &wheels,
+        )
     }
 }

@@ -3,6 +3,7 @@
 //! the baseline on the same starts and prints its summary; bad input is one
 //! clear error line.
 
+use crate::support;
 use std::path::Path;
 use std::process::Command;
 
@@ -294,5 +295,99 @@ fn train_takes_set_and_records_it() {
             err.contains(named) && err.trim().lines().count() == 1,
             "{set}: {err}"
         );
+    }
+}
+
+/// `learner sweep` on the mission: a spin the wheels cannot absorb is a row
+/// of its own, refused with the reason, not an error ending the sweep; the
+/// other rows count the captures.
+#[test]
+fn sweep_counts_captures_and_refuses_what_the_wheels_cannot_store() {
+    let dir = support::TempDir::new("sweep-mission");
+    let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/mission.toml");
+    let (code, out, err) = learner(&[
+        "sweep",
+        "--config",
+        config.to_str().unwrap(),
+        "--key",
+        "target.spin_rate",
+        "--values",
+        "0,10",
+        "--episodes",
+        "1",
+        "--set",
+        "task.max_steps=120",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("| full missions |"), "{out}");
+    let csv = std::fs::read_to_string(dir.join("sweep.csv")).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines.len(), 3, "{csv}");
+    assert!(
+        lines[0].ends_with(",captures,missions,failures,refused"),
+        "{csv}"
+    );
+    assert!(
+        lines[1].starts_with("baseline,target.spin_rate,0,1,"),
+        "{csv}"
+    );
+    assert!(
+        lines[1].ends_with(','),
+        "the point at rest is evaluated: {csv}"
+    );
+    assert!(
+        lines[2].starts_with("baseline,target.spin_rate,10,,")
+            && lines[2].contains("client.inertia"),
+        "{csv}"
+    );
+    assert!(dir.join("sweep.png").is_file());
+}
+
+/// `learner eval --out` on the mission: the per-episode CSV carries the
+/// capture's columns and the stack's figures are drawn.
+#[test]
+fn eval_writes_the_stack_columns_and_figures() {
+    let dir = support::TempDir::new("eval-mission");
+    let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/mission.toml");
+    let (code, _, err) = learner(&[
+        "eval",
+        "--controller",
+        "baseline",
+        "--config",
+        config.to_str().unwrap(),
+        "--set",
+        "task.max_steps=3600",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let csv = std::fs::read_to_string(dir.join("episode_0.csv")).unwrap();
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let held = header
+        .iter()
+        .position(|&c| c == "held")
+        .expect("a held column");
+    assert_eq!(
+        &header[held..],
+        &[
+            "held",
+            "stack_rate",
+            "wheel_margin",
+            "h_wheel0",
+            "h_wheel1",
+            "h_wheel2"
+        ]
+    );
+    let column: Vec<f64> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(held).unwrap().parse().unwrap())
+        .collect();
+    assert!(column.iter().all(|&h| h == 0.0 || h == 1.0));
+    assert!(column.contains(&1.0), "the baseline grasps within 15 s");
+    for f in ["fig12_stack.png", "fig13_wheel_momentum.png", "episode.gif"] {
+        assert!(dir.join(f).is_file(), "{f}");
     }
 }

@@ -22,10 +22,11 @@ use crate::support;
 use crate::support::sim_worker as worker_bin;
 
 /// Every draw of the environments' streams on (a moving target, a drawn
-/// robot, noise, delay: `configs/uncertain.toml`), so the restarted worker's
+/// robot, noise, delay: `configs/uncertain.toml`) and the client held
+/// (`configs/mission.toml`, the envelope opened), so the restarted worker's
 /// snapshot must carry all of them.
 fn small_config(dir: &Path) -> PathBuf {
-    let c = support::small_uncertain_config(100, 64, 8, 5);
+    let c = support::small_mission_config(100, 64, 8, 5);
     std::fs::create_dir_all(dir).unwrap();
     let path = dir.join("small.toml");
     std::fs::write(&path, toml::to_string(&c).unwrap()).unwrap();

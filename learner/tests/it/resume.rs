@@ -2,8 +2,8 @@
 //! gives bit for bit the parameters, normalizer and metrics of 6 updates
 //! straight (same seed; single-process mode, one worker thread whose
 //! environments continue from their snapshot), under both learning-rate
-//! schedules (the adaptive one's rate travels in the checkpoint), and on the
-//! Panda robot.
+//! schedules (the adaptive one's rate travels in the checkpoint), on the
+//! Panda robot, with every draw on and with the client held.
 
 use learner::checkpoint::Checkpoint;
 use learner::runner::{train, TrainOptions};
@@ -111,6 +111,13 @@ fn resumed_uncertain_run_equals_the_straight_run() {
         &support::small_uncertain_config(100, 64, 4, 13),
         "uncertain",
     );
+}
+
+/// With the client grasped mid-rollout (`configs/mission.toml`, the envelope
+/// opened): the held client travels in the environments' snapshots.
+#[test]
+fn resumed_mission_run_equals_the_straight_run() {
+    resumed_equals_straight(&support::small_mission_config(100, 64, 4, 14), "mission");
 }
 
 fn resumed_equals_straight(c: &RunConfig, name: &str) {

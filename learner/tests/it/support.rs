@@ -40,6 +40,7 @@ fn small_from_file(
     c.ppo.seed = seed;
     c.ppo.bc_episodes = 0;
     c.ppo.eval_every = 0;
+    c.task.success_stages.clear();
     c.validate().unwrap();
     c
 }
@@ -56,6 +57,21 @@ pub fn small_panda_config(max_steps: u32, n_steps: usize, envs: usize, seed: u64
 /// stream on.
 pub fn small_uncertain_config(max_steps: u32, n_steps: usize, envs: usize, seed: u64) -> RunConfig {
     small_from_file("uncertain.toml", max_steps, n_steps, envs, seed)
+}
+
+/// `configs/mission.toml` (the client body, contact, the safety layer, the
+/// grasp) cut down as [`small_config`], with every draw of
+/// `configs/uncertain.toml` on top (the robot drawn, noisy sensing, delayed
+/// commands) and the capture envelope opened so wide that the gripper closes
+/// at an episode's first step: the held client is in every snapshot.
+pub fn small_mission_config(max_steps: u32, n_steps: usize, envs: usize, seed: u64) -> RunConfig {
+    let mut c = small_from_file("mission.toml", max_steps, n_steps, envs, seed);
+    let u = small_from_file("uncertain.toml", max_steps, n_steps, envs, seed);
+    (c.robot, c.sensing) = (u.robot, u.sensing);
+    let g = &mut c.grasp;
+    (g.position, g.orientation, g.speed, g.spin) = (100.0, 100.0, 100.0, 100.0);
+    c.validate().unwrap();
+    c
 }
 
 /// The sim-worker next to the learner binary, built if this test run did not.

@@ -143,3 +143,12 @@ fn the_uncertain_tumbling_task_trains_the_same_with_any_worker_count() {
     c.ppo.minibatch = 32;
     same_on_threads_and_processes(&c, "uncertain");
 }
+
+/// The same with the client grasped mid-rollout (`configs/mission.toml`,
+/// the envelope opened) and every draw on.
+#[test]
+fn the_mission_trains_the_same_with_any_worker_count() {
+    let mut c = support::small_mission_config(40, 32, 4, 24);
+    c.ppo.minibatch = 32;
+    same_on_threads_and_processes(&c, "mission");
+}

@@ -58,17 +58,18 @@ impl Env {
         }
     }
 
-    /// Draws the episode's client (`grasp.mass_spread`: a factor on the
-    /// mass, then on each moment; nothing drawn at 0).
+    /// Draws the episode's client (`grasp.mass_scale` times a factor of
+    /// `grasp.mass_spread` on the mass, then on each moment; nothing drawn
+    /// at a spread of 0).
     pub(super) fn draw_client(&mut self) {
-        let spread = self.config.grasp.mass_spread;
+        let (spread, scale) = (self.config.grasp.mass_spread, self.config.grasp.mass_scale);
         let Some(g) = self.grasp.as_mut() else {
             return;
         };
-        g.factors = [1.0; 4];
+        g.factors = [scale; 4];
         if spread > 0.0 {
             for f in &mut g.factors {
-                *f = 1.0 + self.rng.random_range(-spread..=spread);
+                *f = scale * (1.0 + self.rng.random_range(-spread..=spread));
             }
         }
     }
@@ -245,9 +246,27 @@ impl Env {
         super::setup::physics_steps(self.config.grasp.rest_time, self.config.physics.dt)
     }
 
+    /// Each wheel's angular momentum about its axis now, `I_w ω_w` [N m s]
+    /// (`task.wheel_joints` order): what the wheels have taken in.
+    pub fn wheel_momenta(&self) -> impl Iterator<Item = f64> + '_ {
+        let model = self.sim.model();
+        self.roles.joints[..self.roles.wheels]
+            .iter()
+            .map(move |&j| {
+                let b = &model.bodies[j + 1];
+                let axial = match b.kind {
+                    crate::model::JointKind::Revolute { axis } => {
+                        axis.dot(&(b.inertia.rot_inertia * axis))
+                    }
+                    _ => 0.0,
+                };
+                axial * self.state.v[b.idx_v]
+            })
+    }
+
     /// The fastest body's angular rate now, the wheels excepted [rad/s,
     /// world] (after the step's kinematics).
-    fn stack_rate(&self) -> f64 {
+    pub fn stack_rate(&self) -> f64 {
         let data = self.sim.data();
         let wheels = &self.roles.joints[..self.roles.wheels];
         (0..self.sim.model().bodies.len())
