@@ -74,13 +74,28 @@ impl Env {
             });
         }
         if !found && self.config.target.moving() {
+            let c = &self.config;
+            // The fixture's lever about the spin axis: the client body's
+            // size where it has one, else target.spin_radius.
+            let key = if self.client.is_some() {
+                "client.size"
+            } else {
+                "target.spin_radius"
+            };
+            let horizon = if c.grasp.enabled {
+                format!(
+                    "the approach (grasp.approach_time = {} s)",
+                    c.grasp.approach_time
+                )
+            } else {
+                format!("the whole episode (task.max_steps = {})", c.task.max_steps)
+            };
             return Err(EnvError::Unreachable {
-                key: "target.spin_radius",
+                key,
                 message: format!(
-                    "no fixture drawn in {REACH_DRAWS} tries stays within the arm's reach for the whole \
-                     episode (task.max_steps = {}): lower target.spin_radius, target.drift_speed, \
-                     target.spin_rate or task.max_steps",
-                    self.config.task.max_steps
+                    "no fixture drawn in {REACH_DRAWS} tries stays within the arm's reach for \
+                     {horizon}: lower {key}, target.drift_speed or target.spin_rate, or shorten \
+                     that time"
                 ),
             });
         }
