@@ -12,7 +12,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rfsr_common::collision::{CollisionSet, PairGroup};
 use rfsr_common::config::RunConfig;
-use rfsr_common::env::{BaselineController, Contact, Env, StepInfo};
+use rfsr_common::env::{BaselineController, Contact, Env, EnvError, StepInfo};
 use rfsr_common::policy::Actor;
 use rfsr_common::rl::RunningNormalizer;
 use rfsr_common::rollout::normal;
@@ -95,6 +95,11 @@ impl Controller {
 pub struct Summary {
     /// Episodes run.
     pub episodes: usize,
+    /// Starts skipped, not in `episodes`: no fixture within reach, or no
+    /// client clear of the robot, in the reset's draws (e.g. a fixture
+    /// drifting and spinning at the largest rates, `target.draw = "max"`).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub unreachable_starts: usize,
     /// Fraction that reached the goal.
     pub success_rate: f64,
     /// Fraction that reached the goal with the base attitude error never above
@@ -365,7 +370,7 @@ pub fn evaluate(
     for ep in 0..episodes {
         let csv = out.map(|dir| dir.join(format!("episode_{ep}.csv")));
         let record = if ep == 0 { recording.as_mut() } else { None };
-        let (info, worst, steps) = run_episode(
+        let Some((info, worst, steps)) = run_episode(
             config,
             controller,
             &std,
@@ -373,13 +378,22 @@ pub fn evaluate(
             csv.as_deref(),
             record,
             &mut tally,
-        )?;
+        )?
+        else {
+            tally.unreachable += 1;
+            continue;
+        };
         tally.end_episode(&info, worst, steps, config.task.base_bound);
     }
+    anyhow::ensure!(
+        tally.unreachable < episodes.max(1),
+        "unable to evaluate since no start of the {episodes} could be drawn: no fixture within \
+         reach, or no client clear of the robot (see `learner eval` on one seed for the key)"
+    );
     if let (Some(dir), Some(recording)) = (out, recording) {
         recording.write(config, dir);
     }
-    Ok(tally.summary(episodes))
+    Ok(tally.summary(episodes - tally.unreachable))
 }
 
 /// A policy must take this config's observation.
@@ -400,7 +414,9 @@ fn check_observation(config: &RunConfig, controller: &Controller) -> anyhow::Res
 /// One episode from the environment seed `seed` to its end: each step's row
 /// into `csv` where given, the figures' series and frames into `record`
 /// where given, the step counts into `tally`. Returns the last step's info,
-/// the largest base error of any physics step and the episode's steps.
+/// the largest base error of any physics step and the episode's steps;
+/// `None` where the start cannot be drawn (no fixture within reach, or no
+/// client clear of the robot, in the reset's tries).
 fn run_episode(
     config: &RunConfig,
     controller: &Controller,
@@ -409,8 +425,11 @@ fn run_episode(
     csv: Option<&Path>,
     mut record: Option<&mut Recording>,
     tally: &mut Tally,
-) -> anyhow::Result<(StepInfo, f64, u32)> {
-    let mut env = Env::new(config, seed, 0).context("unable to build the environment")?;
+) -> anyhow::Result<Option<(StepInfo, f64, u32)>> {
+    let mut env = match Env::new(config, seed, 0) {
+        Err(EnvError::Unreachable { .. }) => return Ok(None),
+        built => built.context("unable to build the environment")?,
+    };
     let mut baseline = BaselineController::new(&env);
     let mut obs = vec![0.0f32; env.obs_dim()];
     // The sampled policy's noise: its own stream of the episode's seed.
@@ -488,7 +507,7 @@ fn run_episode(
                     .get_or_insert_with(GraspSummary::default)
                     .end_episode(&grasp, &end);
             }
-            return Ok((info, worst, env.steps()));
+            return Ok(Some((info, worst, env.steps())));
         }
     }
 }
@@ -547,6 +566,12 @@ struct Tally {
     touched: bool,
     /// With `[grasp]`, the captures.
     grasp: Option<GraspSummary>,
+    /// Starts that could not be drawn (skipped).
+    unreachable: usize,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 impl Tally {
@@ -596,6 +621,7 @@ impl Tally {
         let n = episodes.max(1) as f64;
         Summary {
             episodes,
+            unreachable_starts: self.unreachable,
             success_rate: self.successes as f64 / n,
             clean_success_rate: self.clean as f64 / n,
             mean_steps_to_goal: if self.successes > 0 {

@@ -140,10 +140,16 @@ fn write(rows: &[SweepRow], keys: &[String], out: &Path, x_label: &str) -> anyho
             s.mean_final_position_error,
             s.shielded_step_fraction
         ));
+        // Starts that could not be drawn are left out of the point's
+        // episodes; the table says how many.
+        let value = match s.unreachable_starts {
+            0 => r.value.clone(),
+            n => format!("{} ({n} starts not drawable)", r.value),
+        };
         md.push_str(&format!(
             "| {} | {} | {:.3} | {:.0} | {:.4} | {:.4} | {} | {:.1} % |",
             r.controller,
-            r.value,
+            value,
             s.success_rate,
             s.mean_steps_to_goal,
             s.mean_worst_base_angle,

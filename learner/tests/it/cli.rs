@@ -204,6 +204,29 @@ fn bad_input_is_one_clear_error() {
     let (code, _, err) = learner(&["eval", "--controller", "magic"]);
     assert_ne!(code, 0);
     assert!(err.contains("magic"), "{err}");
+    // Starts whose fixture cannot be drawn within reach (a fixture 1 m off
+    // its spin axis, at the largest rate) are skipped and counted.
+    let (code, out, err) = learner(&[
+        "eval",
+        "--controller",
+        "baseline",
+        "--config",
+        "configs/tumbling.toml",
+        "--set",
+        "target.spin_radius=1.0",
+        "--set",
+        "target.draw=\"max\"",
+        "--set",
+        "task.max_steps=5000",
+        "--randomize",
+        "--episodes",
+        "2",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let s = last_json(&out);
+    let skipped = s["unreachable_starts"].as_u64().unwrap();
+    assert!(skipped >= 1, "{s}");
+    assert_eq!(s["episodes"].as_u64().unwrap() + skipped, 2, "{s}");
 }
 
 /// `eval --stage K` succeeds at curriculum stage K's thresholds: the baseline
