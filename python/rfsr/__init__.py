@@ -11,8 +11,8 @@ environments, stepped by rfsr's Rust simulator, and its trained policies.
 - ``rfsr.Policy.load(path_or_name)``: a trained checkpoint (or a shipped
   policy: ``"paper"``, ``"robust"``, ``"precision"``, ``"shielded"``, ``"precision_wide"``,
   ``"shielded_hold"``, ``"panda"``, ``"tumbling"``, ``"capture"``, ``"uncertain"``,
-  ``"tumbling_client"``, ``"capture_client"``) as a callable from observations
-  to actions.
+  ``"tumbling_client"``, ``"capture_client"``, ``"panda_contact"``) as a
+  callable from observations to actions.
 
 Registered ids for ``gymnasium.make``: ``rfsr/Paper-v0``, ``rfsr/Robust-v0``,
 ``rfsr/Precision-v0``, ``rfsr/Shielded-v0`` (the robust starts with the
@@ -27,8 +27,9 @@ held 0.5 s), ``rfsr/Capture-v0`` (the same at a grasp's 2 cm / 0.05 rad),
 its URDF, with noisy sensing and delayed commands), ``rfsr/TumblingClient-v0``
 and ``rfsr/CaptureClient-v0`` (those tasks against the client's body, a 1 m
 bus with 3 m of solar panels, with the robot's surfaces checked and kept
-apart), ``rfsr/Mission-v0`` (approach, grasp and bring the captured stack to
-rest: configs/mission.toml).
+apart), ``rfsr/PandaContact-v0`` (the Panda robot's task with its surfaces
+checked and kept apart), ``rfsr/Mission-v0`` (approach, grasp and bring the
+captured stack to rest: configs/mission.toml).
 
 Units: actions are in [-1, 1] (one rate target per reaction wheel, then per
 arm joint: 3 + 6 for the UR5 robot, 4 + 7 for the Panda robot; scaled by
@@ -348,6 +349,7 @@ _IDS = {
     "rfsr/Uncertain-v0": "uncertain",
     "rfsr/TumblingClient-v0": "tumbling_client",
     "rfsr/CaptureClient-v0": "capture_client",
+    "rfsr/PandaContact-v0": "panda_contact",
     "rfsr/Mission-v0": "mission",
 }
 

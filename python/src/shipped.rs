@@ -128,6 +128,10 @@ pub(crate) const POLICIES: &[(&str, &str)] = &[
         "capture_client",
         include_str!("../../assets/policies/capture_client.json"),
     ),
+    (
+        "panda_contact",
+        include_str!("../../assets/policies/panda_contact.json"),
+    ),
 ];
 
 /// `a/b/../c` -> `a/c`, without touching the file system.

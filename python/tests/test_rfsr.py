@@ -30,6 +30,7 @@ IDS = [
     "rfsr/Uncertain-v0",
     "rfsr/TumblingClient-v0",
     "rfsr/CaptureClient-v0",
+    "rfsr/PandaContact-v0",
     "rfsr/Mission-v0",
 ]
 

@@ -210,3 +210,15 @@ fn client_policies_reach_the_fixture_touching_nothing() {
         assert!(s.mean_steps_to_goal < steps, "{name}: {s:?}");
     }
 }
+
+/// docs/RESULTS.md §12: the Panda robot with its surfaces
+/// (`configs/panda_contact.toml`, seed 35's `best.json`). On the first 50
+/// report starts it touches nothing and reaches the target.
+#[test]
+fn panda_contact_policy_reaches_the_target_touching_nothing() {
+    let s = held_on_wide_starts("panda_contact.toml", "panda_contact.json", 50);
+    let c = s.contact.as_ref().expect("contact is checked");
+    assert_eq!(c.episodes, 0, "{s:?}");
+    assert!(s.success_rate >= 0.9, "{s:?}");
+    assert!(s.mean_steps_to_goal < 350.0, "{s:?}");
+}
