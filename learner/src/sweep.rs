@@ -56,7 +56,13 @@ pub fn sweep(
             c.set(key, value)
                 .with_context(|| format!("unable to sweep {key} over {value}"))?;
         }
-        points.push((value.clone(), c));
+        // A client the wheels cannot store is refused once per point,
+        // whoever the controller.
+        let refused = match Env::new(&c, seed, 0) {
+            Err(e @ EnvError::Budget { .. }) => Some(e.to_string()),
+            _ => None,
+        };
+        points.push((value.clone(), c, refused));
     }
     let bar = indicatif::ProgressBar::new((points.len() * controllers.len()) as u64);
     bar.set_style(
@@ -67,11 +73,11 @@ pub fn sweep(
     );
     let mut rows = Vec::new();
     for (name, controller) in controllers {
-        for (value, c) in &points {
+        for (value, c, refused) in &points {
             bar.set_message(format!("{name} at {value}"));
-            let summary = match Env::new(c, seed, 0) {
-                Err(e @ EnvError::Budget { .. }) => Err(e.to_string()),
-                _ => Ok(evaluate(c, controller, episodes, seed, None)?),
+            let summary = match refused {
+                Some(why) => Err(why.clone()),
+                None => Ok(evaluate(c, controller, episodes, seed, None)?),
             };
             rows.push(SweepRow {
                 controller: name.clone(),

@@ -160,6 +160,15 @@ pub(crate) fn client_inertia(config: &crate::config::ClientSection, factors: &[f
     }
 }
 
+/// A revolute joint's axis (its body's frame) and the body's moment of
+/// inertia about it [kg m^2]; `None` for another joint.
+pub(crate) fn axial_inertia(b: &crate::model::Body) -> Option<(Vector3<f64>, f64)> {
+    let crate::model::JointKind::Revolute { axis } = b.kind else {
+        return None;
+    };
+    Some((axis, axis.dot(&(b.inertia.rot_inertia * axis))))
+}
+
 /// The angular momentum [N m s] the wheels (joints `wheels`, on the base)
 /// can take in along their weakest direction: the smallest over unit
 /// directions `d` of `Σ I_w ω_w |a_w · d|`, `I_w` each wheel's inertia
@@ -174,10 +183,8 @@ pub fn wheel_budget(model: &crate::Model, wheels: &[usize], command: f64) -> f64
         .iter()
         .filter_map(|&j| {
             let b = &model.bodies[j + 1];
-            let crate::model::JointKind::Revolute { axis } = b.kind else {
-                return None;
-            };
-            let store = axis.dot(&(b.inertia.rot_inertia * axis)) * b.limits.velocity.min(command);
+            let (axis, inertia) = axial_inertia(b)?;
+            let store = inertia * b.limits.velocity.min(command);
             Some((b.placement.rot * axis, store))
         })
         .collect();

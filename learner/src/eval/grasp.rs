@@ -167,9 +167,12 @@ impl StackSeries {
         let Some(status) = env.grasp_status() else {
             return;
         };
-        let mut r = vec![f64::from(env.steps()) * env.config().physics.dt];
-        row(env, &status, &mut r);
-        r.remove(3);
+        let mut r = vec![
+            f64::from(env.steps()) * env.config().physics.dt,
+            f64::from(u8::from(status.held_since.is_some())),
+            env.stack_rate().to_degrees(),
+        ];
+        r.extend(env.wheel_momenta());
         self.rows.push(r);
     }
 
