@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """The house rules that neither rustc nor clippy checks, run first by
-scripts/test (under a second, before anything compiles):
+scripts/test (seconds, before anything compiles):
 
 1. Imports go one way. In every crate, within every module that has
    submodules (the crate root, `env`, `fused`, ...), the graph of which child
@@ -12,7 +12,12 @@ scripts/test (under a second, before anything compiles):
    `build.rs`; [dev-dependencies]: also `tests/`, `benches/`, `examples/`).
    A dependency kept for its features alone is listed, with its reason, in
    `[package.metadata.cargo-machete] ignored` (cargo-machete's own key).
-3. No source file over 700 lines, but for the few still waiting to be split
+3. The Python crate's dependencies get the features the workspace's test
+   build gives them (`cargo tree` for both), so `pip install ./python`
+   after `cargo test --workspace --all-features` reuses what that compiled;
+   a shared dependency whose features differ is named with the pin to add
+   to python/Cargo.toml's feature pins (a second or two: cargo resolves).
+4. No source file over 700 lines, but for the few still waiting to be split
    (`STILL_LONG`): each of those may not grow, and leaves the list once it
    is split (the list only shrinks).
 
@@ -21,6 +26,7 @@ Exit 0 with one line per check, or 1 with every breach named.
 
 import pathlib
 import re
+import subprocess
 import sys
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -282,6 +288,42 @@ def unused_dependencies(crate_dir):
     return breaches
 
 
+def resolved_features(*args):
+    """`cargo tree`'s packages as {"name vX.Y.Z": set of feature sets}: a
+    package built for the host and for the target may have two."""
+    out = subprocess.run(
+        ["cargo", "tree", *args, "--prefix", "none", "-f", "{p} [{f}]"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    packages = {}
+    for line in out.splitlines():
+        line = line.replace(" (*)", "").replace(" (proc-macro)", "")
+        package, _, features = line.rpartition(" [")
+        if not package or "(/" in package:  # a workspace member
+            continue
+        packages.setdefault(package, set()).add(features.rstrip("]"))
+    return packages
+
+
+def unpinned_features():
+    """Shared dependencies the pip build of python/ would compile again."""
+    tests = resolved_features("--workspace", "--all-features", "-e", "normal,build,dev")
+    python = resolved_features("-p", "rfsr-python", "-e", "normal,build")
+    breaches = []
+    for package, feature_sets in sorted(python.items()):
+        for features in sorted(feature_sets - tests.get(package, set())):
+            want = " or ".join(f"[{f}]" for f in sorted(tests.get(package, ())))
+            breaches.append(
+                f"python/Cargo.toml: {package} gets [{features}] in the pip build "
+                f"and {want} in the test build: pin the test build's features "
+                "(the feature pins), or pip compiles it and its dependents again"
+            )
+    return breaches
+
+
 def main():
     breaches = []
     crates = 0
@@ -293,6 +335,7 @@ def main():
                     rel = src.relative_to(ROOT)
                     breaches.append(f"{rel}: an import circle: {' <-> '.join(cycle)}")
         breaches += unused_dependencies(m)
+    breaches += unpinned_features()
     long_files = []
     for f in sorted(ROOT.glob("*/**/*.rs")):
         rel = f.relative_to(ROOT)
@@ -315,6 +358,7 @@ def main():
         return 1
     print(
         f"house: imports one way in {crates} crates, every dependency used, "
+        "the Python build's features pinned, "
         f"files <= {MAX_LINES} lines but {len(STILL_LONG)} listed (none grown)"
     )
     return 0
