@@ -310,8 +310,24 @@ def resolved_features(*args):
 
 def unpinned_features():
     """Shared dependencies the pip build of python/ would compile again."""
-    tests = resolved_features("--workspace", "--all-features", "-e", "normal,build,dev")
-    python = resolved_features("-p", "rfsr-python", "-e", "normal,build")
+    # Twice: the linked dependencies alone (where a package is built once,
+    # for the target), then with the proc-macros' and build scripts' (where
+    # a package built for the host and for the target lists both sets).
+    linked = (
+        resolved_features("--workspace", "--all-features", "-e", "normal,dev,no-proc-macro"),
+        resolved_features("-p", "rfsr-python", "-e", "normal,no-proc-macro"),
+    )
+    every = (
+        resolved_features("--workspace", "--all-features", "-e", "normal,build,dev"),
+        resolved_features("-p", "rfsr-python", "-e", "normal,build"),
+    )
+    breaches = []
+    for tests, python in (linked, every):
+        breaches += differing(tests, python)
+    return list(dict.fromkeys(breaches))
+
+
+def differing(tests, python):
     breaches = []
     for package, feature_sets in sorted(python.items()):
         for features in sorted(feature_sets - tests.get(package, set())):
