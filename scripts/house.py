@@ -16,7 +16,7 @@ scripts/test (seconds, before anything compiles):
    build gives them (`cargo tree` for both), so `pip install ./python`
    after `cargo test --workspace --all-features` reuses what that compiled;
    a shared dependency whose features differ is named with the pin to add
-   to python/Cargo.toml's feature pins (a second or two: cargo resolves).
+   to python/Cargo.toml's feature pins (about 5 s: four `cargo tree` runs).
 4. No source file over 700 lines, but for the few still waiting to be split
    (`STILL_LONG`): each of those may not grow, and leaves the list once it
    is split (the list only shrinks).
@@ -310,20 +310,18 @@ def resolved_features(*args):
 
 def unpinned_features():
     """Shared dependencies the pip build of python/ would compile again."""
-    # Twice: the linked dependencies alone (where a package is built once,
-    # for the target), then with the proc-macros' and build scripts' (where
-    # a package built for the host and for the target lists both sets).
-    linked = (
-        resolved_features("--workspace", "--all-features", "-e", "normal,dev,no-proc-macro"),
-        resolved_features("-p", "rfsr-python", "-e", "normal,no-proc-macro"),
-    )
-    every = (
-        resolved_features("--workspace", "--all-features", "-e", "normal,build,dev"),
-        resolved_features("-p", "rfsr-python", "-e", "normal,build"),
-    )
+    # The linked dependencies alone (where a package is built once, for the
+    # target), then with the proc-macros' and build scripts' (where a
+    # package built for the host and for the target lists both sets).
     breaches = []
-    for tests, python in (linked, every):
-        breaches += differing(tests, python)
+    for tests_edges, python_edges in (
+        ("normal,dev,no-proc-macro", "normal,no-proc-macro"),
+        ("normal,build,dev", "normal,build"),
+    ):
+        breaches += differing(
+            resolved_features("--workspace", "--all-features", "-e", tests_edges),
+            resolved_features("-p", "rfsr-python", "-e", python_edges),
+        )
     return list(dict.fromkeys(breaches))
 
 
