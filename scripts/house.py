@@ -17,7 +17,12 @@ scripts/test (seconds, before anything compiles):
    after `cargo test --workspace --all-features` reuses what that compiled;
    a shared dependency whose features differ is named with the pin to add
    to python/Cargo.toml's feature pins (about 5 s: four `cargo tree` runs).
-4. No source file over 700 lines, but for the few still waiting to be split
+4. The test profile's cold crates: `[profile.dev.package]` in Cargo.toml
+   lists at opt-level 0 exactly the crates that only run while compiling
+   (proc-macros, build scripts' helpers) and those linked only through
+   the `remote` feature (zenoh's network stack); every other dependency
+   stays at the `"*"` entry's opt-level 3 (`cargo tree` again).
+5. No source file over 700 lines, but for the few still waiting to be split
    (`STILL_LONG`): each of those may not grow, and leaves the list once it
    is split (the list only shrinks).
 
@@ -338,6 +343,44 @@ def differing(tests, python):
     return breaches
 
 
+def package_names(*args):
+    """The dependency names `cargo tree` lists (workspace members left out)."""
+    out = subprocess.run(
+        ["cargo", "tree", *args, "--prefix", "none", "-f", "{p}"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    return {line.split()[0] for line in out.splitlines() if line.strip() and "(/" not in line}
+
+
+def cold_profile():
+    """Crates at the wrong opt-level in the test profile (rule 4)."""
+    everything = package_names("--workspace", "--all-features", "-e", "normal,build,dev")
+    linked = package_names("--workspace", "--all-features", "-e", "normal,dev,no-proc-macro")
+    without_remote = package_names(
+        *("-p", "learner", "-p", "rfsr-tests", "-p", "rfsr-python"),
+        *("-e", "normal,dev,no-proc-macro"),
+    )
+    cold = {n: "only runs while compiling" for n in everything - linked}
+    cold |= {n: "is linked only through the `remote` feature" for n in linked - without_remote}
+    text = (ROOT / "Cargo.toml").read_text()
+    section = text.split("[profile.dev.package]", 1)[1].split("\n[", 1)[0]
+    listed = set(re.findall(r"^([\w-]+) = \{ opt-level = 0 \}", section, re.M))
+    breaches = [
+        f"Cargo.toml: [profile.dev.package] {n} {why}: add `{n} = {{ opt-level = 0 }}`"
+        for n, why in sorted(cold.items())
+        if n not in listed
+    ]
+    breaches += [
+        f"Cargo.toml: [profile.dev.package] {n} is at opt-level 0 but linked into "
+        "the tests without the `remote` feature, or no longer a dependency: remove it"
+        for n in sorted(listed - cold.keys())
+    ]
+    return breaches
+
+
 def main():
     breaches = []
     crates = 0
@@ -350,6 +393,7 @@ def main():
                     breaches.append(f"{rel}: an import circle: {' <-> '.join(cycle)}")
         breaches += unused_dependencies(m)
     breaches += unpinned_features()
+    breaches += cold_profile()
     long_files = []
     for f in sorted(ROOT.glob("*/**/*.rs")):
         rel = f.relative_to(ROOT)
@@ -372,7 +416,7 @@ def main():
         return 1
     print(
         f"house: imports one way in {crates} crates, every dependency used, "
-        "the Python build's features pinned, "
+        "the Python build's features pinned, the cold crates at opt-level 0, "
         f"files <= {MAX_LINES} lines but {len(STILL_LONG)} listed (none grown)"
     )
     return 0

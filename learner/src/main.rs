@@ -503,6 +503,10 @@ struct TrainArgs {
     /// dictionary).
     #[arg(long, requires = "listen")]
     insecure: bool,
+    /// Give up when the remote workers have not all joined within this many
+    /// seconds (default: wait until they do, or Ctrl-C).
+    #[arg(long, requires = "listen", value_name = "SECONDS")]
+    join_timeout: Option<f64>,
 }
 
 /// The `sim-worker` next to this executable; without one, this executable in
@@ -560,11 +564,22 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
         remote: match (a.listen, a.remote_workers) {
             (Some(listen), Some(workers)) => {
                 anyhow::ensure!(workers >= 1, "--remote-workers must be >= 1");
+                let join_timeout = a
+                    .join_timeout
+                    .map(|s| {
+                        anyhow::ensure!(
+                            s.is_finite() && s > 0.0,
+                            "--join-timeout must be > 0 s, got {s}"
+                        );
+                        Ok(std::time::Duration::from_secs_f64(s))
+                    })
+                    .transpose()?;
                 Some(learner::runner::RemoteWorkers {
                     listen,
                     workers,
                     zenoh_config: a.zenoh_config,
                     insecure: a.insecure,
+                    join_timeout,
                 })
             }
             _ => None,

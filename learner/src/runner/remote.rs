@@ -20,6 +20,9 @@ const REPUBLISH: Duration = Duration::from_secs(1);
 pub(super) struct Remote {
     #[cfg(feature = "remote")]
     hub: Option<rfsr_common::link::Hub>,
+    /// How long [`Remote::wait_for_workers`] waits (`--join-timeout`).
+    #[cfg(feature = "remote")]
+    join_timeout: Option<Duration>,
 }
 
 impl Remote {
@@ -62,14 +65,16 @@ impl Remote {
                 Some(r) => Some(hub::<S>(r, run, config, local, state)?),
                 None => None,
             };
-            Ok(Remote { hub })
+            let join_timeout = opts.remote.as_ref().and_then(|r| r.join_timeout);
+            Ok(Remote { hub, join_timeout })
         }
         #[cfg(not(feature = "remote"))]
         Ok(Remote {})
     }
 
     /// Blocks until every remote worker joined (or `stopping()`), saying who
-    /// joined; `local` looks after the local workers meanwhile.
+    /// joined; `local` looks after the local workers meanwhile. An error when
+    /// the join timeout passes first.
     #[cfg_attr(not(feature = "remote"), allow(unused_variables, unused_mut))]
     pub(super) fn wait_for_workers(
         &self,
@@ -87,7 +92,17 @@ impl Remote {
                     hub.endpoint()
                 ),
             );
+            let started = std::time::Instant::now();
             while hub.joined() < hub.expected() && !stopping() {
+                if let Some(limit) = self.join_timeout.filter(|l| started.elapsed() > *l) {
+                    anyhow::bail!(
+                        "{} of {} remote worker(s) joined at {} within {} s (--join-timeout)",
+                        hub.joined(),
+                        hub.expected(),
+                        hub.endpoint(),
+                        limit.as_secs_f64()
+                    );
+                }
                 self.events(bar, None);
                 // Local workers that die meanwhile are restarted as ever.
                 local()?;

@@ -186,6 +186,10 @@ fn with_a_remote_worker_a_stop_signal_is_a_clean_stop() {
     let learner = |run: &Path, resume: bool| {
         let mut c = train_with(&config, run, resume, "1");
         c.args(["--listen", &endpoint, "--remote-workers", "1"]);
+        c.args([
+            "--join-timeout",
+            &support::REMOTE_JOIN_TIMEOUT_S.to_string(),
+        ]);
         c
     };
     let worker = || {

@@ -180,6 +180,11 @@ pub fn small_config_file(
     (dir, config)
 }
 
+/// How long a test's learner waits for its remote workers to join before
+/// it gives up: a worker that fails to join fails the test instead of
+/// leaving its learner waiting.
+pub const REMOTE_JOIN_TIMEOUT_S: u64 = 120;
+
 /// The tests that open zenoh sessions on loopback ports hold this while
 /// they run: one at a time, as when they were a test binary of their own
 /// (in one binary with the rest, several at once on a loaded 2-core machine

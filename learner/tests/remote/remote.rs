@@ -9,6 +9,7 @@
 //! - With mutual TLS (certificates made at test time) or a shared secret
 //!   (zenoh's user-password authentication), only workers holding the run's
 //!   credentials get an answer; the others give up and the run is unaffected.
+//! - A learner whose workers miss `--join-timeout` gives up, saying so.
 //! - `sim-worker join` killed with -9 mid-run: the learner counts it lost, a
 //!   worker joining in its place continues the slot, the run finishes, the
 //!   worker exits 0 at the end and no iceoryx2 resource of the run is left.
@@ -77,6 +78,7 @@ pub(super) fn train_with_remote(
                 workers: 1,
                 zenoh_config,
                 insecure: false,
+                join_timeout: Some(Duration::from_secs(support::REMOTE_JOIN_TIMEOUT_S)),
             }),
             ..TrainOptions::single(steps)
         },
@@ -160,6 +162,7 @@ fn other_builds_other_runs_and_no_learner_are_refused_clearly() {
                         workers: 1,
                         zenoh_config: None,
                         insecure: false,
+                        join_timeout: Some(Duration::from_secs(support::REMOTE_JOIN_TIMEOUT_S)),
                     }),
                     ..TrainOptions::single((c.ppo.n_steps * c.ppo.envs) as u64)
                 },
@@ -236,6 +239,10 @@ fn a_remote_worker_killed_mid_run_is_counted_and_replaced() {
         .arg("--run-dir")
         .arg(dir.join("run"))
         .args(["--listen", &endpoint, "--remote-workers", "1"])
+        .args([
+            "--join-timeout",
+            &support::REMOTE_JOIN_TIMEOUT_S.to_string(),
+        ])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -438,6 +445,45 @@ fn listening_off_this_host_needs_authentication() {
             && line.contains("--insecure"),
         "{err}"
     );
+}
+
+/// `--join-timeout`: a learner whose remote workers do not all join in
+/// time gives up with an error saying how many joined, where, and which flag
+/// set the limit (without it the learner waits until they do or Ctrl-C).
+#[test]
+fn a_learner_gives_up_when_its_remote_workers_miss_the_join_timeout() {
+    let _network = support::network();
+    let endpoint = free_endpoint();
+    let out = Command::new(env!("CARGO_BIN_EXE_learner"))
+        .args([
+            "train",
+            "--config",
+            "configs/paper.toml",
+            "--single-process",
+        ])
+        .args([
+            "--steps",
+            "512",
+            "--listen",
+            &endpoint,
+            "--remote-workers",
+            "1",
+        ])
+        .args(["--join-timeout", "0.5"])
+        .arg("--run-dir")
+        .arg(temp("join-timeout"))
+        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(
+        err.contains(&format!(
+            "0 of 1 remote worker(s) joined at {endpoint} within 0.5 s"
+        )) && err.contains("--join-timeout"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(temp("join-timeout"));
 }
 
 /// Where the fields of an outgoing rollout start (the layout's order).
