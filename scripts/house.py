@@ -293,18 +293,22 @@ def unused_dependencies(crate_dir):
     return breaches
 
 
-def resolved_features(*args):
-    """`cargo tree`'s packages as {"name vX.Y.Z": set of feature sets}: a
-    package built for the host and for the target may have two."""
-    out = subprocess.run(
-        ["cargo", "tree", *args, "--prefix", "none", "-f", "{p} [{f}]"],
+def cargo_tree(fmt, *args):
+    """`cargo tree ARGS`' lines, each package written as `fmt`."""
+    return subprocess.run(
+        ["cargo", "tree", *args, "--prefix", "none", "-f", fmt],
         cwd=ROOT,
         capture_output=True,
         text=True,
         check=True,
-    ).stdout
+    ).stdout.splitlines()
+
+
+def resolved_features(*args):
+    """`cargo tree`'s packages as {"name vX.Y.Z": set of feature sets}: a
+    package built for the host and for the target may have two."""
     packages = {}
-    for line in out.splitlines():
+    for line in cargo_tree("{p} [{f}]", *args):
         line = line.replace(" (*)", "").replace(" (proc-macro)", "")
         package, _, features = line.rpartition(" [")
         if not package or "(/" in package:  # a workspace member
@@ -345,14 +349,8 @@ def differing(tests, python):
 
 def package_names(*args):
     """The dependency names `cargo tree` lists (workspace members left out)."""
-    out = subprocess.run(
-        ["cargo", "tree", *args, "--prefix", "none", "-f", "{p}"],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        check=True,
-    ).stdout
-    return {line.split()[0] for line in out.splitlines() if line.strip() and "(/" not in line}
+    lines = cargo_tree("{p}", *args)
+    return {line.split()[0] for line in lines if line.strip() and "(/" not in line}
 
 
 def cold_profile():

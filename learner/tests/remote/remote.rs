@@ -413,13 +413,11 @@ fn a_cut_link_connection_is_counted_and_the_slot_rejoined() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// `--listen` on an address other hosts reach is refused without
-/// authentication (one error line saying how to set it up, before any
-/// worker starts); `--insecure` is the user's explicit way past it.
-#[test]
-fn listening_off_this_host_needs_authentication() {
-    let _network = support::network();
-    let out = Command::new(env!("CARGO_BIN_EXE_learner"))
+/// `learner train` on the paper config, one worker thread, 512 steps,
+/// listening at `endpoint` for one remote worker, with `extra` arguments:
+/// what it printed and how it ended.
+fn train_listening(endpoint: &str, extra: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_learner"))
         .args([
             "train",
             "--config",
@@ -430,13 +428,23 @@ fn listening_off_this_host_needs_authentication() {
             "--steps",
             "512",
             "--listen",
-            "tcp/0.0.0.0:7447",
+            endpoint,
             "--remote-workers",
             "1",
         ])
+        .args(extra)
         .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
         .output()
-        .unwrap();
+        .unwrap()
+}
+
+/// `--listen` on an address other hosts reach is refused without
+/// authentication (one error line saying how to set it up, before any
+/// worker starts); `--insecure` is the user's explicit way past it.
+#[test]
+fn listening_off_this_host_needs_authentication() {
+    let _network = support::network();
+    let out = train_listening("tcp/0.0.0.0:7447", &[]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
     let line = err.lines().last().unwrap();
@@ -453,28 +461,9 @@ fn listening_off_this_host_needs_authentication() {
 #[test]
 fn a_learner_gives_up_when_its_remote_workers_miss_the_join_timeout() {
     let _network = support::network();
-    let endpoint = free_endpoint();
-    let out = Command::new(env!("CARGO_BIN_EXE_learner"))
-        .args([
-            "train",
-            "--config",
-            "configs/paper.toml",
-            "--single-process",
-        ])
-        .args([
-            "--steps",
-            "512",
-            "--listen",
-            &endpoint,
-            "--remote-workers",
-            "1",
-        ])
-        .args(["--join-timeout", "0.5"])
-        .arg("--run-dir")
-        .arg(temp("join-timeout"))
-        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
-        .output()
-        .unwrap();
+    let (endpoint, dir) = (free_endpoint(), temp("join-timeout"));
+    let run_dir = dir.display().to_string();
+    let out = train_listening(&endpoint, &["--join-timeout", "0.5", "--run-dir", &run_dir]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "{err}");
     assert!(
@@ -483,7 +472,7 @@ fn a_learner_gives_up_when_its_remote_workers_miss_the_join_timeout() {
         )) && err.contains("--join-timeout"),
         "{err}"
     );
-    let _ = std::fs::remove_dir_all(temp("join-timeout"));
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// Where the fields of an outgoing rollout start (the layout's order).
