@@ -16,12 +16,13 @@ scripts/test (seconds, before anything compiles):
    build gives them (`cargo tree` for both), so `pip install ./python`
    after `cargo test --workspace --all-features` reuses what that compiled;
    a shared dependency whose features differ is named with the pin to add
-   to python/Cargo.toml's feature pins (about 5 s: four `cargo tree` runs).
+   to python/Cargo.toml's feature pins (about 5 s: `cargo tree` runs).
 4. The test profile's cold crates: `[profile.dev.package]` in Cargo.toml
    lists at opt-level 0 exactly the crates that only run while compiling
    (proc-macros, build scripts' helpers) and those linked only through
    the `remote` feature (zenoh's network stack); every other dependency
-   stays at the `"*"` entry's opt-level 3 (`cargo tree` again).
+   stays at the `"*"` entry's opt-level 3 (the same trees, and one
+   without the feature).
 5. No source file over 700 lines, but for the few still waiting to be split
    (`STILL_LONG`): each of those may not grow, and leaves the list once it
    is split (the list only shrinks).
@@ -29,6 +30,7 @@ scripts/test (seconds, before anything compiles):
 Exit 0 with one line per check, or 1 with every breach named.
 """
 
+import functools
 import pathlib
 import re
 import subprocess
@@ -293,10 +295,12 @@ def unused_dependencies(crate_dir):
     return breaches
 
 
-def cargo_tree(fmt, *args):
-    """`cargo tree ARGS`' lines, each package written as `fmt`."""
+@functools.cache
+def cargo_tree(*args):
+    """`cargo tree ARGS`' lines, each package as `name vX.Y.Z [features]`
+    (run once per ARGS: rules 3 and 4 ask for the same trees)."""
     return subprocess.run(
-        ["cargo", "tree", *args, "--prefix", "none", "-f", fmt],
+        ["cargo", "tree", *args, "--prefix", "none", "-f", "{p} [{f}]"],
         cwd=ROOT,
         capture_output=True,
         text=True,
@@ -308,7 +312,7 @@ def resolved_features(*args):
     """`cargo tree`'s packages as {"name vX.Y.Z": set of feature sets}: a
     package built for the host and for the target may have two."""
     packages = {}
-    for line in cargo_tree("{p} [{f}]", *args):
+    for line in cargo_tree(*args):
         line = line.replace(" (*)", "").replace(" (proc-macro)", "")
         package, _, features = line.rpartition(" [")
         if not package or "(/" in package:  # a workspace member
@@ -349,7 +353,7 @@ def differing(tests, python):
 
 def package_names(*args):
     """The dependency names `cargo tree` lists (workspace members left out)."""
-    lines = cargo_tree("{p}", *args)
+    lines = cargo_tree(*args)
     return {line.split()[0] for line in lines if line.strip() and "(/" not in line}
 
 
