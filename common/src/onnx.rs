@@ -351,7 +351,7 @@ pub fn policy_model<T>(
         ("rfsr.config", config_name.to_string()),
         (
             "rfsr.config_toml",
-            toml::to_string(config).context("unable to serialize the config")?,
+            config.to_toml().context("unable to serialize the config")?,
         ),
         (
             "rfsr.trained",

@@ -505,8 +505,28 @@ pub fn clean_stale_resources<S: Service>() -> usize {
         .count()
 }
 
-/// Names of the nodes and services of `run` that exist (empty after a clean stop).
-pub fn resources_of_run<S: Service>(run: &str) -> Vec<String> {
+/// Which service variant: shared memory between processes (`ipc::Service`)
+/// or within one process (`local::Service`, single-process runs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Variant {
+    /// `ipc::Service`.
+    Ipc,
+    /// `local::Service`.
+    Local,
+}
+
+/// Names of the nodes and services of `run` that exist in `variant` (empty
+/// after a clean stop). Not generic, so that iceoryx2's listing (and the
+/// TOML reading of every service's static config under it) is compiled
+/// once, here, not in each test crate that asks.
+pub fn resources_of_run(run: &str, variant: Variant) -> Vec<String> {
+    match variant {
+        Variant::Ipc => resources_of::<ipc::Service>(run),
+        Variant::Local => resources_of::<local::Service>(run),
+    }
+}
+
+fn resources_of<S: Service>(run: &str) -> Vec<String> {
     quiet();
     let mut found = Vec::new();
     let tag = names::node_prefix(run);
@@ -598,12 +618,9 @@ mod tests {
             assert_eq!(got[0].0, header);
             assert_eq!(got[0].1[..2], [1.0, 2.0]);
             assert!(got[0].1[2].is_nan());
-            assert!(!resources_of_run::<local::Service>(run).is_empty());
+            assert!(!resources_of_run(run, Variant::Local).is_empty());
         }
-        assert_eq!(
-            resources_of_run::<local::Service>(run),
-            Vec::<String>::new()
-        );
+        assert_eq!(resources_of_run(run, Variant::Local), Vec::<String>::new());
     }
 
     #[test]

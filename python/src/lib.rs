@@ -410,7 +410,9 @@ fn pose_row(pose: &rfsr_common::spatial::Se3) -> [f64; 7] {
 }
 
 fn toml_of(config: &RunConfig) -> PyResult<String> {
-    toml::to_string(config).map_err(|e| PyRuntimeError::new_err(e.to_string()))
+    config
+        .to_toml()
+        .map_err(|e| PyRuntimeError::new_err(e.to_string()))
 }
 
 /// `num_envs` environments of one config, environment `i` seeded `seed + i`

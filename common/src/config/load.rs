@@ -78,6 +78,13 @@ impl RunConfig {
         Ok(config)
     }
 
+    /// The config as TOML text, every key written (a run folder's
+    /// `config.toml`). Not generic: the serializer of every section is
+    /// compiled once, here, for all the crates that write configs.
+    pub fn to_toml(&self) -> Result<String, toml::ser::Error> {
+        toml::to_string(self)
+    }
+
     /// Reads a config file: `extends = "other.toml"` starts from another file
     /// (relative to this one's folder, up to [`MAX_EXTENDS`] deep); `physics.urdf` is resolved
     /// against the folder of the file that names it (the default against this

@@ -55,6 +55,21 @@ pub fn join(
     stop: &AtomicBool,
     on_joined: impl FnOnce(&JoinReply),
 ) -> Result<Joined, LinkError> {
+    let mut on_joined = Some(on_joined);
+    join_with(opts, stop, &mut |reply| {
+        if let Some(f) = on_joined.take() {
+            f(reply);
+        }
+    })
+}
+
+/// [`join`]'s body, not generic: compiled once, here, rather than in every
+/// crate that calls `join` (with zenoh's and iceoryx2's generic code under it).
+fn join_with(
+    opts: &JoinOptions,
+    stop: &AtomicBool,
+    on_joined: &mut dyn FnMut(&JoinReply),
+) -> Result<Joined, LinkError> {
     let endpoint = &opts.connect;
     let started = Instant::now();
     let config = session_config(

@@ -218,7 +218,7 @@ fn hub<S: Service>(
     let offer = Offer {
         run: run.into(),
         build: build_id(crate::supervisor::build_commit()),
-        config: toml::to_string(config).context("unable to serialize the config")?,
+        config: config.to_toml().context("unable to serialize the config")?,
         urdf,
         first_slot: local as u32,
         count: r.workers as u32,

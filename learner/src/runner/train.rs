@@ -194,7 +194,7 @@ fn write_run_config(
     config: &RunConfig,
     state: &RunState,
 ) -> anyhow::Result<MetricsWriter> {
-    let text = toml::to_string(config).context("unable to serialize the config")?;
+    let text = config.to_toml().context("unable to serialize the config")?;
     rfsr_common::fsio::write_atomic(&dir.join("config.toml"), text.as_bytes())?;
     MetricsWriter::create(dir, &state.history, config.ppo.tensorboard)
 }

@@ -10,7 +10,7 @@
 //! noise, delay).
 
 use learner::checkpoint::Checkpoint;
-use rfsr_common::transport::{ipc, resources_of_run};
+use rfsr_common::transport::{resources_of_run, Variant};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -29,7 +29,7 @@ fn small_config(dir: &Path) -> PathBuf {
     let c = support::small_mission_config(100, 64, 8, 5);
     std::fs::create_dir_all(dir).unwrap();
     let path = dir.join("small.toml");
-    std::fs::write(&path, toml::to_string(&c).unwrap()).unwrap();
+    std::fs::write(&path, c.to_toml().unwrap()).unwrap();
     path
 }
 
@@ -115,7 +115,7 @@ fn two_worker_processes_train_and_survive_a_kill() {
         );
     }
     let run = s["run"].as_str().unwrap();
-    assert_eq!(resources_of_run::<ipc::Service>(run), Vec::<String>::new());
+    assert_eq!(resources_of_run(run, Variant::Ipc), Vec::<String>::new());
 
     // Crash run: kill worker 1 once the first updates are in.
     let crash = base.join("crash");
@@ -144,6 +144,6 @@ fn two_worker_processes_train_and_survive_a_kill() {
         "same parameters as without the crash"
     );
     let run = s["run"].as_str().unwrap();
-    assert_eq!(resources_of_run::<ipc::Service>(run), Vec::<String>::new());
+    assert_eq!(resources_of_run(run, Variant::Ipc), Vec::<String>::new());
     let _ = std::fs::remove_dir_all(&base);
 }

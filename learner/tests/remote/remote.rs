@@ -19,6 +19,7 @@ use learner::runner::{train, RemoteWorkers, TrainOptions};
 use learner::supervisor::{build_commit, Launch};
 use rfsr_common::link::{build_id, join, JoinOptions, LinkError};
 use rfsr_common::rollout::RolloutHeader;
+use rfsr_common::transport::{resources_of_run, Variant};
 use rfsr_common::worker::Tamper;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -129,10 +130,7 @@ fn one_local_and_one_remote_worker_train_like_two_local() {
         "1 local + 1 remote worker trained differently from 2 local ones"
     );
     for run in [&local.run, &remote.run] {
-        assert_eq!(
-            rfsr_common::transport::resources_of_run::<rfsr_common::transport::local::Service>(run),
-            Vec::<String>::new()
-        );
+        assert_eq!(resources_of_run(run, Variant::Local), Vec::<String>::new());
     }
     let _ = (std::fs::remove_dir_all(&a), std::fs::remove_dir_all(&b));
 }
@@ -226,7 +224,7 @@ fn a_remote_worker_killed_mid_run_is_counted_and_replaced() {
     let mut c = config();
     c.ppo.checkpoint_every = 1000;
     let config_path = dir.join("config.toml");
-    std::fs::write(&config_path, toml::to_string(&c).unwrap()).unwrap();
+    std::fs::write(&config_path, c.to_toml().unwrap()).unwrap();
     let endpoint = free_endpoint();
     let updates = 30;
     let learner = Command::new(env!("CARGO_BIN_EXE_learner"))
@@ -314,10 +312,7 @@ fn a_remote_worker_killed_mid_run_is_counted_and_replaced() {
     assert_eq!(summary["updates"], updates as u64, "{summary}");
     assert!(at_loss < updates, "the worker was lost mid-run");
     let run = summary["run"].as_str().unwrap();
-    assert_eq!(
-        rfsr_common::transport::resources_of_run::<rfsr_common::transport::ipc::Service>(run),
-        Vec::<String>::new()
-    );
+    assert_eq!(resources_of_run(run, Variant::Ipc), Vec::<String>::new());
     let _ = std::fs::remove_dir_all(&dir);
 }
 
