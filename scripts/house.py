@@ -23,9 +23,9 @@ scripts/test (seconds, before anything compiles):
    the `remote` feature (zenoh's network stack); every other dependency
    stays at the `"*"` entry's opt-level 3 (the same trees, and one
    without the feature).
-5. No source file over 700 lines, but for the few still waiting to be split
-   (`STILL_LONG`): each of those may not grow, and leaves the list once it
-   is split (the list only shrinks).
+5. No source file over 700 lines and no function over 100 (a function runs
+   from its `fn` line to the brace that closes it at the same indentation,
+   as rustfmt lays it out; tests count too).
 
 Exit 0 with one line per check, or 1 with every breach named.
 """
@@ -38,13 +38,8 @@ import sys
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 MAX_LINES = 700
-
-# Files over MAX_LINES not yet split by role, with their length when they
-# were listed: none may grow, none may be added.
-STILL_LONG = {
-    "learner/src/ppo.rs": 759,
-    "tests/it/env_task.rs": 738,
-}
+MAX_FN_LINES = 100
+FN_START = re.compile(r"^(\s*)(?:pub(?:\([^)]*\))? )?(?:const )?(?:async )?(?:unsafe )?fn (\w+)")
 
 
 def strip_comments(text):
@@ -383,6 +378,29 @@ def cold_profile():
     return breaches
 
 
+def long_functions(text):
+    """(line, name, length) of each function over MAX_FN_LINES lines."""
+    lines = text.split("\n")
+    found = []
+    for i, line in enumerate(lines):
+        m = FN_START.match(line)
+        if not m:
+            continue
+        indent = m.group(1)
+        j = i
+        while j < len(lines) and "{" not in lines[j] and not lines[j].rstrip().endswith(";"):
+            j += 1
+        if j == len(lines) or lines[j].rstrip().endswith(";"):
+            continue  # a declaration without a body
+        close = indent + "}"
+        k = j + 1
+        while k < len(lines) and lines[k].rstrip() != close:
+            k += 1
+        if k - i + 1 > MAX_FN_LINES:
+            found.append((i + 1, m.group(2), k - i + 1))
+    return found
+
+
 def main():
     breaches = []
     crates = 0
@@ -396,30 +414,25 @@ def main():
         breaches += unused_dependencies(m)
     breaches += unpinned_features()
     breaches += cold_profile()
-    long_files = []
     for f in sorted(ROOT.glob("*/**/*.rs")):
         rel = f.relative_to(ROOT)
         if rel.parts[0] == "target":
             continue
-        n = f.read_text().count("\n")
-        listed = STILL_LONG.get(str(rel))
-        if listed is not None and n <= MAX_LINES:
-            long_files.append(f"{rel}: {n} lines now: remove it from STILL_LONG")
-        elif listed is not None and n > listed:
-            long_files.append(f"{rel}: {n} lines, grown past the {listed} it had (split it)")
-        elif listed is None and n > MAX_LINES:
-            long_files.append(f"{rel}: {n} lines (at most {MAX_LINES})")
-    for name in STILL_LONG:
-        if not (ROOT / name).exists():
-            long_files.append(f"{name}: listed in STILL_LONG but gone: remove it")
-    breaches += long_files
+        text = f.read_text()
+        n = text.count("\n")
+        if n > MAX_LINES:
+            breaches.append(f"{rel}: {n} lines (at most {MAX_LINES}): split it by role")
+        for line, name, length in long_functions(text):
+            breaches.append(
+                f"{rel}:{line}: fn {name} is {length} lines (at most {MAX_FN_LINES}): split it"
+            )
     if breaches:
         print("house rules broken:", *breaches, sep="\n  ")
         return 1
     print(
         f"house: imports one way in {crates} crates, every dependency used, "
         "the Python build's features pinned, the cold crates at opt-level 0, "
-        f"files <= {MAX_LINES} lines but {len(STILL_LONG)} listed (none grown)"
+        f"files <= {MAX_LINES} lines, functions <= {MAX_FN_LINES}"
     )
     return 0
 

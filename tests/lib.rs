@@ -1,5 +1,6 @@
-//! Shared helpers of rfsr's workspace-level integration tests: the robot model,
-//! seeded random states and small numeric utilities. The tests themselves are the
+//! Shared helpers of rfsr's integration tests (these, the learner's and the
+//! worker's): the robot model, the shipped configs, seeded random states,
+//! small numeric utilities and a temporary folder that removes itself. The tests themselves are the
 //! other files of this folder, each a law the code must obey with its tolerance.
 
 use nalgebra::{DVector, UnitQuaternion, Vector3};
@@ -27,22 +28,24 @@ pub fn robots() -> Vec<Model> {
     vec![robot(), panda()]
 }
 
+/// The shipped `configs/<name>.toml`.
+pub fn shipped_config(name: &str) -> rfsr_common::config::RunConfig {
+    let path =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("../configs/{name}.toml"));
+    rfsr_common::config::RunConfig::from_file(&path)
+        .unwrap_or_else(|e| panic!("configs/{name}.toml loads: {e}"))
+}
+
 /// `configs/panda.toml`: the Panda robot on the wide-start, shielded task.
 pub fn panda_config() -> rfsr_common::config::RunConfig {
-    rfsr_common::config::RunConfig::from_file(
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/panda.toml"),
-    )
-    .expect("configs/panda.toml loads")
+    shipped_config("panda")
 }
 
 /// The wide randomized starts of `configs/robust.toml`: arm
 /// +-0.5 rad, base up to 0.1 rad and 0.02 rad/s, target +-0.15 m and up to
 /// 0.5 rad, IK-checked targets.
 pub fn wide_config() -> rfsr_common::config::RunConfig {
-    rfsr_common::config::RunConfig::from_file(
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/robust.toml"),
-    )
-    .expect("configs/robust.toml loads")
+    shipped_config("robust")
 }
 
 /// A deterministic generator for test inputs.
@@ -132,4 +135,42 @@ pub fn observe_run(env: &mut rfsr_common::env::Env, action: &[f32], steps: usize
             obs.clone()
         })
         .collect()
+}
+
+/// A fresh temporary folder `rfsr-<name>-<pid>`, removed when dropped (a
+/// failing test leaves nothing behind; `RFSR_KEEP_TEST_DIRS=1` keeps it to
+/// look at).
+#[derive(Debug)]
+pub struct TempDir(std::path::PathBuf);
+
+impl TempDir {
+    /// Makes the folder anew (a leftover of an earlier run is removed).
+    pub fn new(name: &str) -> TempDir {
+        let dir = std::env::temp_dir().join(format!("rfsr-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        TempDir(dir)
+    }
+}
+
+impl std::ops::Deref for TempDir {
+    type Target = std::path::Path;
+
+    fn deref(&self) -> &std::path::Path {
+        &self.0
+    }
+}
+
+impl AsRef<std::path::Path> for TempDir {
+    fn as_ref(&self) -> &std::path::Path {
+        &self.0
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        if std::env::var_os("RFSR_KEEP_TEST_DIRS").is_none() {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
 }

@@ -249,6 +249,55 @@ pub fn policy_model<T>(
     config: &RunConfig,
     config_name: &str,
 ) -> anyhow::Result<ModelProto> {
+    let (obs_names, act_names) = layout_names(checkpoint, config, config_name)?;
+    let (mut init, mut nodes) = normalizer_graph(checkpoint);
+    actor_graph(checkpoint, &mut init, &mut nodes);
+    let d = checkpoint.obs_dim;
+    let graph = GraphProto {
+        node: nodes,
+        name: "rfsr_policy".into(),
+        initializer: init,
+        doc_string: "observation normalizer, actor MLP (tanh), action clamp to [-1, 1]".into(),
+        input: vec![batch_value(
+            "obs",
+            d,
+            "raw observations, one row each, in the layout of metadata rfsr.observation",
+        )],
+        output: vec![batch_value(
+            "action",
+            checkpoint.act_dim,
+            "rate commands in [-1, 1], in the layout of metadata rfsr.action",
+        )],
+    };
+    let meta = metadata(checkpoint, config, config_name, &obs_names, &act_names)?;
+    Ok(ModelProto {
+        ir_version: IR_VERSION,
+        producer_name: "rfsr".into(),
+        producer_version: env!("CARGO_PKG_VERSION").into(),
+        doc_string: "rfsr policy: the deterministic action (the Gaussian's mean, clamped)".into(),
+        graph: Some(graph),
+        opset_import: vec![OperatorSetIdProto {
+            domain: String::new(),
+            version: OPSET,
+        }],
+        metadata_props: meta
+            .into_iter()
+            .map(|(key, value)| StringStringEntryProto {
+                key: key.into(),
+                value,
+            })
+            .collect(),
+    })
+}
+
+/// The observation's and the action's entry names, checked against the
+/// checkpoint's sizes (a config other than the one the policy was trained
+/// with is refused).
+fn layout_names<T>(
+    checkpoint: &Checkpoint<T>,
+    config: &RunConfig,
+    config_name: &str,
+) -> anyhow::Result<(Vec<String>, Vec<String>)> {
     let obs_names = crate::env::obs_names(config);
     anyhow::ensure!(
         obs_names.len() == checkpoint.obs_dim,
@@ -267,6 +316,12 @@ pub fn policy_model<T>(
         checkpoint.act_dim,
         act_names.len()
     );
+    Ok((obs_names, act_names))
+}
+
+/// The normalizer's constants and nodes: `obs` centred, scaled and clipped
+/// into `obs_normalized`; the action bounds' constants.
+fn normalizer_graph<T>(checkpoint: &Checkpoint<T>) -> (Vec<TensorProto>, Vec<NodeProto>) {
     let d = checkpoint.obs_dim;
     let std: Vec<f32> = checkpoint
         .obs_var
@@ -284,7 +339,7 @@ pub fn policy_model<T>(
         .map(|(&m, &hi)| (m - f64::from(hi)) as f32)
         .collect();
     let clip = checkpoint.obs_clip as f32;
-    let mut init = vec![
+    let init = vec![
         tensor("obs_mean_hi", &[d], mean_hi),
         tensor("obs_mean_lo", &[d], mean_lo),
         tensor("obs_std", &[d], std),
@@ -293,7 +348,7 @@ pub fn policy_model<T>(
         tensor("action_low", &[], vec![-1.0]),
         tensor("action_high", &[], vec![1.0]),
     ];
-    let mut nodes = vec![
+    let nodes = vec![
         node("Sub", &["obs", "obs_mean_hi"], "obs_centered_hi"),
         node("Sub", &["obs_centered_hi", "obs_mean_lo"], "obs_centered"),
         node("Div", &["obs_centered", "obs_std"], "obs_scaled"),
@@ -303,6 +358,16 @@ pub fn policy_model<T>(
             "obs_normalized",
         ),
     ];
+    (init, nodes)
+}
+
+/// The actor's layers after `obs_normalized` (Gemm, tanh between them), then
+/// the clamp into `action`.
+fn actor_graph<T>(
+    checkpoint: &Checkpoint<T>,
+    init: &mut Vec<TensorProto>,
+    nodes: &mut Vec<NodeProto>,
+) {
     let layers = checkpoint.actor().layers();
     let mut x = "obs_normalized".to_string();
     for (i, l) in layers.iter().enumerate() {
@@ -320,24 +385,19 @@ pub fn policy_model<T>(
         };
     }
     nodes.push(node("Clip", &[&x, "action_low", "action_high"], "action"));
-    let graph = GraphProto {
-        node: nodes,
-        name: "rfsr_policy".into(),
-        initializer: init,
-        doc_string: "observation normalizer, actor MLP (tanh), action clamp to [-1, 1]".into(),
-        input: vec![batch_value(
-            "obs",
-            d,
-            "raw observations, one row each, in the layout of metadata rfsr.observation",
-        )],
-        output: vec![batch_value(
-            "action",
-            checkpoint.act_dim,
-            "rate commands in [-1, 1], in the layout of metadata rfsr.action",
-        )],
-    };
+}
+
+/// The model's metadata: the layouts, the action's scale, the network, the
+/// config (its name and text) and how long it trained.
+fn metadata<T>(
+    checkpoint: &Checkpoint<T>,
+    config: &RunConfig,
+    config_name: &str,
+    obs_names: &[String],
+    act_names: &[String],
+) -> anyhow::Result<[(&'static str, String); 7]> {
     let json = |v: serde_json::Value| v.to_string();
-    let meta = [
+    Ok([
         ("rfsr.observation", json(serde_json::json!(obs_names))),
         ("rfsr.action", json(serde_json::json!(act_names))),
         (
@@ -360,25 +420,7 @@ pub fn policy_model<T>(
                 checkpoint.updates, checkpoint.env_steps
             ),
         ),
-    ];
-    Ok(ModelProto {
-        ir_version: IR_VERSION,
-        producer_name: "rfsr".into(),
-        producer_version: env!("CARGO_PKG_VERSION").into(),
-        doc_string: "rfsr policy: the deterministic action (the Gaussian's mean, clamped)".into(),
-        graph: Some(graph),
-        opset_import: vec![OperatorSetIdProto {
-            domain: String::new(),
-            version: OPSET,
-        }],
-        metadata_props: meta
-            .into_iter()
-            .map(|(key, value)| StringStringEntryProto {
-                key: key.into(),
-                value,
-            })
-            .collect(),
-    })
+    ])
 }
 
 /// Writes [`policy_model`] to `path` (atomically: a failed write leaves what

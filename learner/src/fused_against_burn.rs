@@ -37,7 +37,7 @@ fn assert_close(a: &[f32], b: &[f32], tol: f32, what: &str) {
     );
 }
 
-use crate::ppo::flat_grads;
+use crate::ppo::tests::flat_grads;
 
 fn spec(obs: usize, hidden: &[usize], act: usize) -> NetworkSpec {
     NetworkSpec {
@@ -140,20 +140,30 @@ fn ppo_minibatch_equals_burns_autodiff() {
             out.push(ppo.minibatch_gradients(&batch));
         }
         let (f, b) = (&out[0], &out[1]);
-        assert_close(&f.0, &b.0, 1e-5, &format!("shape {k}: actor gradient"));
-        assert_close(&f.1, &b.1, 1e-5, &format!("shape {k}: critic gradient"));
+        assert_close(
+            &f.actor,
+            &b.actor,
+            1e-5,
+            &format!("shape {k}: actor gradient"),
+        );
+        assert_close(
+            &f.critic,
+            &b.critic,
+            1e-5,
+            &format!("shape {k}: critic gradient"),
+        );
         for (name, x, y) in [
-            ("policy loss", f.2[0], b.2[0]),
-            ("value loss", f.2[1], b.2[1]),
-            ("entropy", f.2[2], b.2[2]),
-            ("kl", f.2[3], b.2[3]),
+            ("policy loss", f.policy_loss, b.policy_loss),
+            ("value loss", f.value_loss, b.value_loss),
+            ("entropy", f.entropy, b.entropy),
+            ("kl", f.kl, b.kl),
         ] {
             assert!(
                 (x - y).abs() <= 1e-5 * y.abs().max(1e-3),
                 "shape {k}: {name} {x} vs {y}"
             );
         }
-        assert_eq!(f.2[4], b.2[4], "shape {k}: clip fraction");
+        assert_eq!(f.clipped, b.clipped, "shape {k}: clip fraction");
     }
 }
 

@@ -94,7 +94,18 @@ pub fn sweep(
 
 /// The CSV, the Markdown table and the figure.
 fn write(rows: &[SweepRow], keys: &[String], out: &Path, x_label: &str) -> anyhow::Result<()> {
-    let key = keys.join("+");
+    let (csv, md) = tables(rows, &keys.join("+"));
+    std::fs::write(out.join("sweep.csv"), csv)
+        .with_context(|| format!("unable to write {}", out.join("sweep.csv").display()))?;
+    std::fs::write(out.join("sweep.md"), md)
+        .with_context(|| format!("unable to write {}", out.join("sweep.md").display()))?;
+    plot(rows, out, x_label)
+}
+
+/// `sweep.csv` and `sweep.md`: a row per controller and value (the capture
+/// columns where any point grasped), a refused point's reason in place of
+/// its figures.
+fn tables(rows: &[SweepRow], key: &str) -> (String, String) {
     let grasp = rows
         .iter()
         .any(|r| r.summary.as_ref().is_ok_and(|s| s.grasp.is_some()));
@@ -164,28 +175,35 @@ fn write(rows: &[SweepRow], keys: &[String], out: &Path, x_label: &str) -> anyho
             100.0 * s.shielded_step_fraction
         ));
         if grasp {
-            let (captures, missions, failures) = s.grasp.as_ref().map_or_else(
-                || (0, 0, String::new()),
-                |g| {
-                    let failures: Vec<String> = g
-                        .failures
-                        .iter()
-                        .filter(|(_, &n)| n > 0)
-                        .map(|(why, n)| format!("{n} {why}"))
-                        .collect();
-                    (g.captures, g.missions, failures.join("; "))
-                },
-            );
+            let (captures, missions, failures) = grasp_cells(s);
             csv.push_str(&format!(",{captures},{missions},\"{failures}\""));
             md.push_str(&format!(" {captures} | {missions} | {failures} |"));
         }
         csv.push_str(",\n");
         md.push('\n');
     }
-    std::fs::write(out.join("sweep.csv"), csv)
-        .with_context(|| format!("unable to write {}", out.join("sweep.csv").display()))?;
-    std::fs::write(out.join("sweep.md"), md)
-        .with_context(|| format!("unable to write {}", out.join("sweep.md").display()))?;
+    (csv, md)
+}
+
+/// A grasping point's captures, full missions and failed captures by reason.
+fn grasp_cells(s: &Summary) -> (usize, usize, String) {
+    s.grasp.as_ref().map_or_else(
+        || (0, 0, String::new()),
+        |g| {
+            let failures: Vec<String> = g
+                .failures
+                .iter()
+                .filter(|(_, &n)| n > 0)
+                .map(|(why, n)| format!("{n} {why}"))
+                .collect();
+            (g.captures, g.missions, failures.join("; "))
+        },
+    )
+}
+
+/// `sweep.png`: success, steps to goal and the worst base angle over the
+/// swept value, a line per controller.
+fn plot(rows: &[SweepRow], out: &Path, x_label: &str) -> anyhow::Result<()> {
     let mut names: Vec<&str> = rows.iter().map(|r| r.controller.as_str()).collect();
     names.dedup();
     let lines = |f: fn(&Summary) -> f64| -> Vec<Series> {

@@ -240,40 +240,81 @@ pub fn run(urdf: Option<&Path>, seconds: f64) -> anyhow::Result<()> {
     );
     let model = load_model(urdf)?;
     let budget = Duration::from_secs_f64(seconds / 10.0);
-    let mut data = Data::new(&model);
-    let s = bench_state(&model);
-    let tau: Vec<f64> = (0..model.nv).map(|k| 0.1 * k as f64).collect();
-    let (q, v) = (s.q.as_slice(), s.v.as_slice());
     eprintln!(
         "bench: {} bodies, nv = {}, {seconds} s budget, one thread",
         model.bodies.len(),
         model.nv
     );
+    let d = time_dynamics(&model, budget);
+    let e = time_envs(budget)?;
+    let l = time_llt(&model, budget);
+    let out = serde_json::json!({
+        "aba_ns": d.aba,
+        "crba_ns": d.crba,
+        "rnea_ns": d.rnea,
+        "forward_kinematics_ns": d.fk,
+        "step_ns": d.step,
+        "physics_steps_per_s": 1e9 / d.step,
+        "env_steps_per_s": 1e9 / e.plain,
+        "env_steps_per_s_shielded": 1e9 / e.shielded,
+        "env_steps_per_s_everything_on": 1e9 / e.everything,
+        "env_steps_per_s_contact": 1e9 / e.contact,
+        "env_steps_per_s_contact_every_pair": 1e9 / e.contact_every_pair,
+        "env_steps_per_s_mission_approach": 1e9 / e.approach,
+        "env_steps_per_s_mission_held": 1e9 / e.held,
+        "step_no_momentum_correction_ns": d.step_plain,
+        "step_rk4_ns": d.step_rk4,
+        "llt15_faer_ns": l.faer15,
+        "llt15_nalgebra_fixed_ns": l.nalgebra15,
+        "llt9_faer_ns": l.faer9,
+        "llt9_nalgebra_fixed_ns": l.nalgebra9,
+    });
+    println!("{out}");
+    Ok(())
+}
+
+/// The dynamics' times [ns per call].
+struct DynamicsTimes {
+    aba: f64,
+    crba: f64,
+    rnea: f64,
+    fk: f64,
+    step: f64,
+    step_plain: f64,
+    step_rk4: f64,
+}
+
+/// Times the algorithms and the physics step on `model`, printing them.
+fn time_dynamics(model: &Model, budget: Duration) -> DynamicsTimes {
+    let mut data = Data::new(model);
+    let s = bench_state(model);
+    let tau: Vec<f64> = (0..model.nv).map(|k| 0.1 * k as f64).collect();
+    let (q, v) = (s.q.as_slice(), s.v.as_slice());
     // Warm up (CPU frequency, caches) before the first figure.
-    step_ns(&model, PhysicsConfig::default(), budget);
+    step_ns(model, PhysicsConfig::default(), budget);
     // Each call includes its forward kinematics (the memo is cleared).
     let aba_ns = time_ns(budget, || {
         data.invalidate_kinematics();
-        black_box(aba(&model, &mut data, black_box(q), v, &tau));
+        black_box(aba(model, &mut data, black_box(q), v, &tau));
     });
     let crba_ns = time_ns(budget, || {
         data.invalidate_kinematics();
-        black_box(crba(&model, &mut data, black_box(q)));
+        black_box(crba(model, &mut data, black_box(q)));
     });
     let rnea_ns = time_ns(budget, || {
         data.invalidate_kinematics();
-        black_box(rnea(&model, &mut data, black_box(q), v, &tau));
+        black_box(rnea(model, &mut data, black_box(q), v, &tau));
     });
     let fk_ns = time_ns(budget, || {
         data.invalidate_kinematics();
-        rfsr_common::dynamics::forward_kinematics(&model, &mut data, black_box(q));
+        rfsr_common::dynamics::forward_kinematics(model, &mut data, black_box(q));
     });
     eprintln!("bench: forward kinematics {fk_ns:.0} ns");
     eprintln!("bench: aba {aba_ns:.0} ns, crba {crba_ns:.0} ns, rnea {rnea_ns:.0} ns");
     let euler = PhysicsConfig::default();
-    let step = step_ns(&model, euler, budget);
+    let step = step_ns(model, euler, budget);
     let step_plain = step_ns(
-        &model,
+        model,
         PhysicsConfig {
             conserve_momentum: false,
             ..euler
@@ -281,7 +322,7 @@ pub fn run(urdf: Option<&Path>, seconds: f64) -> anyhow::Result<()> {
         budget,
     );
     let step_rk4 = step_ns(
-        &model,
+        model,
         PhysicsConfig {
             integrator: Integrator::Rk4,
             ..euler
@@ -289,6 +330,31 @@ pub fn run(urdf: Option<&Path>, seconds: f64) -> anyhow::Result<()> {
         budget,
     );
     eprintln!("bench: step {step:.0} ns (without momentum correction {step_plain:.0} ns, rk4 {step_rk4:.0} ns)");
+    DynamicsTimes {
+        aba: aba_ns,
+        crba: crba_ns,
+        rnea: rnea_ns,
+        fk: fk_ns,
+        step,
+        step_plain,
+        step_rk4,
+    }
+}
+
+/// The env steps' times [ns per step].
+struct EnvTimes {
+    plain: f64,
+    contact: f64,
+    contact_every_pair: f64,
+    shielded: f64,
+    everything: f64,
+    approach: f64,
+    held: f64,
+}
+
+/// Times the env step of the paper's config and its variants (contact,
+/// the safety layer, every draw on) and the mission's, printing them.
+fn time_envs(budget: Duration) -> anyhow::Result<EnvTimes> {
     let (env_ns, _) = env_step_ns(&RunConfig::paper(), budget)?;
     eprintln!("bench: env step {env_ns:.0} ns (random actions, with observation and reward)");
     let mut touching = RunConfig::paper();
@@ -329,7 +395,32 @@ pub fn run(urdf: Option<&Path>, seconds: f64) -> anyhow::Result<()> {
         approach_ends * 1e3,
         held_ends * 1e3
     );
-    let m = crba(&model, &mut data, q).clone();
+    Ok(EnvTimes {
+        plain: env_ns,
+        contact: contact_ns,
+        contact_every_pair: contact_all_ns,
+        shielded: shield_ns,
+        everything: all_ns,
+        approach: approach_ns,
+        held: held_ns,
+    })
+}
+
+/// Cholesky factor and solve [ns]: faer against nalgebra's fixed sizes.
+struct LltTimes {
+    faer15: f64,
+    nalgebra15: f64,
+    faer9: f64,
+    nalgebra9: f64,
+}
+
+/// Times the factorizations on sub-blocks of the mass matrix at the bench
+/// state, printing them.
+fn time_llt(model: &Model, budget: Duration) -> LltTimes {
+    let mut data = Data::new(model);
+    let s = bench_state(model);
+    let q = s.q.as_slice();
+    let m = crba(model, &mut data, q).clone();
     let (llt15_faer, llt15_nalgebra) = llt_ns::<15>(&m, budget);
     let (llt9_faer, llt9_nalgebra) = llt_ns::<9>(&m, budget);
     let (llt3_faer, llt3_nalgebra) = llt_ns::<3>(&m, budget);
@@ -337,27 +428,10 @@ pub fn run(urdf: Option<&Path>, seconds: f64) -> anyhow::Result<()> {
         "bench: cholesky+solve 3x3 faer {llt3_faer:.0} ns / nalgebra fixed {llt3_nalgebra:.0} ns"
     );
     eprintln!("bench: cholesky+solve 15x15 faer {llt15_faer:.0} ns / nalgebra fixed {llt15_nalgebra:.0} ns; 9x9 {llt9_faer:.0} / {llt9_nalgebra:.0} ns");
-    let out = serde_json::json!({
-        "aba_ns": aba_ns,
-        "crba_ns": crba_ns,
-        "rnea_ns": rnea_ns,
-        "forward_kinematics_ns": fk_ns,
-        "step_ns": step,
-        "physics_steps_per_s": 1e9 / step,
-        "env_steps_per_s": 1e9 / env_ns,
-        "env_steps_per_s_shielded": 1e9 / shield_ns,
-        "env_steps_per_s_everything_on": 1e9 / all_ns,
-        "env_steps_per_s_contact": 1e9 / contact_ns,
-        "env_steps_per_s_contact_every_pair": 1e9 / contact_all_ns,
-        "env_steps_per_s_mission_approach": 1e9 / approach_ns,
-        "env_steps_per_s_mission_held": 1e9 / held_ns,
-        "step_no_momentum_correction_ns": step_plain,
-        "step_rk4_ns": step_rk4,
-        "llt15_faer_ns": llt15_faer,
-        "llt15_nalgebra_fixed_ns": llt15_nalgebra,
-        "llt9_faer_ns": llt9_faer,
-        "llt9_nalgebra_fixed_ns": llt9_nalgebra,
-    });
-    println!("{out}");
-    Ok(())
+    LltTimes {
+        faer15: llt15_faer,
+        nalgebra15: llt15_nalgebra,
+        faer9: llt9_faer,
+        nalgebra9: llt9_nalgebra,
+    }
 }

@@ -2,6 +2,7 @@
 //! ABA's accelerations (and CRBA's mass matrix), bad input is one clear error line
 //! and a non-zero exit (never a panic), and `bench` ends with its JSON line.
 
+use rfsr_tests::TempDir;
 use std::io::Write;
 use std::process::{Command, Stdio};
 
@@ -134,12 +135,12 @@ fn paper_config() -> String {
     format!("{}/../configs/paper.toml", env!("CARGO_MANIFEST_DIR"))
 }
 
-fn write_actions(name: &str, lines: &[String]) -> std::path::PathBuf {
-    let dir = std::env::temp_dir().join(format!("rfsr-replay-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+/// `actions.jsonl` in a fresh temporary folder (removed with it).
+fn write_actions(name: &str, lines: &[String]) -> (TempDir, std::path::PathBuf) {
+    let dir = TempDir::new(&format!("replay-{name}"));
     let path = dir.join("actions.jsonl");
     std::fs::write(&path, lines.join("\n")).unwrap();
-    path
+    (dir, path)
 }
 
 /// `sim-worker replay` of the paper config over the actions file `path`.
@@ -161,7 +162,7 @@ fn replay_prints_one_json_line_per_step() {
     let lines: Vec<String> = (0..25)
         .map(|k| serde_json::json!({ "action": [0.0, 0.0, 0.1, 0.5, -0.2, 0.1, 0.0, 0.3, (k as f64) / 25.0] }).to_string())
         .collect();
-    let path = write_actions("ok", &lines);
+    let (_dir, path) = write_actions("ok", &lines);
     let (code, out, err) = replay(&path);
     assert_eq!(code, 0, "{err}");
     let steps: Vec<serde_json::Value> = out
@@ -203,7 +204,7 @@ fn replay_rejects_bad_actions_with_the_line() {
         ),
         ("nonsense".to_string(), "invalid JSON"),
     ] {
-        let path = write_actions("bad", &[good.clone(), bad.clone()]);
+        let (_dir, path) = write_actions("bad", &[good.clone(), bad.clone()]);
         let (code, out, err) = replay(&path);
         assert_ne!(code, 0, "{bad}");
         assert_eq!(out.lines().count(), 1);
@@ -231,7 +232,7 @@ fn replay_rejects_bad_actions_with_the_line() {
 /// replay as the full path.
 #[test]
 fn replay_takes_a_config_by_bare_file_name() {
-    let path = write_actions(
+    let (_dir, path) = write_actions(
         "bare",
         &[serde_json::json!({ "action": vec![0.1; 9] }).to_string()],
     );
@@ -253,8 +254,7 @@ fn replay_takes_a_config_by_bare_file_name() {
 /// inertial, named by a config, reports the file and the link once each.
 #[test]
 fn error_causes_are_printed_once() {
-    let dir = std::env::temp_dir().join(format!("rfsr-chain-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = TempDir::new("chain");
     let urdf = std::fs::read_to_string(format!(
         "{}/../assets/rfsr.urdf",
         env!("CARGO_MANIFEST_DIR")
@@ -265,7 +265,7 @@ fn error_causes_are_printed_once() {
     let bad = format!("{}nan{}", &urdf[..at], &urdf[end..]);
     std::fs::write(dir.join("bad.urdf"), bad).unwrap();
     std::fs::write(dir.join("bad.toml"), "[physics]\nurdf = \"bad.urdf\"\n").unwrap();
-    let path = write_actions(
+    let (_dir, path) = write_actions(
         "chain",
         &[serde_json::json!({ "action": vec![0.0; 9] }).to_string()],
     );
@@ -296,5 +296,4 @@ fn error_causes_are_printed_once() {
     );
     assert_eq!(err.matches("/no/such.toml").count(), 1, "{err}");
     assert_eq!(err.matches("No such file").count(), 1, "{err}");
-    let _ = std::fs::remove_dir_all(&dir);
 }

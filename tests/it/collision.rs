@@ -383,7 +383,7 @@ fn unit_cube() -> Vec<stl_io::Triangle> {
 /// flat mesh are errors naming the link and the file.
 #[test]
 fn a_mesh_is_read_as_its_convex_hull() {
-    let dir = std::env::temp_dir().join(format!("rfsr-mesh-{}", std::process::id()));
+    let dir = rfsr_tests::TempDir::new("mesh");
     let urdf_dir = dir.join("rfsr_description/urdf");
     std::fs::create_dir_all(dir.join("rfsr_description/meshes")).unwrap();
     std::fs::create_dir_all(&urdf_dir).unwrap();
@@ -472,5 +472,4 @@ fn a_mesh_is_read_as_its_convex_hull() {
             "{filename}: {message}"
         );
     }
-    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -8,7 +8,6 @@ use rfsr_common::config::{ContactRule, RunConfig};
 use rfsr_common::env::Env;
 use rfsr_common::State;
 use rfsr_tests::wide_config;
-use std::path::Path;
 
 fn paper() -> RunConfig {
     let mut c = RunConfig::paper();
@@ -117,8 +116,7 @@ fn the_check_changes_nothing_where_nothing_touches() {
 }
 
 fn with_client() -> RunConfig {
-    RunConfig::from_file(Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/client.toml"))
-        .expect("configs/client.toml loads")
+    rfsr_tests::shipped_config("client")
 }
 
 /// The client's frame puts the fixture `standoff` in front of the centre of

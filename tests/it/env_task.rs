@@ -1,239 +1,22 @@
-//! The environment as the paper defines it and as learners use it: the config
-//! loads with clear errors, the target is reachable (IK), the model-based baseline
+//! The environment as the paper defines it and as learners use it: the target
+//! is reachable (IK), the model-based baseline
 //! solves the task within the cap, observations follow docs/DESIGN.md §4's layout, episodes end
 //! as terminated or truncated (never confused), auto-reset keeps the final
 //! observation, and seeded runs are bitwise reproducible.
 
 use nalgebra::{UnitQuaternion, Vector3};
 use rand::Rng;
-use rfsr_common::config::{ConfigError, ObservationKind, RunConfig};
+use rfsr_common::config::{ObservationKind, RunConfig};
 use rfsr_common::dynamics::{center_of_mass, forward_kinematics};
 use rfsr_common::env::{solve_ik, BaselineController, Env, EnvError, IkSolver, VecEnv, UPRIGHT};
 use rfsr_common::spatial::Se3;
 use rfsr_common::Data;
-use std::path::Path;
-
-fn paper() -> RunConfig {
-    RunConfig::from_file(Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/paper.toml"))
-        .expect("paper.toml loads")
-}
-
-#[test]
-fn paper_config_is_the_default_setup() {
-    let c = paper();
-    let mut d = RunConfig::paper();
-    d.physics.urdf = c.physics.urdf.clone();
-    // What it sets otherwise (tuned, documented): the action scaling and the
-    // learning-rate schedule (docs/RESULTS.md §1).
-    assert_eq!((c.action.wheel_speed, c.action.joint_speed), (60.0, 2.0));
-    d.action = c.action.clone();
-    assert_eq!(c.ppo.lr_schedule, rfsr_common::config::LrSchedule::LinearKl);
-    d.ppo.lr_schedule = c.ppo.lr_schedule;
-    assert_eq!(c, d, "configs/paper.toml states the documented defaults");
-    assert!(
-        Env::new(&c, 0, 0).unwrap().errors().position >= 0.5,
-        "the task: start >= 0.5 m"
-    );
-    assert!(c.physics.urdf.exists());
-}
-
-#[test]
-fn config_extends_another_file() {
-    let dir = std::env::temp_dir().join(format!("rfsr-extends-{}", std::process::id()));
-    let sub = dir.join("sub");
-    std::fs::create_dir_all(&sub).unwrap();
-    let urdf = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/rfsr.urdf");
-    std::fs::copy(&urdf, dir.join("robot.urdf")).unwrap();
-    std::fs::write(
-        dir.join("base.toml"),
-        "[physics]\nurdf = \"robot.urdf\"\n[reward]\nkind = \"log\"\nthreshold = 0.4\n",
-    )
-    .unwrap();
-    std::fs::write(
-        sub.join("child.toml"),
-        "extends = \"../base.toml\"\n[reward]\nthreshold = 0.5\n[ppo]\nseed = 3\n",
-    )
-    .unwrap();
-    let c = RunConfig::from_file(sub.join("child.toml")).unwrap();
-    assert_eq!(
-        c.reward.kind,
-        rfsr_common::config::RewardKind::Log,
-        "from the base"
-    );
-    assert_eq!((c.reward.threshold, c.ppo.seed), (0.5, 3), "from the child");
-    assert_eq!(
-        c.reward.penalty_scale,
-        RunConfig::default().reward.penalty_scale
-    );
-    // The URDF is resolved against the folder of the file that names it.
-    assert_eq!(
-        c.physics.urdf,
-        std::fs::canonicalize(dir.join("robot.urdf")).unwrap()
-    );
-    // An unknown key in the child: the child file and its line are named.
-    std::fs::write(
-        sub.join("bad.toml"),
-        "extends = \"../base.toml\"\n[reward]\nthresh = 1\n",
-    )
-    .unwrap();
-    let e = RunConfig::from_file(sub.join("bad.toml"))
-        .unwrap_err()
-        .to_string();
-    assert!(
-        e.contains("bad.toml") && e.contains("thresh") && e.contains("line 3"),
-        "{e}"
-    );
-    // A cycle ends with an error, not a stack overflow.
-    std::fs::write(dir.join("a.toml"), "extends = \"b.toml\"\n").unwrap();
-    std::fs::write(dir.join("b.toml"), "extends = \"a.toml\"\n").unwrap();
-    let e = RunConfig::from_file(dir.join("a.toml"))
-        .unwrap_err()
-        .to_string();
-    assert!(e.contains("8 files deep"), "{e}");
-    let _ = std::fs::remove_dir_all(&dir);
-}
-
-#[test]
-fn config_errors_name_the_key() {
-    let e = RunConfig::from_toml_str("[task]\nmax_stepz = 3\n").unwrap_err();
-    assert!(
-        matches!(e, ConfigError::Parse { .. }) && e.to_string().contains("max_stepz"),
-        "{e}"
-    );
-    assert!(e.to_string().contains("line 2"), "{e}");
-    let e = RunConfig::from_toml_str("[reward]\nthreshold = \"high\"\n").unwrap_err();
-    assert!(e.to_string().contains("threshold"), "{e}");
-    let e = RunConfig::from_toml_str("[action]\njoint_speed = -1.0\n").unwrap_err();
-    assert!(
-        matches!(
-            e,
-            ConfigError::OutOfRange {
-                key: "action.joint_speed",
-                ..
-            }
-        ),
-        "{e}"
-    );
-    let e = RunConfig::from_toml_str("[reset]\ntarget_position_noise = 0.1\n").unwrap_err();
-    assert!(
-        matches!(
-            e,
-            ConfigError::OutOfRange {
-                key: "observation.kind",
-                ..
-            }
-        ),
-        "{e}"
-    );
-    let e = RunConfig::from_file("/no/such.toml").unwrap_err();
-    assert!(e.to_string().contains("/no/such.toml"), "{e}");
-}
-
-/// The robot's roles are checked against its URDF, each error naming the key:
-/// a joint it lacks, a wheel off the base, wheel axes that do not span 3-D,
-/// a tool frame no arm joint moves; and against each other in the config:
-/// one home angle per arm joint, no joint in two roles.
-#[test]
-fn role_errors_name_the_key() {
-    let role = |c: &RunConfig| {
-        let e = Env::new(c, 0, 0).unwrap_err();
-        match e {
-            EnvError::Role(r) => (r.key.clone(), format!("{r}")),
-            other => panic!("not a role error: {other}"),
-        }
-    };
-    let mut c = paper();
-    c.task.arm_joints[5] = "wrist_9_joint".into();
-    let (key, msg) = role(&c);
-    assert_eq!(key, "task.arm_joints[5]", "{msg}");
-    assert!(
-        msg.contains("wrist_9_joint") && msg.contains("rfsr.urdf"),
-        "{msg}"
-    );
-    let mut c = paper();
-    c.task.tool_frame = "rw_x_link".into();
-    let (key, msg) = role(&c);
-    assert_eq!(key, "task.tool_frame", "{msg}");
-    assert!(msg.contains("off the arm chain"), "{msg}");
-    let mut c = paper();
-    c.task.wheel_joints[2] = "wrist_3_joint".into();
-    c.task.arm_joints.pop();
-    c.reset.home_joints.pop();
-    c.validate().unwrap();
-    let (key, msg) = role(&c);
-    assert_eq!(key, "task.wheel_joints[2]", "{msg}");
-    assert!(msg.contains("not mounted on the base"), "{msg}");
-    // Two wheels about the base's x axis: the base cannot be turned about y.
-    let dir = std::env::temp_dir().join(format!("rfsr-roles-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let urdf = std::fs::read_to_string(rfsr_common::model::default_urdf_path()).unwrap();
-    let flat = urdf.replacen("<axis xyz=\"0 1 0\"/>", "<axis xyz=\"1 0 0\"/>", 1);
-    assert_ne!(flat, urdf);
-    let mut c = paper();
-    c.physics.urdf = dir.join("flat.urdf");
-    std::fs::write(&c.physics.urdf, flat).unwrap();
-    let (key, msg) = role(&c);
-    assert_eq!(key, "task.wheel_joints", "{msg}");
-    assert!(msg.contains("do not span 3-D"), "{msg}");
-    let _ = std::fs::remove_dir_all(&dir);
-    // Between keys of the config.
-    let e = RunConfig::from_toml_str("[reset]\nhome_joints = [0.0, 0.1]\n").unwrap_err();
-    assert!(
-        matches!(
-            e,
-            ConfigError::OutOfRange {
-                key: "reset.home_joints",
-                ..
-            }
-        ),
-        "{e}"
-    );
-    let e = RunConfig::from_toml_str("[task]\nwheel_joints = [\"a\", \"b\"]\n").unwrap_err();
-    assert!(
-        matches!(
-            e,
-            ConfigError::OutOfRange {
-                key: "task.wheel_joints",
-                ..
-            }
-        ),
-        "{e}"
-    );
-    let e = RunConfig::from_toml_str(
-        "[task]\nwheel_joints = [\"rw_x_joint\", \"rw_y_joint\", \"elbow_joint\"]\n",
-    )
-    .unwrap_err();
-    assert!(
-        e.to_string().contains("elbow_joint") && e.to_string().contains("one role"),
-        "{e}"
-    );
-}
-
-/// The Panda robot's sizes follow from its roles: 4 + 7 actions; an extended
-/// observation of the paper's 14 + 7 entries, the target (7), the 7 joint
-/// rates and the 4 wheel speeds; the wheels' axes in the pyramid (outer
-/// products summing to 4/3 I); an action of the UR5's length is refused.
-#[test]
-fn panda_roles_size_the_task() {
-    let c = rfsr_tests::panda_config();
-    let env = Env::new(&c, 0, 0).unwrap();
-    assert_eq!(env.action_dim(), 11);
-    assert_eq!(env.roles().wheels, 4);
-    assert_eq!(env.obs_dim(), rfsr_common::env::obs_dim(&c));
-    assert_eq!(env.obs_dim(), 4 + 7 + 3 + 4 + 3 + 7 + 7 + 4);
-    let axes = &env.roles().wheel_axes;
-    let gram = axes * axes.transpose();
-    let iso = nalgebra::Matrix3::identity() * (4.0 / 3.0);
-    assert!((gram - iso).amax() < 1e-12, "{gram}");
-    let err = Env::new(&c, 0, 0).unwrap().step(&[0.0; 9]).unwrap_err();
-    assert!(err.to_string().contains("expected 11"), "{err}");
-}
 
 /// From the paper's start (base at (0, 0, 0.35) m, level; arm folded), damped
 /// least squares on the arm reaches the target within 1 mm and 0.01 rad.
 #[test]
 fn target_pose_is_reachable() {
-    let env = Env::new(&paper(), 0, 0).unwrap();
+    let env = Env::new(&rfsr_tests::shipped_config("paper"), 0, 0).unwrap();
     let (p, r) = env.target();
     let target = Se3::from_quaternion(&r, p);
     let arm: Vec<usize> = env.action_joints()[3..].to_vec();
@@ -259,7 +42,7 @@ fn target_pose_is_reachable() {
 /// default start within the 5000-step cap.
 #[test]
 fn baseline_controller_solves_the_task() {
-    let mut env = Env::new(&paper(), 0, 0).unwrap();
+    let mut env = Env::new(&rfsr_tests::shipped_config("paper"), 0, 0).unwrap();
     let mut ctl = BaselineController::new(&env);
     let mut worst_base: f64 = 0.0;
     let mut outcome = None;
@@ -321,7 +104,7 @@ fn baseline_ik_start_holds_the_wrist_branch() {
 
 #[test]
 fn observation_follows_the_spec_layout() {
-    let mut env = Env::new(&paper(), 0, 0).unwrap();
+    let mut env = Env::new(&rfsr_tests::shipped_config("paper"), 0, 0).unwrap();
     let mut r = rand::rng();
     for _ in 0..50 {
         let a: Vec<f32> = (0..9).map(|_| r.random_range(-1.0..1.0)).collect();
@@ -367,7 +150,7 @@ fn observation_follows_the_spec_layout() {
 
 #[test]
 fn extended_observation_carries_the_target() {
-    let mut c = paper();
+    let mut c = rfsr_tests::shipped_config("paper");
     c.observation.kind = ObservationKind::Extended;
     c.observation.joint_rates = true;
     c.observation.wheel_speeds = true;
@@ -441,7 +224,7 @@ fn tool_errors_are_the_target_seen_from_the_tool() {
 
 #[test]
 fn terminated_and_truncated_stay_distinct() {
-    let mut c = paper();
+    let mut c = rfsr_tests::shipped_config("paper");
     c.task.max_steps = 10;
     let mut env = Env::new(&c, 0, 0).unwrap();
     for k in 1..=10 {
@@ -461,7 +244,7 @@ fn terminated_and_truncated_stay_distinct() {
 
 #[test]
 fn non_finite_actions_are_rejected_before_stepping() {
-    let mut env = Env::new(&paper(), 0, 0).unwrap();
+    let mut env = Env::new(&rfsr_tests::shipped_config("paper"), 0, 0).unwrap();
     let before = env.state().clone();
     let mut a = [0.1f32; 9];
     a[2] = f32::NAN;
@@ -476,7 +259,7 @@ fn non_finite_actions_are_rejected_before_stepping() {
 }
 
 fn randomized() -> RunConfig {
-    let mut c = paper();
+    let mut c = rfsr_tests::shipped_config("paper");
     c.reset.joint_noise = 0.2;
     c.reset.base_attitude_noise = 0.1;
     c.reset.target_position_noise = 0.05;
@@ -639,8 +422,8 @@ fn free_floating_reach_is_smaller_and_checked() {
 #[test]
 fn base_limit_terminates_without_success() {
     let spin = [1.0f32, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
-    let mut free = Env::new(&paper(), 0, 0).unwrap();
-    let mut c = paper();
+    let mut free = Env::new(&rfsr_tests::shipped_config("paper"), 0, 0).unwrap();
+    let mut c = rfsr_tests::shipped_config("paper");
     c.task.base_limit = 0.02;
     c.reward.base_limit_penalty = 50.0;
     c.validate().unwrap();

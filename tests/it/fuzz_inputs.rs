@@ -179,8 +179,7 @@ fn a_file_that_never_ends_is_refused_at_its_limit() {
     let e = rfsr_common::error_chain(&Model::from_urdf_file(zero).unwrap_err());
     assert!(e.contains("/dev/zero") && e.contains("64 MiB"), "{e}");
     // A file at its limit is read whole.
-    let dir = std::env::temp_dir().join(format!("rfsr-bounded-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = rfsr_tests::TempDir::new("bounded");
     let at = dir.join("at-limit.toml");
     std::fs::write(&at, vec![b'#'; Limit::Config.bytes() as usize]).unwrap();
     assert_eq!(
@@ -189,5 +188,4 @@ fn a_file_that_never_ends_is_refused_at_its_limit() {
     );
     std::fs::write(&at, vec![b'#'; Limit::Config.bytes() as usize + 1]).unwrap();
     assert!(read_bounded(&at, Limit::Config).is_err());
-    let _ = std::fs::remove_dir_all(&dir);
 }

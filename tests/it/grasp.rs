@@ -19,7 +19,6 @@ use rfsr_common::env::Env;
 use rfsr_common::spatial::{Inertia, Se3};
 use rfsr_common::{Data, Model};
 use rfsr_tests::{panda, random_state, rng, robot, FAST, MODERATE};
-use std::path::Path;
 
 /// The tool's body of each shipped robot.
 fn robots_and_tools() -> Vec<(Model, usize)> {
@@ -176,8 +175,7 @@ fn grasp_of_a_comoving_client_is_no_impact() {
 }
 
 fn mission() -> RunConfig {
-    RunConfig::from_file(Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/mission.toml"))
-        .expect("configs/mission.toml loads")
+    rfsr_tests::shipped_config("mission")
 }
 
 /// The robot's momentum and energy in `env` now, with the model it steps.

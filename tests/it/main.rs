@@ -5,6 +5,7 @@
 mod collision;
 mod contact;
 mod dynamics_laws;
+mod env_config;
 mod env_task;
 mod fuzz_inputs;
 mod grasp;

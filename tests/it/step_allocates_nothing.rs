@@ -53,7 +53,16 @@ static GLOBAL: Counting = Counting;
 /// One test in this binary, so no other test thread allocates meanwhile.
 #[test]
 fn step_and_algorithms_allocate_nothing() {
+    // One test: the allocation counter is global, counting this thread.
     COUNTED.with(|c| c.set(true));
+    physics_allocates_nothing();
+    batch_step_allocates_nothing();
+    grasps_allocate_nothing();
+}
+
+/// The physics step (both integrators, through the wheels' saturation) and
+/// the three algorithms.
+fn physics_allocates_nothing() {
     let model = rfsr_tests::robot();
     let mut data = Data::new(&model);
     let tau = vec![0.5; model.nv];
@@ -88,6 +97,11 @@ fn step_and_algorithms_allocate_nothing() {
             after - before
         );
     }
+}
+
+/// The batch step on both robots, with every draw, the safety layer and the
+/// contact check.
+fn batch_step_allocates_nothing() {
     // The batch step with auto-resets every 25 steps (each reset draws and
     // IK-checks targets): the fixed-base check, then the free-floating one
     // with each command held for 5 physics steps (`action.repeat`).
@@ -96,12 +110,7 @@ fn step_and_algorithms_allocate_nothing() {
     // Then with every draw on (configs/uncertain.toml: the moving fixture
     // checked along the episode, the robot drawn and rescaled at each reset,
     // noisy sensing, delayed commands), on both robots.
-    let uncertain = || {
-        rfsr_common::config::RunConfig::from_file(
-            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/uncertain.toml"),
-        )
-        .expect("configs/uncertain.toml loads")
-    };
+    let uncertain = || rfsr_tests::shipped_config("uncertain");
     for (free_floating, panda, everything, contact) in [
         (false, false, false, false),
         (true, false, false, false),
@@ -166,12 +175,13 @@ fn step_and_algorithms_allocate_nothing() {
             after - before
         );
     }
+}
+
+/// The env step across grasps.
+fn grasps_allocate_nothing() {
     // Across grasps (configs/mission.toml): each episode closes the
     // gripper, steps the held stack, and resets (the robot put back).
-    let mission = rfsr_common::config::RunConfig::from_file(
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/mission.toml"),
-    )
-    .expect("configs/mission.toml loads");
+    let mission = rfsr_tests::shipped_config("mission");
     let mut env = rfsr_common::env::Env::new(&mission, 0, 0).unwrap();
     let action = vec![0.3f32; env.action_dim()];
     env.step(&action).unwrap();

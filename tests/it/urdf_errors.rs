@@ -258,8 +258,7 @@ fn duplicate_names() {
 
 #[test]
 fn error_from_a_file_names_the_file() {
-    let dir = std::env::temp_dir().join(format!("rfsr-urdf-test-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = rfsr_tests::TempDir::new("urdf-test");
     let path = dir.join("bad.urdf");
     std::fs::write(&path, robot(&[link("a"), link("b")])).unwrap();
     let e = rfsr_common::error_chain(&Model::from_urdf_file(&path).unwrap_err());
@@ -267,6 +266,5 @@ fn error_from_a_file_names_the_file() {
         e.contains("bad.urdf") && e.matches("more than one root").count() == 1,
         "each cause once: {e}"
     );
-    std::fs::remove_dir_all(dir).unwrap();
     assert!(default_urdf_path().exists());
 }

@@ -67,6 +67,22 @@ impl RunConfig {
     /// Checks every range, then the rules between keys; the first violation is
     /// the error.
     pub fn validate(&self) -> Result<(), ConfigError> {
+        self.check_sections()?;
+        self.check_joints()?;
+        self.check_observation()?;
+        self.check_client()?;
+        let o = &self.observation;
+        check(
+            o.target_velocity || !self.target.moving(),
+            "observation.target_velocity",
+            false,
+            "true when the target moves (`target.drift_speed` or `target.spin_rate` > 0: the policy must see its motion)",
+        )?;
+        Ok(())
+    }
+
+    /// Each section's own ranges.
+    fn check_sections(&self) -> Result<(), ConfigError> {
         self.physics.check_ranges()?;
         self.task.check_ranges()?;
         self.action.check_ranges()?;
@@ -81,6 +97,11 @@ impl RunConfig {
         self.grasp.check_ranges()?;
         self.ppo.check_ranges()?;
         self.baseline.check_ranges()?;
+        Ok(())
+    }
+
+    /// The joints' roles and the per-joint lists' lengths.
+    fn check_joints(&self) -> Result<(), ConfigError> {
         let arm = self.task.arm_joints.len();
         check(
             self.reset.home_joints.len() == arm,
@@ -104,6 +125,13 @@ impl RunConfig {
         if let Some(w) = names.windows(2).find(|w| w[0] == w[1]) {
             check(false, "task.arm_joints", w[0], "each joint in one role, once (it is also named elsewhere in task.wheel_joints / task.arm_joints)")?;
         }
+        Ok(())
+    }
+
+    /// What the observation needs (the extended kind for its options and a
+    /// randomized target, the contact check for its distances) and the
+    /// settings that need another.
+    fn check_observation(&self) -> Result<(), ConfigError> {
         let o = &self.observation;
         let extras = [
             ("observation.joint_rates", o.joint_rates),
@@ -147,6 +175,12 @@ impl RunConfig {
             true,
             "false unless contact.check is true (the layer keeps the distances the check measures)",
         )?;
+        Ok(())
+    }
+
+    /// The client's body and the grasp that joins it.
+    fn check_client(&self) -> Result<(), ConfigError> {
+        let o = &self.observation;
         let c = &self.client;
         if c.has_body() {
             check(
@@ -182,12 +216,6 @@ impl RunConfig {
                 "only with observation.kind = \"extended\" (the policy sees the grasp's state)",
             )?;
         }
-        check(
-            o.target_velocity || !self.target.moving(),
-            "observation.target_velocity",
-            false,
-            "true when the target moves (`target.drift_speed` or `target.spin_rate` > 0: the policy must see its motion)",
-        )?;
         Ok(())
     }
 

@@ -102,73 +102,14 @@ impl BaselineController {
         let wheels = env.roles().wheels;
         let n = joints.len();
         let arm = &joints[wheels..];
-        let angles = |q: &DVector<f64>| -> Vec<f64> {
-            arm.iter()
-                .map(|&k| q[env.model().bodies[k + 1].idx_q])
-                .collect()
-        };
         // Held (`[grasp]`): the arm holds still and the wheels take in the
         // stack's momentum, turning the base back to its attitude.
         let held = env.grasped();
         // Arm: track an IK solution for the current base pose.
         if !held && (self.plan.is_none() || self.steps % g.replan_every == 0) {
-            if self.plan.is_none() {
-                // The episode's start pose: where a redundant arm keeps near.
-                self.ik.set_rest(Some(&angles(&state.q)));
-            }
-            // A moving fixture: where it will be one plan ahead.
-            let (mut p, r) = match env.target_motion() {
-                Some(m) => {
-                    let c = env.config();
-                    let ahead = f64::from(g.replan_every * c.action.repeat) * c.physics.dt;
-                    m.pose_at(env.time() + ahead)
-                }
-                None => env.target(),
-            };
-            let grasp = &env.config().grasp;
-            if grasp.enabled {
-                // The pre-grasp pose until aligned there, then in along the
-                // approach axis (the tool's x), aiming CLOSING_LEAD nearer
-                // than the tool is (a function of the errors alone, so that
-                // a policy observing them can learn it).
-                let e = env.errors();
-                let back = if e.position < PRE_GRASP + 0.01
-                    && e.orientation < ALIGNED * grasp.orientation
-                {
-                    (e.position - CLOSING_LEAD).clamp(-0.02, PRE_GRASP)
-                } else {
-                    PRE_GRASP
-                };
-                p -= r * Vector3::x() * back;
-            }
-            let target = Se3::from_quaternion(&r, p);
-            let ik = &mut self.ik;
-            // The solve from `start`'s arm angles and the current base.
-            let mut solve = |start: &[f64]| {
-                let mut q0 = state.q.clone();
-                for (&k, &a) in arm.iter().zip(start) {
-                    q0[env.model().bodies[k + 1].idx_q] = a;
-                }
-                let e = ik.solve(
-                    env.model(),
-                    &q0,
-                    env.tool_frame(),
-                    &target,
-                    BASELINE_PLAN.lambda,
-                    BASELINE_PLAN.max_iterations,
-                );
-                (ik.q().clone(), reached(e.position, e.orientation))
-            };
-            let (plan, _) = match &self.plan {
-                Some(plan) => solve(&angles(plan)),
-                None if g.ik_start.is_empty() => solve(&angles(&state.q)),
-                None => match solve(&g.ik_start) {
-                    held @ (_, true) => held,
-                    _ => solve(&angles(&state.q)),
-                },
-            };
-            self.plan = Some(plan);
+            self.replan(env, &state.q, arm);
         }
+        let g = &self.gains;
         self.steps += 1;
         let mut rates = vec![0.0; n];
         if held {
@@ -191,28 +132,7 @@ impl BaselineController {
         let (model, data) = env.controller_model_and_data();
         let m: DMatrix<f64> = crba(model, data, state.q.as_slice()).clone();
         if moving {
-            // Feed-forward: the arm rates that move the tool with the fixture
-            // (damped least squares on the tool Jacobian's arm columns).
-            let mut jac = DMatrix::zeros(6, model.nv);
-            frame_jacobian(
-                model,
-                data,
-                tool,
-                ReferenceFrame::LocalWorldAligned,
-                &mut jac,
-            );
-            let cols = DMatrix::from_fn(6, arm.len(), |r, c| {
-                jac[(r, model.bodies[arm[c] + 1].idx_v)]
-            });
-            let twist = DVector::from_column_slice(&[lin.x, lin.y, lin.z, ang.x, ang.y, ang.z]);
-            let gram =
-                &cols * cols.transpose() + DMatrix::identity(6, 6) * FEED_FORWARD_DAMPING.powi(2);
-            if let Some(chol) = gram.cholesky() {
-                let ff = cols.transpose() * chol.solve(&twist);
-                for slot in 0..arm.len() {
-                    rates[wheels + slot] += ff[slot];
-                }
-            }
+            feed_forward(model, data, tool, arm, (&lin, &ang), &mut rates[wheels..]);
         }
         let peak = rates[wheels..].iter().fold(0.0f64, |m, x| m.max(x.abs()));
         if peak > g.max_joint_rate {
@@ -220,38 +140,156 @@ impl BaselineController {
                 .iter_mut()
                 .for_each(|x| *x *= g.max_joint_rate / peak);
         }
-        // Wheels: base angular rate from momentum conservation, solved for the wheels.
-        let base_rot = Se3::new(data.o_m_i[0].rot, Vector3::zeros());
-        let mbb: SMatrix<f64, 6, 6> = m.fixed_view::<6, 6>(0, 0).into_owned();
-        let chol = mbb.cholesky().expect("mass matrix is SPD");
-        let h_b = (&m * &state.v).rows(0, 6).into_owned();
-        let c: SVector<f64, 6> = chol.solve(&SVector::<f64, 6>::from_column_slice(h_b.as_slice()));
-        let w = |slot: usize| -> SVector<f64, 6> {
-            chol.solve(&m.fixed_view::<6, 1>(0, 6 + joints[slot]).into_owned())
-        };
-        let mut omega_des = base_rot.log().ang * -g.base;
-        if omega_des.norm() > g.max_base_rate {
-            omega_des *= g.max_base_rate / omega_des.norm();
-        }
-        // ω_b = c_ω - Σ_arm W_ω θ̇ - W_ω,wheels θ̇_w  =>  W_ω,wheels θ̇_w = rhs.
-        let mut rhs: Vector3<f64> = c.fixed_rows::<3>(3).into_owned() - omega_des;
-        for slot in wheels..n {
-            rhs -= w(slot).fixed_rows::<3>(3) * rates[slot];
-        }
-        let wheel = wheel_rates(
-            &Matrix3xX::from_columns(
-                &(0..wheels)
-                    .map(|s| w(s).fixed_rows::<3>(3).into_owned())
-                    .collect::<Vec<_>>(),
-            ),
-            &rhs,
-        );
-        rates[..wheels].copy_from_slice(wheel.as_slice());
+        wheel_commands(g, data, &m, &state.v, &joints, wheels, &mut rates);
         let action: Vec<f64> = (0..n).map(|k| rates[k] / scales[k]).collect();
         let peak = action.iter().fold(0.0f64, |m, x| m.max(x.abs()));
         let shrink = if peak > 1.0 { 1.0 / peak } else { 1.0 };
         action.iter().map(|&x| (x * shrink) as f32).collect()
     }
+
+    /// A new plan: the IK solution that puts the tool on the target (ahead
+    /// of a moving one; back from the fixture until aligned with a grasp),
+    /// from the last plan, the configured start or the current angles.
+    fn replan(&mut self, env: &Env, q: &DVector<f64>, arm: &[usize]) {
+        let g = &self.gains;
+        let angles = |q: &DVector<f64>| -> Vec<f64> {
+            arm.iter()
+                .map(|&k| q[env.model().bodies[k + 1].idx_q])
+                .collect()
+        };
+        if self.plan.is_none() {
+            // The episode's start pose: where a redundant arm keeps near.
+            self.ik.set_rest(Some(&angles(q)));
+        }
+        // A moving fixture: where it will be one plan ahead.
+        let (mut p, r) = match env.target_motion() {
+            Some(m) => {
+                let c = env.config();
+                let ahead = f64::from(g.replan_every * c.action.repeat) * c.physics.dt;
+                m.pose_at(env.time() + ahead)
+            }
+            None => env.target(),
+        };
+        let grasp = &env.config().grasp;
+        if grasp.enabled {
+            // The pre-grasp pose until aligned there, then in along the
+            // approach axis (the tool's x), aiming CLOSING_LEAD nearer
+            // than the tool is (a function of the errors alone, so that
+            // a policy observing them can learn it).
+            let e = env.errors();
+            let back =
+                if e.position < PRE_GRASP + 0.01 && e.orientation < ALIGNED * grasp.orientation {
+                    (e.position - CLOSING_LEAD).clamp(-0.02, PRE_GRASP)
+                } else {
+                    PRE_GRASP
+                };
+            p -= r * Vector3::x() * back;
+        }
+        let target = Se3::from_quaternion(&r, p);
+        let ik = &mut self.ik;
+        // The solve from `start`'s arm angles and the current base.
+        let mut solve = |start: &[f64]| {
+            let mut q0 = q.clone();
+            for (&k, &a) in arm.iter().zip(start) {
+                q0[env.model().bodies[k + 1].idx_q] = a;
+            }
+            let e = ik.solve(
+                env.model(),
+                &q0,
+                env.tool_frame(),
+                &target,
+                BASELINE_PLAN.lambda,
+                BASELINE_PLAN.max_iterations,
+            );
+            (ik.q().clone(), reached(e.position, e.orientation))
+        };
+        let (plan, _) = match &self.plan {
+            Some(plan) => solve(&angles(plan)),
+            None if g.ik_start.is_empty() => solve(&angles(q)),
+            None => match solve(&g.ik_start) {
+                held @ (_, true) => held,
+                _ => solve(&angles(q)),
+            },
+        };
+        self.plan = Some(plan);
+    }
+}
+
+/// Adds to `rates` (the arm's slots) the arm rates that move the tool
+/// `tool` with the fixture's twist `(lin, ang)` [m/s, rad/s; world]: damped
+/// least squares on the tool Jacobian's arm columns.
+fn feed_forward(
+    model: &crate::Model,
+    data: &crate::Data,
+    tool: usize,
+    arm: &[usize],
+    (lin, ang): (&Vector3<f64>, &Vector3<f64>),
+    rates: &mut [f64],
+) {
+    // Feed-forward: the arm rates that move the tool with the fixture
+    // (damped least squares on the tool Jacobian's arm columns).
+    let mut jac = DMatrix::zeros(6, model.nv);
+    frame_jacobian(
+        model,
+        data,
+        tool,
+        ReferenceFrame::LocalWorldAligned,
+        &mut jac,
+    );
+    let cols = DMatrix::from_fn(6, arm.len(), |r, c| {
+        jac[(r, model.bodies[arm[c] + 1].idx_v)]
+    });
+    let twist = DVector::from_column_slice(&[lin.x, lin.y, lin.z, ang.x, ang.y, ang.z]);
+    let gram = &cols * cols.transpose() + DMatrix::identity(6, 6) * FEED_FORWARD_DAMPING.powi(2);
+    if let Some(chol) = gram.cholesky() {
+        let ff = cols.transpose() * chol.solve(&twist);
+        for slot in 0..arm.len() {
+            rates[slot] += ff[slot];
+        }
+    }
+}
+
+/// The wheels' rates [rad/s] into `rates[..wheels]`: the base's angular
+/// rate that momentum conservation leaves with the arm's `rates`, turned
+/// toward the attitude by the gains, solved for the wheels (`m` the mass
+/// matrix, `v` the generalized velocity).
+fn wheel_commands(
+    g: &BaselineSection,
+    data: &crate::Data,
+    m: &DMatrix<f64>,
+    v: &DVector<f64>,
+    joints: &[usize],
+    wheels: usize,
+    rates: &mut [f64],
+) {
+    let n = joints.len();
+    // Wheels: base angular rate from momentum conservation, solved for the wheels.
+    let base_rot = Se3::new(data.o_m_i[0].rot, Vector3::zeros());
+    let mbb: SMatrix<f64, 6, 6> = m.fixed_view::<6, 6>(0, 0).into_owned();
+    let chol = mbb.cholesky().expect("mass matrix is SPD");
+    let h_b = (m * v).rows(0, 6).into_owned();
+    let c: SVector<f64, 6> = chol.solve(&SVector::<f64, 6>::from_column_slice(h_b.as_slice()));
+    let w = |slot: usize| -> SVector<f64, 6> {
+        chol.solve(&m.fixed_view::<6, 1>(0, 6 + joints[slot]).into_owned())
+    };
+    let mut omega_des = base_rot.log().ang * -g.base;
+    if omega_des.norm() > g.max_base_rate {
+        omega_des *= g.max_base_rate / omega_des.norm();
+    }
+    // ω_b = c_ω - Σ_arm W_ω θ̇ - W_ω,wheels θ̇_w  =>  W_ω,wheels θ̇_w = rhs.
+    let mut rhs: Vector3<f64> = c.fixed_rows::<3>(3).into_owned() - omega_des;
+    for slot in wheels..n {
+        rhs -= w(slot).fixed_rows::<3>(3) * rates[slot];
+    }
+    let wheel = wheel_rates(
+        &Matrix3xX::from_columns(
+            &(0..wheels)
+                .map(|s| w(s).fixed_rows::<3>(3).into_owned())
+                .collect::<Vec<_>>(),
+        ),
+        &rhs,
+    );
+    rates[..wheels].copy_from_slice(wheel.as_slice());
 }
 
 /// Damping of the feed-forward's least squares [m, rad]: keeps the rates

@@ -236,6 +236,40 @@ impl IkSolver {
         }
     }
 
+    /// [`IkSolver::solve`] with `settings`, or with `free_floating`
+    /// [`IkSolver::solve_free_floating`] from the upright base.
+    pub fn solve_with(
+        &mut self,
+        model: &Model,
+        q0: &DVector<f64>,
+        frame: usize,
+        target: &Se3,
+        settings: &IkSettings,
+        free_floating: bool,
+    ) -> IkErrors {
+        if free_floating {
+            self.solve_free_floating(
+                model,
+                q0,
+                UPRIGHT,
+                frame,
+                target,
+                settings.lambda,
+                settings.max_iterations,
+                settings.rounds,
+            )
+        } else {
+            self.solve(
+                model,
+                q0,
+                frame,
+                target,
+                settings.lambda,
+                settings.max_iterations,
+            )
+        }
+    }
+
     /// [`IkSolver::solve`] for a free-floating robot at rest: the base turned
     /// to attitude `base` (x, y, z, w) and moved so that the robot's centre
     /// of mass stays where it is at `q0` (with no linear momentum the centre

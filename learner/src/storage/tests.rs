@@ -104,7 +104,7 @@ proptest::proptest! {
 }
 
 #[test]
-fn bad_rollouts_are_rejected_with_their_reason() {
+fn bad_values_are_rejected_with_their_reason() {
     let good = vec![0.0f32; layout().len()];
     assert_eq!(verdict(&header(), &good, 0), "ok");
     let mut nan = good.clone();
@@ -152,6 +152,11 @@ fn bad_rollouts_are_rejected_with_their_reason() {
     );
     flag[record + 3] = -1.0;
     assert_eq!(verdict(&one, &flag, 0), "ok", "contact not checked");
+}
+
+#[test]
+fn rollouts_on_the_other_service_are_rejected() {
+    let good = vec![0.0f32; layout().len()];
     // Remote slots only on the remote service, local ones only on the local one.
     let rules = Rules {
         first_remote: 1,
@@ -169,6 +174,11 @@ fn bad_rollouts_are_rejected_with_their_reason() {
             "{route:?} {worker}"
         );
     }
+}
+
+#[test]
+fn bad_headers_are_rejected_with_their_reason() {
+    let good = vec![0.0f32; layout().len()];
     assert_eq!(
         verdict(&header(), &good[1..], 0),
         "a shape that is not the run's",

@@ -26,7 +26,7 @@ fn last_json(out: &str) -> serde_json::Value {
 
 #[test]
 fn train_then_eval_the_checkpoint_and_the_baseline() {
-    let dir = std::env::temp_dir().join(format!("rfsr-learner-cli-{}", std::process::id()));
+    let dir = support::TempDir::new("learner-cli");
     let run = dir.join("run");
     let (code, out, err) = learner(&[
         "train",
@@ -39,7 +39,33 @@ fn train_then_eval_the_checkpoint_and_the_baseline() {
         run.to_str().unwrap(),
     ]);
     assert_eq!(code, 0, "{err}");
-    let s = last_json(&out);
+    check_run_folder(&last_json(&out), &run);
+    let ckpt = run.join("checkpoint.json");
+    check_eval(&ckpt, &dir.join("eval"));
+    let (code, out, err) = learner(&["eval", "--controller", "baseline", "--episodes", "1"]);
+    assert_eq!(code, 0, "{err}");
+    let b = last_json(&out);
+    assert_eq!(b["success_rate"], 1.0);
+    assert!(b["max_base_angle"].as_f64().unwrap() < 0.15);
+
+    check_export(&dir, &run);
+    // Compare: the figures and a table row for the run.
+    let cmp = dir.join("cmp");
+    let (code, out, err) = learner(&[
+        "compare",
+        "--out",
+        cmp.to_str().unwrap(),
+        run.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("| scheduled | 0 | never |"), "{out}");
+    for f in ["mean_length", "mean_return", "success_rate"] {
+        assert!(cmp.join(format!("compare_{f}.png")).exists(), "{f}");
+    }
+}
+
+/// What `learner train` printed (`s`) and wrote into `run`.
+fn check_run_folder(s: &serde_json::Value, run: &Path) {
     assert_eq!(s["env_steps"], 4096);
     assert_eq!(s["updates"], 1);
     for f in [
@@ -56,9 +82,10 @@ fn train_then_eval_the_checkpoint_and_the_baseline() {
     let metrics = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap();
     let line: serde_json::Value = serde_json::from_str(metrics.lines().next().unwrap()).unwrap();
     assert!(line["losses/approx_kl"].as_f64().is_some());
+}
 
-    let ckpt = run.join("checkpoint.json");
-    let traj = dir.join("eval");
+/// `learner eval` of `ckpt` writing its trajectory and figures into `traj`.
+fn check_eval(ckpt: &Path, traj: &Path) {
     let (code, out, err) = learner(&[
         "eval",
         "--checkpoint",
@@ -104,13 +131,12 @@ fn train_then_eval_the_checkpoint_and_the_baseline() {
     assert_eq!(&png[1..4], b"PNG");
     let gif = std::fs::read(traj.join("episode.gif")).unwrap();
     assert_eq!(&gif[..6], b"GIF89a");
+}
 
-    let (code, out, err) = learner(&["eval", "--controller", "baseline", "--episodes", "1"]);
-    assert_eq!(code, 0, "{err}");
-    let b = last_json(&out);
-    assert_eq!(b["success_rate"], 1.0);
-    assert!(b["max_base_angle"].as_f64().unwrap() < 0.15);
-
+/// `learner export` of the run's checkpoint to a policy file and to ONNX,
+/// the run's TensorBoard events, and a config the policy does not take.
+fn check_export(dir: &Path, run: &Path) {
+    let ckpt = run.join("checkpoint.json");
     // Export: the policy without its training state; eval loads it.
     let policy = dir.join("policy.json");
     let (code, _, err) = learner(&[
@@ -173,21 +199,6 @@ fn train_then_eval_the_checkpoint_and_the_baseline() {
     ]);
     assert_ne!(code, 0);
     assert!(err.contains("takes 20 observations"), "{err}");
-
-    // Compare: the figures and a table row for the run.
-    let cmp = dir.join("cmp");
-    let (code, out, err) = learner(&[
-        "compare",
-        "--out",
-        cmp.to_str().unwrap(),
-        run.to_str().unwrap(),
-    ]);
-    assert_eq!(code, 0, "{err}");
-    assert!(out.contains("| scheduled | 0 | never |"), "{out}");
-    for f in ["mean_length", "mean_return", "success_rate"] {
-        assert!(cmp.join(format!("compare_{f}.png")).exists(), "{f}");
-    }
-    std::fs::remove_dir_all(dir).unwrap();
 }
 
 #[test]

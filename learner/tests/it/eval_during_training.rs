@@ -20,15 +20,14 @@ fn run(
     tag: &str,
     updates: usize,
     eval: impl FnOnce(&mut RunConfig),
-) -> (std::path::PathBuf, learner::runner::Outcome) {
-    let dir = std::env::temp_dir().join(format!("rfsr-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+) -> (support::TempDir, learner::runner::Outcome) {
+    let dir = support::TempDir::new(tag);
     let mut c = support::small_config(100, 64, 4, 13);
     c.reset.joint_noise = 0.2;
     eval(&mut c);
     c.validate().unwrap();
     let options = TrainOptions {
-        run_dir: Some(dir.clone()),
+        run_dir: Some(dir.to_path_buf()),
         ..TrainOptions::single((updates * 64 * 4) as u64)
     };
     let out = train(&c, &options).unwrap();
@@ -65,7 +64,6 @@ fn best_json_reproduces_the_logged_evaluation() {
     assert_eq!(bits(s.mean_steps_to_goal), bits(best.mean_steps));
     assert_eq!(bits(s.max_base_angle), bits(best.max_base_angle));
     assert!(best.max_base_angle > 0.0);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// `ppo.eval_patience`: the run ends at the evaluation that makes `patience`
@@ -96,7 +94,6 @@ fn training_stops_on_a_plateau_when_asked() {
             .updates,
         out.updates
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// `task.success_stages`: the run starts at the loosest thresholds, moves a
@@ -136,7 +133,6 @@ fn the_tolerance_curriculum_tightens_on_passed_evaluations() {
     assert_eq!(e.stage(), 2);
     assert!(best >= 3);
     assert_eq!(out.updates, updates);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// A curriculum without evaluations to move it is refused.

@@ -72,7 +72,6 @@ fn a_checkpoint_that_cannot_be_written_keeps_the_last_one() {
     assert_eq!(done["updates"], 4);
     assert_eq!(done["actor"], straight["actor"]);
     assert_eq!(done["critic"], straight["critic"]);
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[cfg(unix)]
@@ -121,5 +120,4 @@ fn metrics_that_cannot_be_written_stop_the_run_and_a_torn_line_resumes() {
         .map(|r| r["update"].as_u64().unwrap())
         .collect();
     assert_eq!(updates, [1, 2, 3, 4]);
-    std::fs::remove_dir_all(&dir).unwrap();
 }

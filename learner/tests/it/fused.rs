@@ -9,8 +9,7 @@ use crate::support;
 
 #[test]
 fn fused_and_burns_adam_train_the_same() {
-    let base = std::env::temp_dir().join(format!("rfsr-fused-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&base);
+    let base = support::TempDir::new("fused");
     let steps = 3 * 64 * 4;
     let mut bits = Vec::new();
     for fused in [true, false] {
@@ -33,5 +32,4 @@ fn fused_and_burns_adam_train_the_same() {
         bits[0] == bits[1],
         "fused and burn's Adam trained differently"
     );
-    let _ = std::fs::remove_dir_all(&base);
 }

@@ -84,8 +84,7 @@ fn params(run_dir: &Path) -> (Vec<u32>, Vec<u32>) {
 
 #[test]
 fn two_worker_processes_train_and_survive_a_kill() {
-    let base = std::env::temp_dir().join(format!("rfsr-pipeline-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&base);
+    let base = support::TempDir::new("pipeline");
     let config = small_config(&base);
 
     // Clean run.
@@ -145,5 +144,4 @@ fn two_worker_processes_train_and_survive_a_kill() {
     );
     let run = s["run"].as_str().unwrap();
     assert_eq!(resources_of_run(run, Variant::Ipc), Vec::<String>::new());
-    let _ = std::fs::remove_dir_all(&base);
 }

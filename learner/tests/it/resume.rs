@@ -38,8 +38,7 @@ fn options(dir: &Path, steps: u64, resume: bool, init: Option<&Path>) -> TrainOp
 
 #[test]
 fn init_starts_a_new_run_from_a_checkpoints_networks() {
-    let base = std::env::temp_dir().join(format!("rfsr-init-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&base);
+    let base = support::TempDir::new("init");
     let c = small();
     let per_update = 64 * 4;
     run(&c, &base.join("a"), 2 * per_update, false);
@@ -72,7 +71,6 @@ fn init_starts_a_new_run_from_a_checkpoints_networks() {
     .unwrap_err()
     .to_string();
     assert!(err.contains("checkpoint.json"), "{err}");
-    let _ = std::fs::remove_dir_all(&base);
 }
 
 /// Every learning-rate schedule; the adaptive one moves the rate, which the
@@ -121,8 +119,7 @@ fn resumed_mission_run_equals_the_straight_run() {
 }
 
 fn resumed_equals_straight(c: &RunConfig, name: &str) {
-    let base = std::env::temp_dir().join(format!("rfsr-resume-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&base);
+    let base = support::TempDir::new(&format!("resume-{name}"));
     let c = c.clone();
     let per_update = 64 * 4;
     let straight = run(&c, &base.join("straight"), 6 * per_update, false);
@@ -210,5 +207,4 @@ fn resumed_equals_straight(c: &RunConfig, name: &str) {
     let halves = scalars("halves");
     assert_eq!(halves.len(), 7, "the version event and 6 updates");
     assert_eq!(scalars("straight"), halves);
-    let _ = std::fs::remove_dir_all(&base);
 }

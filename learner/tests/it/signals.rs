@@ -162,7 +162,6 @@ fn a_stop_signal_at_any_moment_is_a_clean_stop() {
         stopped_early >= 5,
         "{stopped_early} of 10 stopped before the end"
     );
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 /// The same with a remote worker (`sim-worker join` over zenoh on
@@ -263,7 +262,6 @@ fn with_a_remote_worker_a_stop_signal_is_a_clean_stop() {
         left_when_told >= 2,
         "{left_when_told} of 3 workers left when told"
     );
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 /// A worker process that sends a rollout no environment makes (an arm joint
@@ -299,5 +297,4 @@ fn a_worker_process_that_sends_a_bad_rollout_is_restarted() {
     );
     assert_eq!(n["accepted"], n["trained"]);
     assert_eq!(c["updates"].as_u64(), Some(6));
-    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -118,43 +118,7 @@ pub fn fingerprint(out: &Outcome, c: &Checkpoint) -> String {
     )
 }
 
-/// A fresh temporary folder `rfsr-<name>-<pid>`, removed when dropped (a
-/// failing test leaves nothing behind; `RFSR_KEEP_TEST_DIRS=1` keeps it to
-/// look at).
-#[derive(Debug)]
-pub struct TempDir(PathBuf);
-
-impl TempDir {
-    /// Makes the folder anew (a leftover of an earlier run is removed).
-    pub fn new(name: &str) -> TempDir {
-        let dir = std::env::temp_dir().join(format!("rfsr-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        TempDir(dir)
-    }
-}
-
-impl std::ops::Deref for TempDir {
-    type Target = std::path::Path;
-
-    fn deref(&self) -> &std::path::Path {
-        &self.0
-    }
-}
-
-impl AsRef<std::path::Path> for TempDir {
-    fn as_ref(&self) -> &std::path::Path {
-        &self.0
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        if std::env::var_os("RFSR_KEEP_TEST_DIRS").is_none() {
-            let _ = std::fs::remove_dir_all(&self.0);
-        }
-    }
-}
+pub use rfsr_tests::TempDir;
 
 /// A fresh [`TempDir`] `rfsr-<name>-<pid>` holding `small.toml`: the
 /// paper config with 4 envs x 64 steps an update (256 env steps), 2 epochs,

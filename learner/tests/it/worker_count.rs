@@ -42,8 +42,7 @@ fn run_config(c: &RunConfig, launch: Launch, dir: &Path) -> (Outcome, Checkpoint
 
 #[test]
 fn one_two_four_workers_and_threads_train_the_same() {
-    let base = std::env::temp_dir().join(format!("rfsr-workers-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&base);
+    let base = support::TempDir::new("workers");
     let learner = PathBuf::from(env!("CARGO_BIN_EXE_learner"));
     let own = |workers| Launch::Processes {
         workers,
@@ -91,15 +90,13 @@ fn one_two_four_workers_and_threads_train_the_same() {
         msg.contains("ppo.envs = 4") && msg.contains("3 workers"),
         "{msg}"
     );
-    let _ = std::fs::remove_dir_all(&base);
 }
 
 /// `c` trained with one thread (the reference), four threads and two
 /// `sim-worker` processes: the same bit for bit. Returns the reference's
 /// checkpoint.
 fn same_on_threads_and_processes(c: &RunConfig, name: &str) -> Checkpoint {
-    let base = std::env::temp_dir().join(format!("rfsr-workers-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&base);
+    let base = support::TempDir::new(&format!("workers-{name}"));
     let (reference, ckpt) = run_config(c, Launch::Threads(1), &base.join("threads-1"));
     assert!(reference.episodes > 0, "episodes finish");
     let expected = fingerprint(&reference, &ckpt);
@@ -121,7 +118,6 @@ fn same_on_threads_and_processes(c: &RunConfig, name: &str) -> Checkpoint {
             "{name}: {launch_name} trained differently"
         );
     }
-    let _ = std::fs::remove_dir_all(&base);
     ckpt
 }
 

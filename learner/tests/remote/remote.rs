@@ -54,10 +54,8 @@ pub(super) fn join_options(endpoint: &str, tag: &str) -> JoinOptions {
     }
 }
 
-pub(super) fn temp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("rfsr-remote-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
+pub(super) fn temp(name: &str) -> support::TempDir {
+    support::TempDir::new(&format!("remote-{name}"))
 }
 
 /// `c` trained into `dir` by 1 local worker thread and 1 remote worker
@@ -109,13 +107,13 @@ fn one_local_and_one_remote_worker_train_like_two_local() {
     let c = config();
     let steps = 3 * (c.ppo.n_steps * c.ppo.envs) as u64;
     let (a, b) = (temp("two-local"), temp("local-remote"));
-    let local = train_locally(&c, a.clone(), steps);
+    let local = train_locally(&c, a.to_path_buf(), steps);
     let endpoint = free_endpoint();
     let stop = AtomicBool::new(false);
     let opts = join_options(&endpoint, "same");
     let (remote, joined) = std::thread::scope(|s| {
         let worker = s.spawn(|| join(&opts, &stop, |_| {}));
-        let remote = train_with_remote(&c, b.clone(), endpoint.clone(), None, steps);
+        let remote = train_with_remote(&c, b.to_path_buf(), endpoint.clone(), None, steps);
         (remote, worker.join().expect("the worker thread"))
     });
     let remote = remote.unwrap();
@@ -132,7 +130,6 @@ fn one_local_and_one_remote_worker_train_like_two_local() {
     for run in [&local.run, &remote.run] {
         assert_eq!(resources_of_run(run, Variant::Local), Vec::<String>::new());
     }
-    let _ = (std::fs::remove_dir_all(&a), std::fs::remove_dir_all(&b));
 }
 
 #[test]
@@ -313,7 +310,6 @@ fn a_remote_worker_killed_mid_run_is_counted_and_replaced() {
     assert!(at_loss < updates, "the worker was lost mid-run");
     let run = summary["run"].as_str().unwrap();
     assert_eq!(resources_of_run(run, Variant::Ipc), Vec::<String>::new());
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// A TCP relay from a port of its own to `target`, whose connections
@@ -381,7 +377,7 @@ fn a_cut_link_connection_is_counted_and_the_slot_rejoined() {
         let run = s.spawn(|| {
             train_with_remote(
                 &c,
-                dir.clone(),
+                dir.to_path_buf(),
                 endpoint.clone(),
                 None,
                 (updates * c.ppo.n_steps * c.ppo.envs) as u64,
@@ -405,7 +401,6 @@ fn a_cut_link_connection_is_counted_and_the_slot_rejoined() {
     assert_eq!(out.counters.remote_lost, 1, "{:?}", out.counters);
     assert_eq!(second.reply.slot, 1);
     assert!(second.reply.acked >= 3, "the slot continues its sequence");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// `learner train` on the paper config, one worker thread, 512 steps,
@@ -467,7 +462,6 @@ fn a_learner_gives_up_when_its_remote_workers_miss_the_join_timeout() {
         )) && err.contains("--join-timeout"),
         "{err}"
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// Where the fields of an outgoing rollout start (the layout's order).
@@ -542,7 +536,8 @@ fn a_worker_that_sends_a_bad_rollout_is_dropped_and_replaced() {
     let stop = AtomicBool::new(false);
     let mut refusals = Vec::new();
     let (outcome, clean) = std::thread::scope(|s| {
-        let learner = s.spawn(|| train_with_remote(&c, dir.clone(), endpoint.clone(), None, steps));
+        let learner =
+            s.spawn(|| train_with_remote(&c, dir.to_path_buf(), endpoint.clone(), None, steps));
         for (k, (_, tamper)) in cases.iter().enumerate() {
             let opts = JoinOptions {
                 tamper: Some(*tamper),
@@ -575,5 +570,4 @@ fn a_worker_that_sends_a_bad_rollout_is_dropped_and_replaced() {
     assert_eq!(outcome.counters.trained, 2 * outcome.updates as u64);
     let ckpt = Checkpoint::load(&dir.join("checkpoint.json")).unwrap();
     assert!(ckpt.actor.iter().all(|x| x.is_finite()));
-    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -65,12 +65,19 @@ fn admits_only(
         temp(&format!("{name}-local")),
         temp(&format!("{name}-remote")),
     );
-    let local = train_locally(&c, a.clone(), steps);
+    let local = train_locally(&c, a.to_path_buf(), steps);
     let stop = AtomicBool::new(false);
     let mut admitted = Vec::new();
     let (remote, joined) = std::thread::scope(|s| {
-        let learner = s
-            .spawn(|| train_with_remote(&c, b.clone(), listen, Some(learner_config.into()), steps));
+        let learner = s.spawn(|| {
+            train_with_remote(
+                &c,
+                b.to_path_buf(),
+                listen,
+                Some(learner_config.into()),
+                steps,
+            )
+        });
         let strangers: Vec<_> = bad
             .iter()
             .map(|(what, opts)| (*what, s.spawn(|| join(opts, &stop, |_| {}))))
@@ -100,7 +107,6 @@ fn admits_only(
         fingerprint(&remote, &ckpt(&b)) == fingerprint(&local, &ckpt(&a)),
         "the admitted worker trained differently from a local one"
     );
-    let _ = (std::fs::remove_dir_all(&a), std::fs::remove_dir_all(&b));
 }
 
 /// A port on 127.0.0.1 that nothing listens on right now.
@@ -192,7 +198,6 @@ fn mutual_tls_admits_only_workers_with_the_runs_certificates() {
             ),
         ],
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// A shared secret (zenoh's user-password authentication): the learner holds
@@ -267,5 +272,4 @@ fn a_shared_secret_admits_only_workers_that_know_it() {
             ("no credentials", with("none", None, 6)),
         ],
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -7,7 +7,7 @@ use super::observe::canonical;
 use super::{Env, EnvError};
 use crate::config::RobotDraw;
 use crate::env::contact::Pairs;
-use crate::env::ik::{reached, REACH_CHECK, UPRIGHT};
+use crate::env::ik::{reached, REACH_CHECK};
 use crate::env::target::{random_direction, TargetMotion};
 use crate::model::BodyScale;
 use crate::spatial::Se3;
@@ -196,27 +196,8 @@ impl Env {
                     let (tp, tr) = m.map_or((p, r), |m| m.pose_at(t));
                     let target = Se3::from_quaternion(&tr, tp);
                     let start = if k == 0 { &s.q } else { &self.ik_warm };
-                    let e = if c.reset.free_floating_reach {
-                        ik.solve_free_floating(
-                            model,
-                            start,
-                            UPRIGHT,
-                            tool,
-                            &target,
-                            REACH_CHECK.lambda,
-                            REACH_CHECK.max_iterations,
-                            REACH_CHECK.rounds,
-                        )
-                    } else {
-                        ik.solve(
-                            model,
-                            start,
-                            tool,
-                            &target,
-                            REACH_CHECK.lambda,
-                            REACH_CHECK.max_iterations,
-                        )
-                    };
+                    let free = c.reset.free_floating_reach;
+                    let e = ik.solve_with(model, start, tool, &target, &REACH_CHECK, free);
                     self.ik_warm.copy_from(ik.q());
                     reached(e.position, e.orientation)
                 }),
@@ -246,11 +227,24 @@ impl Env {
                 break;
             }
         }
+        self.begin_episode(position, rotation, motion);
+        found
+    }
+
+    /// The episode's start with its target drawn: the target, the action
+    /// delay, the client, the errors, the contact distances and the first
+    /// noise.
+    fn begin_episode(
+        &mut self,
+        position: Vector3<f64>,
+        rotation: UnitQuaternion<f64>,
+        motion: Option<TargetMotion>,
+    ) {
         self.target_position = position;
         self.target_rotation = rotation;
         self.motion = motion;
         self.held = 0;
-        let max_delay = c.sensing.action_delay;
+        let max_delay = self.config.sensing.action_delay;
         if max_delay > 0 {
             self.delay = self.rng.random_range(0..=max_delay);
         }
@@ -261,7 +255,6 @@ impl Env {
         self.update_errors();
         self.refresh_contact();
         self.draw_noise();
-        found
     }
 
     /// [`Env::draw_start`] until the start touches nothing (with

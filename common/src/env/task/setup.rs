@@ -195,6 +195,41 @@ pub struct Env {
     pub(super) grasp: Option<Box<Grasp>>,
 }
 
+/// Each action entry's full-scale rate [rad/s]: the wheels', then the arm's.
+fn action_scales(config: &RunConfig, roles: &Roles) -> Vec<f64> {
+    (0..roles.action_dim())
+        .map(|k| {
+            if k < roles.wheels {
+                config.action.wheel_speed
+            } else {
+                config.action.joint_speed
+            }
+        })
+        .collect()
+}
+
+/// Refuses a grasp whose client can bring more angular momentum than the
+/// wheels can store (`EnvError::Budget`).
+fn check_budget(
+    config: &RunConfig,
+    model: &Model,
+    roles: &Roles,
+    client: Option<&ClientBody>,
+) -> Result<(), EnvError> {
+    let budget = wheel_budget(
+        model,
+        &roles.joints[..roles.wheels],
+        config.action.wheel_speed,
+    );
+    let robot_mass: f64 = model.bodies.iter().map(|b| b.inertia.mass).sum();
+    let lever = client.map_or(0.0, |c| c.lever);
+    let brought = client_momentum(config, robot_mass, lever);
+    if brought > budget {
+        return Err(EnvError::Budget { brought, budget });
+    }
+    Ok(())
+}
+
 impl Env {
     /// An environment for `config` with its own random stream `(seed, stream)`,
     /// reset to its first episode.
@@ -212,15 +247,7 @@ impl Env {
     ) -> Result<Env, EnvError> {
         let roles = Roles::resolve(&config.task, &model, &config.physics.urdf)?;
         let n = roles.action_dim();
-        let action_scale = (0..n)
-            .map(|k| {
-                if k < roles.wheels {
-                    config.action.wheel_speed
-                } else {
-                    config.action.joint_speed
-                }
-            })
-            .collect();
+        let action_scale = action_scales(config, &roles);
         let state = State::neutral(&model);
         let neutral_q = state.q.clone();
         let ik = config
@@ -252,17 +279,7 @@ impl Env {
             .enabled
             .then(|| Box::new(Grasp::new(model.frames[roles.tool].body, model.nv)));
         if grasp.is_some() {
-            let budget = wheel_budget(
-                &model,
-                &roles.joints[..roles.wheels],
-                config.action.wheel_speed,
-            );
-            let robot_mass: f64 = model.bodies.iter().map(|b| b.inertia.mass).sum();
-            let lever = client.as_ref().map_or(0.0, |c| c.lever);
-            let brought = client_momentum(config, robot_mass, lever);
-            if brought > budget {
-                return Err(EnvError::Budget { brought, budget });
-            }
+            check_budget(config, &model, &roles, client.as_ref())?;
         }
         let sim = Simulator::new(model, config.physics_config());
         let layout = ObsLayout::new(config);
