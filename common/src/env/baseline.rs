@@ -95,7 +95,6 @@ impl BaselineController {
     /// The action in [-1, 1] for `env`'s current state (scaled down as a whole
     /// vector if any entry would exceed 1, so the direction is kept).
     pub fn action(&mut self, env: &mut Env) -> Vec<f32> {
-        let g = &self.gains;
         let state = env.state().clone();
         let joints = env.action_joints().to_vec();
         let scales = env.action_scales().to_vec();
@@ -106,7 +105,7 @@ impl BaselineController {
         // stack's momentum, turning the base back to its attitude.
         let held = env.grasped();
         // Arm: track an IK solution for the current base pose.
-        if !held && (self.plan.is_none() || self.steps % g.replan_every == 0) {
+        if !held && (self.plan.is_none() || self.steps % self.gains.replan_every == 0) {
             self.replan(env, &state.q, arm);
         }
         let g = &self.gains;
@@ -193,13 +192,13 @@ impl BaselineController {
             for (&k, &a) in arm.iter().zip(start) {
                 q0[env.model().bodies[k + 1].idx_q] = a;
             }
-            let e = ik.solve(
+            let e = ik.solve_with(
                 env.model(),
                 &q0,
                 env.tool_frame(),
                 &target,
-                BASELINE_PLAN.lambda,
-                BASELINE_PLAN.max_iterations,
+                &BASELINE_PLAN,
+                false,
             );
             (ik.q().clone(), reached(e.position, e.orientation))
         };
