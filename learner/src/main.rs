@@ -504,7 +504,8 @@ struct TrainArgs {
     #[arg(long, requires = "listen")]
     insecure: bool,
     /// Give up when the remote workers have not all joined within this many
-    /// seconds (default: wait until they do, or Ctrl-C).
+    /// seconds, at the start or after one was lost (default: wait until they
+    /// do, or Ctrl-C).
     #[arg(long, requires = "listen", value_name = "SECONDS")]
     join_timeout: Option<f64>,
 }

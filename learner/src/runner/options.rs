@@ -42,8 +42,9 @@ pub struct RemoteWorkers {
     /// Listen on a non-loopback address without authentication (the user's
     /// explicit choice; refused otherwise).
     pub insecure: bool,
-    /// Give up when not every remote worker joined within this long
-    /// (`--join-timeout`); None waits until they do or a stop is asked for.
+    /// Give up when not every remote worker joined within this long, at the
+    /// start or after one was lost (`--join-timeout`); None waits until they
+    /// do or a stop is asked for.
     pub join_timeout: Option<std::time::Duration>,
 }
 

@@ -20,9 +20,13 @@ const REPUBLISH: Duration = Duration::from_secs(1);
 pub(super) struct Remote {
     #[cfg(feature = "remote")]
     hub: Option<rfsr_common::link::Hub>,
-    /// How long [`Remote::wait_for_workers`] waits (`--join-timeout`).
+    /// How long a remote slot may stay empty (`--join-timeout`): at the
+    /// start ([`Remote::wait_for_workers`]) and after its worker was lost.
     #[cfg(feature = "remote")]
     join_timeout: Option<Duration>,
+    /// Since when a slot has been empty mid-run (its worker lost or dropped).
+    #[cfg(feature = "remote")]
+    vacant_since: std::cell::Cell<Option<std::time::Instant>>,
 }
 
 impl Remote {
@@ -66,7 +70,11 @@ impl Remote {
                 None => None,
             };
             let join_timeout = opts.remote.as_ref().and_then(|r| r.join_timeout);
-            Ok(Remote { hub, join_timeout })
+            Ok(Remote {
+                hub,
+                join_timeout,
+                vacant_since: std::cell::Cell::new(None),
+            })
         }
         #[cfg(not(feature = "remote"))]
         Ok(Remote {})
@@ -117,7 +125,8 @@ impl Remote {
     /// happened to the remote workers (counting the lost ones), and says
     /// whether the current weights should go out again (rollouts still
     /// missing `REPUBLISH` after the last publish; workers that have them
-    /// ignore them).
+    /// ignore them). An error when a slot whose worker was lost has stayed
+    /// empty for longer than the join timeout.
     #[cfg_attr(not(feature = "remote"), allow(unused_variables))]
     pub(super) fn after_receive(
         &self,
@@ -125,14 +134,41 @@ impl Remote {
         bar: &indicatif::ProgressBar,
         ready: bool,
         since_published: Duration,
-    ) -> bool {
+    ) -> anyhow::Result<bool> {
         #[cfg(feature = "remote")]
         if let Some(hub) = &self.hub {
             hub.note_acked(&state.last_sequence);
             self.events(bar, Some(&mut state.counters));
-            return !ready && since_published >= REPUBLISH;
+            self.check_vacancy(hub)?;
+            return Ok(!ready && since_published >= REPUBLISH);
         }
-        false
+        Ok(false)
+    }
+
+    /// Mid-run, a slot whose worker was lost waits for another to join in
+    /// its place, for at most the join timeout.
+    #[cfg(feature = "remote")]
+    fn check_vacancy(&self, hub: &rfsr_common::link::Hub) -> anyhow::Result<()> {
+        if hub.joined() == hub.expected() {
+            self.vacant_since.set(None);
+            return Ok(());
+        }
+        let since = self
+            .vacant_since
+            .get()
+            .unwrap_or_else(std::time::Instant::now);
+        self.vacant_since.set(Some(since));
+        if let Some(limit) = self.join_timeout.filter(|l| since.elapsed() > *l) {
+            anyhow::bail!(
+                "{} of {} remote worker slot(s) at {} stayed empty for {} s after their worker \
+                 was lost, and no worker joined in its place (--join-timeout)",
+                hub.expected() - hub.joined(),
+                hub.expected(),
+                hub.endpoint(),
+                limit.as_secs_f64()
+            );
+        }
+        Ok(())
     }
 
     /// Drops the remote worker that sent a rollout that failed validation:

@@ -210,7 +210,7 @@ impl<S: Service> Runner<'_, S> {
                 &self.bar,
                 self.store.ready(),
                 self.published.get().elapsed(),
-            );
+            )?;
             if republish {
                 self.publish(state, false)?;
             }

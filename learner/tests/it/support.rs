@@ -150,9 +150,11 @@ pub fn small_config_file(
 pub const REMOTE_JOIN_TIMEOUT_S: u64 = 120;
 
 /// The tests that open zenoh sessions on loopback ports hold this while
-/// they run: one at a time, as when they were a test binary of their own
-/// (in one binary with the rest, several at once on a loaded 2-core machine
-/// made a TLS join miss its learner and the run wait for its worker).
+/// they run: one at a time. Every zenoh session of a process shares zenoh's
+/// runtime threads, and with all the remote tests at once the mutual-TLS
+/// worker lost its learner just after joining in 4 of 13 runs (each side saw
+/// the other's liveliness token vanish). One at a time it passed in the 6
+/// runs made to check, though it has failed so twice at 4 test threads.
 pub fn network() -> std::sync::MutexGuard<'static, ()> {
     static NETWORK: std::sync::Mutex<()> = std::sync::Mutex::new(());
     NETWORK

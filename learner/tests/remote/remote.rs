@@ -9,7 +9,8 @@
 //! - With mutual TLS (certificates made at test time) or a shared secret
 //!   (zenoh's user-password authentication), only workers holding the run's
 //!   credentials get an answer; the others give up and the run is unaffected.
-//! - A learner whose workers miss `--join-timeout` gives up, saying so.
+//! - A learner whose workers miss `--join-timeout` gives up, saying so, at the
+//!   start and when a lost worker's slot stays empty.
 //! - `sim-worker join` killed with -9 mid-run: the learner counts it lost, a
 //!   worker joining in its place continues the slot, the run finishes, the
 //!   worker exits 0 at the end and no iceoryx2 resource of the run is left.
@@ -24,7 +25,7 @@ use rfsr_common::worker::Tamper;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use crate::support;
@@ -461,6 +462,61 @@ fn a_learner_gives_up_when_its_remote_workers_miss_the_join_timeout() {
             "0 of 1 remote worker(s) joined at {endpoint} within 0.5 s"
         )) && err.contains("--join-timeout"),
         "{err}"
+    );
+}
+
+/// A slot whose worker left mid-run waits for another worker for at most
+/// `--join-timeout`; then the run ends with an error saying so (without the
+/// bound it waits until Ctrl-C).
+#[test]
+fn a_learner_gives_up_when_a_lost_workers_slot_stays_empty() {
+    let _network = support::network();
+    let c = config();
+    let endpoint = free_endpoint();
+    let dir = temp("vacant");
+    let metrics = dir.join("metrics.jsonl");
+    let stop = AtomicBool::new(false);
+    let updates = 1000;
+    let (run, joined) = std::thread::scope(|s| {
+        let run = s.spawn(|| {
+            train(
+                &c,
+                &TrainOptions {
+                    run_dir: Some(dir.to_path_buf()),
+                    launch: Launch::Threads(1),
+                    remote: Some(RemoteWorkers {
+                        listen: endpoint.clone(),
+                        workers: 1,
+                        zenoh_config: None,
+                        insecure: false,
+                        join_timeout: Some(Duration::from_secs(1)),
+                    }),
+                    ..TrainOptions::single((updates * c.ppo.n_steps * c.ppo.envs) as u64)
+                },
+            )
+        });
+        let worker = s.spawn(|| join(&join_options(&endpoint, "leaves"), &stop, |_| {}));
+        wait_for(60, "a few updates with the remote worker", || {
+            let ended = run.is_finished() || worker.is_finished();
+            ended || std::fs::read_to_string(&metrics).map_or(0, |t| t.lines().count()) >= 2
+        });
+        stop.store(true, Ordering::SeqCst);
+        (run.join().unwrap(), worker.join().unwrap())
+    });
+    let e = match (run, joined) {
+        (Err(e), Ok(_)) => format!("{e:#}"),
+        (r, j) => panic!(
+            "expected the run to give up and the worker to leave when asked: \
+             the run {:?}, the worker {:?}",
+            r.map(|o| o.updates),
+            j.map(|j| j.summary.rollouts)
+        ),
+    };
+    assert!(
+        e.contains(&format!(
+            "1 of 1 remote worker slot(s) at {endpoint} stayed empty for 1 s"
+        )) && e.contains("--join-timeout"),
+        "{e}"
     );
 }
 

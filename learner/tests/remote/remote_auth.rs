@@ -97,8 +97,14 @@ fn admits_only(
         (learner.join().expect("the learner's thread"), joined)
     });
     assert!(admitted.is_empty(), "{admitted:?}");
-    let remote = remote.unwrap();
-    let joined = joined.expect("the admitted worker ends when the run does");
+    let (remote, joined) = match (remote, joined) {
+        (Ok(r), Ok(j)) => (r, j),
+        (r, j) => panic!(
+            "the learner: {:?}; the admitted worker (which should end when the run does): {:?}",
+            r.err(),
+            j.err()
+        ),
+    };
     assert_eq!((joined.reply.slot, joined.reply.workers), (1, 2));
     assert_eq!(remote.counters.accepted, 2 * remote.updates as u64);
     assert_eq!(remote.counters.dropped() + remote.counters.remote_lost, 0);
