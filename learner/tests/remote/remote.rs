@@ -496,7 +496,9 @@ fn a_learner_gives_up_when_a_lost_workers_slot_stays_empty() {
             )
         });
         let worker = s.spawn(|| join(&join_options(&endpoint, "leaves"), &stop, |_| {}));
-        wait_for(60, "a few updates with the remote worker", || {
+        // Longer than the worker's own join timeout (60 s): a worker that
+        // cannot join ends, and its error is reported below.
+        wait_for(90, "a few updates with the remote worker", || {
             let ended = run.is_finished() || worker.is_finished();
             ended || std::fs::read_to_string(&metrics).map_or(0, |t| t.lines().count()) >= 2
         });
