@@ -59,6 +59,22 @@ pub(super) fn temp(name: &str) -> support::TempDir {
     support::TempDir::new(&format!("remote-{name}"))
 }
 
+/// One remote worker joining at `listen` (zenoh config `zenoh_config`),
+/// the learner waiting at most `join_timeout` for it.
+fn one_remote(
+    listen: impl Into<String>,
+    zenoh_config: Option<PathBuf>,
+    join_timeout: Duration,
+) -> RemoteWorkers {
+    RemoteWorkers {
+        listen: listen.into(),
+        workers: 1,
+        zenoh_config,
+        insecure: false,
+        join_timeout: Some(join_timeout),
+    }
+}
+
 /// `c` trained into `dir` by 1 local worker thread and 1 remote worker
 /// joining at `listen` (zenoh config `zenoh_config`), for `steps` env steps.
 pub(super) fn train_with_remote(
@@ -73,13 +89,11 @@ pub(super) fn train_with_remote(
         &TrainOptions {
             run_dir: Some(dir),
             launch: Launch::Threads(1),
-            remote: Some(RemoteWorkers {
-                listen: listen.into(),
-                workers: 1,
+            remote: Some(one_remote(
+                listen,
                 zenoh_config,
-                insecure: false,
-                join_timeout: Some(Duration::from_secs(support::REMOTE_JOIN_TIMEOUT_S)),
-            }),
+                Duration::from_secs(support::REMOTE_JOIN_TIMEOUT_S),
+            )),
             ..TrainOptions::single(steps)
         },
     )
@@ -153,13 +167,11 @@ fn other_builds_other_runs_and_no_learner_are_refused_clearly() {
                 &c,
                 &TrainOptions {
                     launch: Launch::Threads(1),
-                    remote: Some(RemoteWorkers {
-                        listen: endpoint.clone(),
-                        workers: 1,
-                        zenoh_config: None,
-                        insecure: false,
-                        join_timeout: Some(Duration::from_secs(support::REMOTE_JOIN_TIMEOUT_S)),
-                    }),
+                    remote: Some(one_remote(
+                        endpoint.clone(),
+                        None,
+                        Duration::from_secs(support::REMOTE_JOIN_TIMEOUT_S),
+                    )),
                     ..TrainOptions::single((c.ppo.n_steps * c.ppo.envs) as u64)
                 },
             )
@@ -484,13 +496,7 @@ fn a_learner_gives_up_when_a_lost_workers_slot_stays_empty() {
                 &TrainOptions {
                     run_dir: Some(dir.to_path_buf()),
                     launch: Launch::Threads(1),
-                    remote: Some(RemoteWorkers {
-                        listen: endpoint.clone(),
-                        workers: 1,
-                        zenoh_config: None,
-                        insecure: false,
-                        join_timeout: Some(Duration::from_secs(1)),
-                    }),
+                    remote: Some(one_remote(endpoint.clone(), None, Duration::from_secs(1))),
                     ..TrainOptions::single((updates * c.ppo.n_steps * c.ppo.envs) as u64)
                 },
             )
