@@ -16,6 +16,10 @@ use std::time::Duration;
 #[cfg_attr(not(feature = "remote"), allow(dead_code))]
 const REPUBLISH: Duration = Duration::from_secs(1);
 
+/// How long the end of a run waits for its remote workers to leave.
+#[cfg_attr(not(feature = "remote"), allow(dead_code))]
+const LEAVE: Duration = Duration::from_secs(10);
+
 /// The learner's end of the link to its remote workers, if the run takes any.
 pub(super) struct Remote {
     #[cfg(feature = "remote")]
@@ -181,11 +185,46 @@ impl Remote {
         }
     }
 
-    /// Closes the link: the remote workers got the stop over it and leave.
+    /// After the run's stop went out: waits up to `LEAVE` for every remote
+    /// worker to leave, sending the stop again every `REPUBLISH` (zenoh
+    /// keeps no history, and a loaded worker may be slow to see it); says
+    /// so when some stay (they will see the learner gone).
+    #[cfg_attr(not(feature = "remote"), allow(unused_variables, unused_mut))]
+    pub(super) fn see_workers_out(
+        &self,
+        bar: &indicatif::ProgressBar,
+        mut republish: impl FnMut(),
+    ) {
+        #[cfg(feature = "remote")]
+        if let Some(hub) = &self.hub {
+            let started = std::time::Instant::now();
+            let mut sent = started;
+            while hub.joined() > 0 && started.elapsed() < LEAVE {
+                if sent.elapsed() >= REPUBLISH {
+                    republish();
+                    sent = std::time::Instant::now();
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            if hub.joined() > 0 {
+                super::control::say(
+                    bar,
+                    format!(
+                        "warning: {} remote worker(s) had not left {} s after the stop: they will \
+                         see the learner gone",
+                        hub.joined(),
+                        LEAVE.as_secs_f64()
+                    ),
+                );
+            }
+        }
+    }
+
+    /// Closes the link (after [`Remote::see_workers_out`]).
     pub(super) fn close(self) {
         #[cfg(feature = "remote")]
         if let Some(hub) = self.hub {
-            if let Err(e) = hub.close(Duration::from_secs(5)) {
+            if let Err(e) = hub.close(Duration::ZERO) {
                 eprintln!("warning: closing the link: {e}");
             }
         }

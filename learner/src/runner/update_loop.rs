@@ -260,14 +260,18 @@ impl<S: Service> Runner<'_, S> {
         Ok(())
     }
 
-    /// Publishes the current policy (version = updates done) and the
-    /// curriculum stage to act at, or stop.
-    /// Tells the workers to stop whatever happened, then waits for them.
+    /// Tells the workers to stop whatever happened (the remote ones until
+    /// they leave), then waits for them.
     pub(super) fn stop_workers(&mut self, state: &RunState) {
         let _ = self.publish(state, true);
+        self.remote.see_workers_out(&self.bar, || {
+            let _ = self.publish(state, true);
+        });
         self.supervisor.shutdown();
     }
 
+    /// Publishes the current policy (version = updates done) and the
+    /// curriculum stage to act at, or stop.
     fn publish(&self, state: &RunState, stop: bool) -> anyhow::Result<()> {
         let actor = flat_parameters(&state.ppo.model.actor.valid());
         let stage = curriculum_stage(&state.history, &self.config.task) as u32;
