@@ -11,7 +11,6 @@ use crate::transport::{self, Service};
 use iceoryx2::config::Config;
 use std::path::Path;
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
 use zenoh::Wait;
 
 /// One remote slot as the learner sees it.
@@ -251,13 +250,9 @@ impl Hub {
         &self.endpoint
     }
 
-    /// Waits up to `timeout` for every joined worker to leave (they were told
-    /// to stop), then stops the link and closes the session.
-    pub fn close(mut self, timeout: Duration) -> Result<(), LinkError> {
-        let deadline = Instant::now() + timeout;
-        while self.joined() > 0 && Instant::now() < deadline {
-            std::thread::sleep(Duration::from_millis(20));
-        }
+    /// Stops the link and closes the session (the learner first waits for
+    /// its workers to leave, telling them to stop: `joined` says who is in).
+    pub fn close(mut self) -> Result<(), LinkError> {
         if let Some(link) = self.link.take() {
             link.stop()?;
         }

@@ -224,7 +224,7 @@ impl Remote {
     pub(super) fn close(self) {
         #[cfg(feature = "remote")]
         if let Some(hub) = self.hub {
-            if let Err(e) = hub.close(Duration::ZERO) {
+            if let Err(e) = hub.close() {
                 eprintln!("warning: closing the link: {e}");
             }
         }
