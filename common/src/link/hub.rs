@@ -5,6 +5,7 @@
 use super::error::{zerr, LinkError};
 use super::keys;
 use super::mirror::LinkThread;
+use super::presence::Presence;
 use super::protocol::{JoinReply, JoinRequest, Offer};
 use super::session::{check_listen, open_session, session_config, Side};
 use crate::transport::{self, Service};
@@ -75,6 +76,8 @@ struct HubState {
     /// Nonces whose liveliness vanished (a join that arrives after its
     /// worker's token went would hold a slot forever).
     gone: std::collections::HashSet<u64>,
+    /// Each worker token's liveliness samples.
+    presence: std::collections::HashMap<u64, Presence>,
     events: Vec<HubEvent>,
 }
 
@@ -123,6 +126,7 @@ impl Hub {
             acked: vec![0; offer.count as usize],
             events: Vec::new(),
             gone: Default::default(),
+            presence: Default::default(),
         }));
         let token = session
             .liveliness()
@@ -135,11 +139,18 @@ impl Hub {
             .callback({
                 let state = state.clone();
                 move |sample| {
-                    if sample.kind() != zenoh::sample::SampleKind::Delete {
+                    let Some(nonce) = keys::token_nonce(sample.key_expr().as_str()) else {
                         return;
-                    }
-                    if let Some(nonce) = keys::token_nonce(sample.key_expr().as_str()) {
-                        lose(&state, nonce);
+                    };
+                    let presence = {
+                        let mut s = state.lock().expect("hub state");
+                        s.presence.entry(nonce).or_default().clone()
+                    };
+                    if sample.kind() == zenoh::sample::SampleKind::Delete {
+                        let state = state.clone();
+                        presence.delete(move || lose(&state, nonce));
+                    } else {
+                        presence.put();
                     }
                 }
             })

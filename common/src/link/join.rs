@@ -5,6 +5,7 @@
 use super::error::{zerr, LinkError};
 use super::keys;
 use super::mirror::LinkThread;
+use super::presence::Presence;
 use super::protocol::{JoinReply, JoinRequest};
 use super::session::{session_config, Side};
 use crate::config::RunConfig;
@@ -183,10 +184,13 @@ impl Watch {
             .liveliness()
             .declare_subscriber(keys::learner_token(&reply.run))
             .callback({
-                let alive = learner_alive.clone();
+                let (alive, presence) = (learner_alive.clone(), Presence::default());
                 move |sample| {
                     if sample.kind() == zenoh::sample::SampleKind::Delete {
-                        alive.store(false, Ordering::SeqCst);
+                        let alive = alive.clone();
+                        presence.delete(move || alive.store(false, Ordering::SeqCst));
+                    } else {
+                        presence.put();
                     }
                 }
             })

@@ -17,8 +17,9 @@
 //!   from that slot) or a refusal. Presence is zenoh liveliness: the learner
 //!   holds `rfsr/learner/<run>`, each joined worker `rfsr/worker/<nonce>`; a
 //!   token that vanishes (its process died, or its connection did: at once on
-//!   a closed socket, within zenoh's lease of 10 s otherwise) is a lost worker
-//!   or a gone learner.
+//!   a closed socket, within zenoh's lease of 10 s otherwise) and does not
+//!   come back within a second (`presence`: zenoh declares tokens again when
+//!   it sets a transport up again) is a lost worker or a gone learner.
 //!
 //! A remote worker runs the same worker loop as a local one
 //! ([`run_worker`](crate::worker::run_worker)) over `local::Service` in a
@@ -27,7 +28,8 @@
 //!
 //! By role: `error`, `keys` (every key name once), `session` (the zenoh
 //! session's config and the listener's check), `mirror` (the data plane's
-//! thread), `protocol` (the join's messages), `hub` (the learner's end),
+//! thread), `protocol` (the join's messages), `presence` (liveliness with
+//! its flicker forgiven), `hub` (the learner's end),
 //! `join` (a worker's end).
 
 mod error;
@@ -35,6 +37,7 @@ mod hub;
 mod join;
 mod keys;
 mod mirror;
+mod presence;
 mod protocol;
 mod session;
 

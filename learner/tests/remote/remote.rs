@@ -326,11 +326,13 @@ fn a_remote_worker_killed_mid_run_is_counted_and_replaced() {
 }
 
 /// A TCP relay from a port of its own to `target`, whose connections
-/// [`Relay::cut`] closes: the remote worker's link connection dies while the
-/// worker process lives on.
+/// [`Relay::cut`] closes for good: the remote worker's link connection dies
+/// while the worker process lives on. (A cut that lets zenoh connect again
+/// within a second heals: the tokens come back, nothing is counted lost.)
 struct Relay {
     port: u16,
     streams: std::sync::Arc<std::sync::Mutex<Vec<std::net::TcpStream>>>,
+    cut: std::sync::Arc<AtomicBool>,
 }
 
 impl Relay {
@@ -338,9 +340,14 @@ impl Relay {
         let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
         let port = listener.local_addr().unwrap().port();
         let streams = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
-        let kept = streams.clone();
+        let cut = std::sync::Arc::new(AtomicBool::new(false));
+        let (kept, closed) = (streams.clone(), cut.clone());
         std::thread::spawn(move || {
             for inbound in listener.incoming().map_while(Result::ok) {
+                if closed.load(std::sync::atomic::Ordering::SeqCst) {
+                    let _ = inbound.shutdown(std::net::Shutdown::Both);
+                    continue;
+                }
                 let Ok(outbound) = std::net::TcpStream::connect(target) else {
                     continue;
                 };
@@ -357,11 +364,13 @@ impl Relay {
                 }
             }
         });
-        Relay { port, streams }
+        Relay { port, streams, cut }
     }
 
-    /// Closes every relayed connection (both directions).
+    /// Closes every relayed connection (both directions) and refuses new
+    /// ones.
     fn cut(&self) {
+        self.cut.store(true, std::sync::atomic::Ordering::SeqCst);
         for s in self.streams.lock().unwrap().drain(..) {
             let _ = s.shutdown(std::net::Shutdown::Both);
         }
