@@ -488,7 +488,8 @@ fn a_learner_gives_up_when_its_remote_workers_miss_the_join_timeout() {
 
 /// A slot whose worker left mid-run waits for another worker for at most
 /// `--join-timeout`; then the run ends with an error saying so (without the
-/// bound it waits until Ctrl-C).
+/// bound it waits until Ctrl-C). The timeout (10 s) also bounds the first
+/// join, which takes seconds on a loaded machine.
 #[test]
 fn a_learner_gives_up_when_a_lost_workers_slot_stays_empty() {
     let _network = support::network();
@@ -505,7 +506,7 @@ fn a_learner_gives_up_when_a_lost_workers_slot_stays_empty() {
                 &TrainOptions {
                     run_dir: Some(dir.to_path_buf()),
                     launch: Launch::Threads(1),
-                    remote: Some(one_remote(endpoint.clone(), None, Duration::from_secs(1))),
+                    remote: Some(one_remote(endpoint.clone(), None, Duration::from_secs(10))),
                     ..TrainOptions::single((updates * c.ppo.n_steps * c.ppo.envs) as u64)
                 },
             )
@@ -531,7 +532,7 @@ fn a_learner_gives_up_when_a_lost_workers_slot_stays_empty() {
     };
     assert!(
         e.contains(&format!(
-            "1 of 1 remote worker slot(s) at {endpoint} stayed empty for 1 s"
+            "1 of 1 remote worker slot(s) at {endpoint} stayed empty for 10 s"
         )) && e.contains("--join-timeout"),
         "{e}"
     );
