@@ -146,12 +146,8 @@ impl Hub {
                         let mut s = state.lock().expect("hub state");
                         s.presence.entry(nonce).or_default().clone()
                     };
-                    if sample.kind() == zenoh::sample::SampleKind::Delete {
-                        let state = state.clone();
-                        presence.delete(move || lose(&state, nonce));
-                    } else {
-                        presence.put();
-                    }
+                    let state = state.clone();
+                    presence.sample(sample.kind(), move || lose(&state, nonce));
                 }
             })
             .wait()

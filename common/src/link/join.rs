@@ -186,12 +186,8 @@ impl Watch {
             .callback({
                 let (alive, presence) = (learner_alive.clone(), Presence::default());
                 move |sample| {
-                    if sample.kind() == zenoh::sample::SampleKind::Delete {
-                        let alive = alive.clone();
-                        presence.delete(move || alive.store(false, Ordering::SeqCst));
-                    } else {
-                        presence.put();
-                    }
+                    let alive = alive.clone();
+                    presence.sample(sample.kind(), move || alive.store(false, Ordering::SeqCst));
                 }
             })
             .wait()

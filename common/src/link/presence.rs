@@ -23,6 +23,16 @@ impl Presence {
         self.0.fetch_add(1, Ordering::SeqCst);
     }
 
+    /// Notes a liveliness sample of the token: a delete calls `gone` as
+    /// [`Presence::delete`] does, anything else is a put.
+    pub fn sample(&self, kind: zenoh::sample::SampleKind, gone: impl FnOnce() + Send + 'static) {
+        if kind == zenoh::sample::SampleKind::Delete {
+            self.delete(gone);
+        } else {
+            self.put();
+        }
+    }
+
     /// Notes a delete, and calls `gone` [`FLICKER`] later (on a thread of
     /// its own) unless another sample of the token came in between.
     pub fn delete(&self, gone: impl FnOnce() + Send + 'static) {

@@ -332,7 +332,7 @@ fn a_remote_worker_killed_mid_run_is_counted_and_replaced() {
 struct Relay {
     port: u16,
     streams: std::sync::Arc<std::sync::Mutex<Vec<std::net::TcpStream>>>,
-    cut: std::sync::Arc<AtomicBool>,
+    closed: std::sync::Arc<AtomicBool>,
 }
 
 impl Relay {
@@ -340,11 +340,11 @@ impl Relay {
         let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
         let port = listener.local_addr().unwrap().port();
         let streams = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
-        let cut = std::sync::Arc::new(AtomicBool::new(false));
-        let (kept, closed) = (streams.clone(), cut.clone());
+        let closed = std::sync::Arc::new(AtomicBool::new(false));
+        let (kept, refuse) = (streams.clone(), closed.clone());
         std::thread::spawn(move || {
             for inbound in listener.incoming().map_while(Result::ok) {
-                if closed.load(std::sync::atomic::Ordering::SeqCst) {
+                if refuse.load(Ordering::SeqCst) {
                     let _ = inbound.shutdown(std::net::Shutdown::Both);
                     continue;
                 }
@@ -364,13 +364,17 @@ impl Relay {
                 }
             }
         });
-        Relay { port, streams, cut }
+        Relay {
+            port,
+            streams,
+            closed,
+        }
     }
 
     /// Closes every relayed connection (both directions) and refuses new
     /// ones.
     fn cut(&self) {
-        self.cut.store(true, std::sync::atomic::Ordering::SeqCst);
+        self.closed.store(true, Ordering::SeqCst);
         for s in self.streams.lock().unwrap().drain(..) {
             let _ = s.shutdown(std::net::Shutdown::Both);
         }
